@@ -1,0 +1,82 @@
+cmake_minimum_required(VERSION 3.25)
+project(cullnet VERSION 0.1.0 LANGUAGES CXX)
+
+# ---------------------------------------------------------------------------
+# Options
+option(CULLNET_NATIVE "Compile for the building machine's CPU (-march=native)" ON)
+option(CULLNET_SANITIZE "Build with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
+option(CULLNET_BUILD_TESTS "Build the GoogleTest suites" ON)
+option(CULLNET_BUILD_BENCH "Build the Google Benchmark programs" ON)
+option(CULLNET_WERROR "Treat warnings in the project's own code as errors" ON)
+
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+
+# ---------------------------------------------------------------------------
+# Dependencies: Debian packages only (scripts/install-deps.sh installs them).
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(OpenMP REQUIRED)
+# OpenCV for image files only (core + imgcodecs). Debian ships its CMake config only in
+# the all-modules libopencv-dev, so the two libraries are found directly.
+find_path(CULLNET_OPENCV_INCLUDE_DIR opencv2/imgcodecs.hpp PATH_SUFFIXES opencv4 REQUIRED)
+find_library(CULLNET_OPENCV_CORE opencv_core REQUIRED)
+find_library(CULLNET_OPENCV_IMGCODECS opencv_imgcodecs REQUIRED)
+add_library(cullnet_opencv_io INTERFACE)
+target_include_directories(cullnet_opencv_io SYSTEM INTERFACE ${CULLNET_OPENCV_INCLUDE_DIR})
+target_link_libraries(cullnet_opencv_io INTERFACE ${CULLNET_OPENCV_IMGCODECS} ${CULLNET_OPENCV_CORE})
+find_package(assimp REQUIRED)
+find_package(nlohmann_json 3 REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(nanoflann REQUIRED)
+find_package(MPI COMPONENTS CXX QUIET)
+
+# Flags every project target gets (not the dependencies).
+add_library(cullnet_flags INTERFACE)
+target_compile_options(cullnet_flags INTERFACE -Wall -Wextra -Wno-unused-parameter)
+if(CULLNET_WERROR)
+  target_compile_options(cullnet_flags INTERFACE -Werror)
+endif()
+if(CULLNET_NATIVE)
+  target_compile_options(cullnet_flags INTERFACE -march=native)
+endif()
+if(CULLNET_SANITIZE)
+  target_compile_options(cullnet_flags INTERFACE -fsanitize=address,undefined -fno-omit-frame-pointer
+                                                 -fno-sanitize-recover=undefined)
+  target_link_options(cullnet_flags INTERFACE -fsanitize=address,undefined)
+endif()
+# Eigen: no assertion overhead in Release, and never let Eigen spawn its own threads
+# (we partition work over OpenMP ourselves and call single-threaded GEMMs).
+target_compile_definitions(cullnet_flags INTERFACE EIGEN_DONT_PARALLELIZE $<$<CONFIG:Release>:EIGEN_NO_DEBUG>)
+
+# ---------------------------------------------------------------------------
+# Libraries, programs, tests, benchmarks. Each folder owns its CMakeLists.txt.
+add_subdirectory(nn)        # cullnet_nn: tensors, layers, networks, tensor files
+add_subdirectory(pose)      # cullnet_pose: geometry, EPnP, proposals, metrics
+add_subdirectory(render)    # cullnet_render: rasteriser, patches, renderer, overlays
+add_subdirectory(data)      # cullnet_data: dataset readers, synthesis, augmentation, loader
+add_subdirectory(pipeline)  # cullnet_pipeline: training, inference (PoseEstimator), evaluation
+
+# Everything, for the programs, tests and benchmarks.
+add_library(cullnet_all INTERFACE)
+foreach(lib cullnet_nn cullnet_pose cullnet_render cullnet_data cullnet_pipeline)
+  if(TARGET ${lib})
+    target_link_libraries(cullnet_all INTERFACE ${lib})
+  endif()
+endforeach()
+add_subdirectory(apps)
+
+if(CULLNET_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  add_subdirectory(tests)
+endif()
+if(CULLNET_BUILD_BENCH)
+  find_package(benchmark REQUIRED)
+  add_subdirectory(bench)
+endif()

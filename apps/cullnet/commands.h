@@ -1,0 +1,11 @@
+// Each sub-command of the `cullnet` program lives in its own cmd_<name>.cpp and adds
+// itself to the CLI11 app here. A command's callback throws on failure; main() prints
+// the message and exits 1.
+#pragma once
+
+#include <CLI/CLI.hpp>
+
+namespace cullnet::app {
+
+
+}  // namespace cullnet::app

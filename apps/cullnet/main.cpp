@@ -1,0 +1,21 @@
+#include <cstdio>
+#include <exception>
+
+#include "commands.h"
+
+int main(int argc, char** argv) {
+  CLI::App app{"cullnet: 6-DoF object pose from one RGB image (keypoint proposals + CullNet)"};
+  app.require_subcommand(1);
+  app.set_version_flag("--version", "cullnet 0.1.0");
+
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "cullnet: error: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}

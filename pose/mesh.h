@@ -1,0 +1,21 @@
+// Mesh and model info. Units: everything downstream of loading is in METRES
+// (the loader takes the file's scale: BOP/LINEMOD-BOP meshes are in millimetres, so 0.001).
+#pragma once
+
+#include <Eigen/Core>
+#include <string>
+
+namespace cullnet::pose {
+
+struct Mesh {
+  Eigen::Matrix3Xd vertices;   // (3, V), model frame, metres
+  Eigen::Matrix3Xi triangles;  // (3, T), vertex indices, counter-clockwise seen from outside
+  Eigen::Matrix3Xf colors;     // (3, V) RGB in [0, 1], or empty (0 columns) when the file has none
+};
+
+// Loads PLY / OBJ / 3DS / anything assimp reads; all sub-meshes merged, faces
+// triangulated, node transforms applied; vertices multiplied by `scale`.
+// Throws std::runtime_error naming the file when it is missing, unreadable or empty.
+Mesh load_mesh(const std::string& path, double scale = 1.0);
+
+}  // namespace cullnet::pose

@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Builds cullnet twice and runs the whole test suite in each build:
+#   build/release   Release (-O3, -march=native unless CULLNET_NATIVE=OFF)
+#   build/sanitize  AddressSanitizer + UndefinedBehaviorSanitizer (-O1 -g)
+# Usage: scripts/test.sh [--release-only] [--sanitize-only]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+jobs=$(nproc)
+do_release=1
+do_sanitize=1
+for arg in "$@"; do
+  case "$arg" in
+    --release-only) do_sanitize=0 ;;
+    --sanitize-only) do_release=0 ;;
+    -h|--help) sed -n '2,5p' "$0"; exit 0 ;;
+    *) echo "test.sh: unknown option $arg" >&2; exit 2 ;;
+  esac
+done
+
+run_suite() {
+  local dir=$1; shift
+  echo "== configure $dir ($*)"
+  cmake -S . -B "$dir" -DCULLNET_BUILD_BENCH=OFF "$@" > "$dir.configure.log" 2>&1 || { cat "$dir.configure.log"; exit 1; }
+  echo "== build $dir"
+  cmake --build "$dir" -j"$jobs"
+  echo "== test $dir"
+  (cd "$dir" && ctest --output-on-failure -j"$jobs" --timeout 900)
+}
+
+mkdir -p build
+start=$(date +%s)
+if [ $do_release -eq 1 ]; then
+  run_suite build/release -DCMAKE_BUILD_TYPE=Release
+fi
+if [ $do_sanitize -eq 1 ]; then
+  # Sanitized builds are slow: tests read CULLNET_SANITIZED to shrink their sizes.
+  export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1
+  export CULLNET_SANITIZED=1
+  run_suite build/sanitize -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCULLNET_SANITIZE=ON \
+    -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g"
+fi
+echo "== all tests passed in $(( $(date +%s) - start )) s"
