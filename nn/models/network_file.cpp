@@ -1,0 +1,166 @@
+#include "nn/models/network_file.h"
+
+#include <cstdio>
+#include <cstdlib>
+#include <stdexcept>
+
+#include "nn/io/tensor_file.h"
+
+namespace cullnet::nn::models {
+
+std::string format_double(double v) {
+  char buf[64];
+  for (int precision = 1; precision <= 17; ++precision) {
+    std::snprintf(buf, sizeof buf, "%.*g", precision, v);
+    if (std::strtod(buf, nullptr) == v) break;
+  }
+  return buf;
+}
+
+namespace {
+
+const std::string& require_key(const Metadata& m, const std::string& key,
+                               const std::string& source) {
+  auto it = m.find(key);
+  if (it == m.end()) throw FormatError(source + ": metadata key '" + key + "' is missing");
+  return it->second;
+}
+
+int64_t parse_int(const Metadata& m, const std::string& key, const std::string& source) {
+  const std::string& v = require_key(m, key, source);
+  char* end = nullptr;
+  const long long x = std::strtoll(v.c_str(), &end, 10);
+  if (v.empty() || *end != '\0')
+    throw FormatError(source + ": metadata key '" + key + "' = '" + v + "' is not an integer");
+  return x;
+}
+
+double parse_double(const Metadata& m, const std::string& key, const std::string& source) {
+  const std::string& v = require_key(m, key, source);
+  char* end = nullptr;
+  const double x = std::strtod(v.c_str(), &end);
+  if (v.empty() || *end != '\0')
+    throw FormatError(source + ": metadata key '" + key + "' = '" + v + "' is not a number");
+  return x;
+}
+
+void require_arch(const Metadata& m, const std::string& arch, const std::string& source) {
+  const std::string& a = require_key(m, "arch", source);
+  if (a != arch) throw FormatError(source + ": arch '" + a + "' where '" + arch + "' was expected");
+}
+
+template <class Config>
+Config validated(Config c, const std::string& source) {
+  try {
+    c.validate();
+  } catch (const std::invalid_argument& e) {
+    throw FormatError(source + ": " + e.what());
+  }
+  return c;
+}
+
+Metadata merged(Metadata base, const Metadata& extra) {
+  for (const auto& [k, v] : extra) {
+    if (base.count(k))
+      throw std::invalid_argument("save_network: metadata key '" + k +
+                                  "' is set by the network itself");
+    base[k] = v;
+  }
+  return base;
+}
+
+}  // namespace
+
+Metadata kpn_metadata(const KpnConfig& c) {
+  return {{"arch", kKpnArch},
+          {"width", format_double(c.width)},
+          {"input_size", std::to_string(c.input_size)},
+          {"keypoints", std::to_string(c.keypoints)},
+          {"classes", std::to_string(c.classes)}};
+}
+
+Metadata cullnet_metadata(const CullNetConfig& c) {
+  return {{"arch", kCullNetArch},
+          {"width", format_double(c.width)},
+          {"input_size", std::to_string(c.input_size)},
+          {"in_channels", std::to_string(c.in_channels)},
+          {"channels_per_group", std::to_string(c.channels_per_group)}};
+}
+
+KpnConfig kpn_config_from_metadata(const Metadata& m, const std::string& source) {
+  require_arch(m, kKpnArch, source);
+  KpnConfig c;
+  c.width = parse_double(m, "width", source);
+  c.input_size = parse_int(m, "input_size", source);
+  c.keypoints = parse_int(m, "keypoints", source);
+  c.classes = parse_int(m, "classes", source);
+  return validated(c, source);
+}
+
+CullNetConfig cullnet_config_from_metadata(const Metadata& m, const std::string& source) {
+  require_arch(m, kCullNetArch, source);
+  CullNetConfig c;
+  c.width = parse_double(m, "width", source);
+  c.input_size = parse_int(m, "input_size", source);
+  c.in_channels = parse_int(m, "in_channels", source);
+  c.channels_per_group = parse_int(m, "channels_per_group", source);
+  return validated(c, source);
+}
+
+void LoadedNetwork::set_training(bool training) {
+  if (kpn) kpn->set_training(training);
+  if (cullnet) cullnet->set_training(training);
+}
+
+std::vector<NamedTensor> LoadedNetwork::collect() {
+  return kpn ? kpn->collect() : cullnet->collect();
+}
+
+Shape LoadedNetwork::input_shape(int64_t batch) const {
+  if (kpn) {
+    const int64_t s = kpn->config().input_size;
+    return Shape{batch, 3, s, s};
+  }
+  const CullNetConfig& c = cullnet->config();
+  return Shape{batch, c.in_channels, c.input_size, c.input_size};
+}
+
+std::vector<std::pair<std::string, const Tensor*>> LoadedNetwork::forward(
+    const Tensor& x, const std::string& source) {
+  if (x.rank() != 4)
+    throw ShapeError(source + ": input of rank 4 (N, C, H, W) expected, got " + x.shape().str());
+  require_shape(x, input_shape(x.n()), source + ": input for " + arch());
+  if (kpn) {
+    const auto out = kpn->forward(x);
+    return {{"output.s32", out[0]}, {"output.s16", out[1]}, {"output.s8", out[2]}};
+  }
+  const Tensor& score = cullnet->forward(x);
+  return {{"score", &score}, {"logit", &cullnet->logits()}};
+}
+
+LoadedNetwork load_network(const std::string& path) {
+  LoadedNetwork net;
+  net.metadata = load_tensor_file(path).metadata;
+  const std::string& arch = require_key(net.metadata, "arch", path);
+  if (arch == kKpnArch) {
+    net.kpn = std::make_unique<KeypointProposalNet>(kpn_config_from_metadata(net.metadata, path));
+  } else if (arch == kCullNetArch) {
+    net.cullnet = std::make_unique<CullNetResNet>(cullnet_config_from_metadata(net.metadata, path));
+  } else {
+    throw FormatError(path + ": unknown arch '" + arch + "' (expected '" + kKpnArch + "' or '" +
+                      kCullNetArch + "')");
+  }
+  load_weights(path, net.collect());
+  net.set_training(false);
+  return net;
+}
+
+void save_network(const std::string& path, KeypointProposalNet& net, const Metadata& extra) {
+  save_weights(path, merged(net.metadata(), extra), net.collect());
+}
+
+void save_network(const std::string& path, CullNetResNet& net, const Metadata& extra) {
+  save_weights(path, merged(net.metadata(), extra), net.collect());
+}
+
+}  // namespace cullnet::nn::models

@@ -1,0 +1,68 @@
+// Weights files that rebuild their own network: the metadata keys of the two networks,
+// and loading/saving a network together with them (container: nn/io/tensor_file.h,
+// contract: weights_format.md, section "Network tensor names").
+//
+// Keys (all values are decimal strings):
+//   arch                "kpn-darknet53" or "cullnet-resnet50-gn"
+//   width               channel multiplier (shortest decimal that reads back exactly)
+//   input_size          S of the (N, C, S, S) input
+//   KPN:     keypoints, classes
+//   CullNet: in_channels, channels_per_group
+// Other keys (a trainer's epoch, a converter's source file, ...) are kept and ignored.
+#pragma once
+
+#include <map>
+#include <memory>
+#include <string>
+
+#include "nn/models/cullnet_resnet.h"
+#include "nn/models/kpn.h"
+
+namespace cullnet::nn::models {
+
+inline const std::string kKpnArch = "kpn-darknet53";
+inline const std::string kCullNetArch = "cullnet-resnet50-gn";
+
+using Metadata = std::map<std::string, std::string>;
+
+Metadata kpn_metadata(const KpnConfig& config);
+Metadata cullnet_metadata(const CullNetConfig& config);
+// `source` names the file in error messages. Throw nn::FormatError for a missing key,
+// another arch, or a value that is not a valid number / fails the config's validate().
+KpnConfig kpn_config_from_metadata(const Metadata& m, const std::string& source);
+CullNetConfig cullnet_config_from_metadata(const Metadata& m, const std::string& source);
+
+// One of the two networks, rebuilt from a weights file.
+struct LoadedNetwork {
+  Metadata metadata;
+  std::unique_ptr<KeypointProposalNet> kpn;  // exactly one of the two is set
+  std::unique_ptr<CullNetResNet> cullnet;
+
+  const std::string& arch() const { return metadata.at("arch"); }
+  void set_training(bool training);
+  std::vector<NamedTensor> collect();
+  // (batch, C, S, S) with C and S from the metadata.
+  Shape input_shape(int64_t batch) const;
+  // Checks x: (N, C, S, S) against input_shape (ShapeError naming `source`, expected and
+  // found shapes), runs the network and returns its outputs under their names:
+  //   KPN:     "output.s32", "output.s16", "output.s8" (N, 2n+1+c, S/32 .. S/8)
+  //   CullNet: "score" (N, 1), "logit" (N, 1)
+  // The tensors are owned by the network.
+  std::vector<std::pair<std::string, const Tensor*>> forward(const Tensor& x,
+                                                             const std::string& source);
+};
+
+// Reads the metadata, builds the network it names and loads every tensor (names and
+// shapes checked by load_weights). Throws nn::FormatError naming the file. The network
+// is in inference mode.
+LoadedNetwork load_network(const std::string& path);
+
+// save_weights(path, net.metadata() + extra, net.collect()); extra may not override
+// the architecture keys (std::invalid_argument).
+void save_network(const std::string& path, KeypointProposalNet& net, const Metadata& extra = {});
+void save_network(const std::string& path, CullNetResNet& net, const Metadata& extra = {});
+
+// Shortest decimal string that parses back to exactly `v`.
+std::string format_double(double v);
+
+}  // namespace cullnet::nn::models
