@@ -44,6 +44,9 @@ if(CULLNET_WERROR)
 endif()
 if(CULLNET_NATIVE)
   target_compile_options(cullnet_flags INTERFACE -march=native)
+  # GCC 12 reports a false -Wmaybe-uninitialized inside avx512fintrin.h (`__m512d __Y = __Y`)
+  # whenever Eigen packs a dynamic double GEMM with AVX-512 (pose/ and its tests).
+  target_compile_options(cullnet_flags INTERFACE $<$<CXX_COMPILER_ID:GNU>:-Wno-maybe-uninitialized>)
 endif()
 if(CULLNET_SANITIZE)
   target_compile_options(cullnet_flags INTERFACE -fsanitize=address,undefined -fno-omit-frame-pointer
