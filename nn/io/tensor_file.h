@@ -1,7 +1,9 @@
 // The project's tensor container (".cnt"): weights, checkpoints (weights + optimiser
-// state) and plain tensors for debugging all use it. weights_format.md is the contract.
+// state) and plain tensors for debugging all use it. weights_format.md is the contract:
+// byte layout, limits, checksum and naming rules are defined there, not here.
 #pragma once
 
+#include <cstdint>
 #include <map>
 #include <stdexcept>
 #include <string>
@@ -18,6 +20,16 @@ class FormatError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
+// The version this code writes and the only one it reads.
+constexpr uint32_t kTensorFileVersion = 1;
+
+// Names starting with this prefix hold optimiser state (e.g. "optim/sgd/momentum/<param>").
+// Weight loaders skip them; the optimiser that wrote them reads them.
+inline constexpr const char* kOptimiserStatePrefix = "optim/";
+
+// Tensor names and metadata keys: 1..255 bytes of [A-Za-z0-9_.:/-].
+bool is_valid_tensor_name(const std::string& name);
+
 struct TensorFile {
   // Architecture name, hyper-parameters, anything else, as named strings,
   // e.g. {"arch", "kpn-darknet53"}, {"width", "0.25"}.
@@ -25,13 +37,25 @@ struct TensorFile {
   // In file order; names unique.
   std::vector<std::pair<std::string, Tensor>> tensors;
 
-  const Tensor* find(const std::string& name) const;
+  const Tensor* find(const std::string& name) const;  // nullptr when absent
 };
 
-// Atomic: writes "<path>.tmp-<pid>" in the same folder, flushes, fsyncs, renames.
+// Atomic: writes "<path>.tmp-<pid>" in the same folder, flushes, fsyncs, renames (and
+// fsyncs the folder). On any failure the temporary file is removed, a file already under
+// `path` is left untouched, and std::system_error (I/O) or std::invalid_argument (a name,
+// key, value or rank the format cannot hold, duplicate names) is thrown naming `path`.
 void save_tensor_file(const std::string& path, const TensorFile& file);
-// Checks magic, version, bounds, shapes and checksum; throws FormatError.
+// Checks magic, version, bounds, shapes and checksums; throws FormatError.
 TensorFile load_tensor_file(const std::string& path);
+
+// Appends a copy of every NamedTensor (parameters and buffers) under its name.
+void add_weights(TensorFile& file, const std::vector<NamedTensor>& tensors);
+// Copies the file's tensors into `tensors`, all or nothing: throws FormatError naming
+// `source` and the first missing tensor, unexpected tensor (names under
+// kOptimiserStatePrefix are skipped), or wrong shape (name, expected, found) before
+// anything is written.
+void apply_weights(const TensorFile& file, const std::string& source,
+                   const std::vector<NamedTensor>& tensors);
 
 // Model weights: every NamedTensor (parameters and buffers) under its name.
 void save_weights(const std::string& path, const std::map<std::string, std::string>& metadata,
