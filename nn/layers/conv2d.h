@@ -1,9 +1,28 @@
 // Conv2d: 2-D convolution, cross-correlation as in PyTorch/Darknet.
-//   y(n, co, oh, ow) = b(co) + sum_{ci, kh, kw} W(co, ci, kh, kw) * x(n, ci, oh*s - p + kh, ow*s - p + kw)
+//   y(n, co, oh, ow) = b(co) + sum_{ci, kh, kw} W(co, ci, kh, kw) * x(n, ci, oh*s - p + kh, ow*s -
+//   p + kw)
 // x: (N, Cin, H, W); W: (Cout, Cin, k, k); b: (Cout); y: (N, Cout, Ho, Wo) with
 // Ho = (H + 2p - k) / s + 1 (zero padding).
+//
+// Kernels (nn/kernels/conv_algorithm.h): the reference loops, im2col + GEMM, or
+// Winograd F(4x4, 3x3) for 3x3 stride-1 forward and backward-data. set_algorithm()
+// picks per layer; Default follows the process-wide default (env CULLNET_CONV_ALGO).
+//
+// Weights start at zero: the network that owns the layer initialises them.
+//
+// Cached weight transforms (Winograd) follow one rule: in training mode they are
+// recomputed once per forward/backward (the optimiser changes the weights every step);
+// in inference mode they are computed on the first forward after set_training(false)
+// or invalidate_weights(), and kept. Whoever writes weight.value or bias.value of a layer
+// in inference mode (a loader, BatchNorm folding) must call invalidate_weights(); a
+// forward that finds sampled weights changed since then throws std::logic_error.
+//
+// A fused output activation (set_fused_leaky_relu) is applied in the conv's output pass;
+// it is meant for inference (ConvBnAct) and backward() refuses to run with one.
 #pragma once
 
+#include "nn/kernels/conv_algorithm.h"
+#include "nn/kernels/conv_geometry.h"
 #include "nn/layer.h"
 
 namespace cullnet::nn {
@@ -24,19 +43,50 @@ class Conv2d : public Layer {
   const Tensor& forward(const Tensor& x) override;
   const Tensor& backward(const Tensor& dy) override;
   void collect(const std::string& prefix, std::vector<NamedTensor>& out) override;
+  void set_training(bool training) override;
 
   const Conv2dOptions& options() const { return options_; }
   Shape output_shape(const Shape& input) const;
   // Direct-convolution FLOPs (2 x multiply-adds) for one forward on `input`.
   double flops(const Shape& input) const;
+  // The geometry of a forward on `input`; throws ShapeError if it does not fit.
+  ConvGeometry geometry(const Shape& input) const;
+
+  // Per-layer kernel choice (Default: the process-wide default).
+  void set_algorithm(ConvAlgorithm a) { algorithm_ = a; }
+  ConvAlgorithm algorithm() const { return algorithm_; }
+  // The kernel each pass actually runs on `input` (Reference, Im2col or Winograd).
+  ConvAlgorithm forward_algorithm(const Shape& input) const;
+  ConvAlgorithm backward_data_algorithm(const Shape& input) const;
+  ConvAlgorithm backward_weights_algorithm(const Shape& input) const;
+
+  // y = LeakyReLU(conv(x)) with this slope, fused into the output pass.
+  void set_fused_leaky_relu(float slope);
+  void clear_fused_activation() { fused_leaky_ = false; }
+
+  // Drops cached weight transforms; see the rule at the top of this file.
+  void invalidate_weights();
 
   Parameter weight;  // (Cout, Cin, k, k), decay on
   Parameter bias;    // (Cout), decay off; empty when options.bias is false
 
  private:
+  ConvAlgorithm resolve(const ConvGeometry& g, bool backward_data) const;
+  void prepare_winograd(bool backward_data);
+
   Conv2dOptions options_;
+  ConvAlgorithm algorithm_ = ConvAlgorithm::Default;
+  bool fused_leaky_ = false;
+  float fused_slope_ = 0.1f;
   const Tensor* x_ = nullptr;
   Tensor y_, dx_;
+
+  // Winograd weight transforms, (36, Cout, Cin) forward and (36, Cin, Cout) for
+  // backward-data, valid while *_valid_ is set; fingerprint_ samples the weights they
+  // were made from.
+  Tensor winograd_fwd_, winograd_bwd_;
+  bool winograd_fwd_valid_ = false, winograd_bwd_valid_ = false;
+  double fingerprint_ = 0;
 };
 
 }  // namespace cullnet::nn

@@ -1,0 +1,26 @@
+// Convolution as im2col + GEMM (see im2col.h), partitioned over OpenMP threads by us;
+// every GEMM is a single-threaded Eigen product (EIGEN_DONT_PARALLELIZE).
+//
+//   forward:          y(n)(:, band) = W (Cout, K) * col(n, band) (K, Pb), then the epilogue
+//   backward-data:    dcol = W^T (K, Cout) * dy(n)(:, band), then col2im into dx
+//   backward-weights: dW (Cout, K) += dy(n)(:, band) * col(n, band)^T, db += row sums of dy
+// Pointwise convolutions (1x1, stride 1, no padding) use x itself as the column matrix.
+// Scratch comes from Workspace::for_this_thread(): no allocation once shapes are stable.
+// Shapes: x (N, Cin, H, W); w (Cout, Cin, k, k) = (Cout, K); y, dy (N, Cout, Ho, Wo).
+#pragma once
+
+#include "nn/kernels/conv_epilogue.h"
+#include "nn/kernels/conv_geometry.h"
+
+namespace cullnet::nn {
+
+// y overwritten.
+void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
+                         const ConvEpilogue& epilogue, float* y);
+// dx overwritten.
+void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const float* w, float* dx);
+// dw accumulated into; db (may be null) accumulated into.
+void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const float* dy, float* dw,
+                                  float* db);
+
+}  // namespace cullnet::nn

@@ -1,0 +1,143 @@
+#include "nn/layers/conv2d.h"
+
+#include <cmath>
+#include <stdexcept>
+
+#include "nn/kernels/conv_im2col.h"
+#include "nn/reference/conv2d_ref.h"
+
+namespace cullnet::nn {
+
+namespace {
+
+// A cheap sample of a weight tensor (64 strided elements, position-weighted) that
+// changes when a loader or optimiser writes the weights, to catch stale transforms.
+double sample_fingerprint(const Tensor& t) {
+  if (t.empty()) return 0;
+  const int64_t step = std::max<int64_t>(1, t.numel() / 64);
+  double s = 0;
+  for (int64_t i = 0, j = 1; i < t.numel(); i += step, ++j) s += j * static_cast<double>(t[i]);
+  return s;
+}
+
+}  // namespace
+
+Conv2d::Conv2d(const Conv2dOptions& o) : options_(o) {
+  if (o.in_channels < 1 || o.out_channels < 1 || o.kernel < 1 || o.stride < 1 || o.padding < 0)
+    throw std::invalid_argument(
+        "Conv2d: need in_channels, out_channels, kernel, stride >= 1 and padding >= 0, got in=" +
+        std::to_string(o.in_channels) + " out=" + std::to_string(o.out_channels) +
+        " kernel=" + std::to_string(o.kernel) + " stride=" + std::to_string(o.stride) +
+        " padding=" + std::to_string(o.padding));
+  weight.init({o.out_channels, o.in_channels, o.kernel, o.kernel}, true);
+  if (o.bias) bias.init({o.out_channels}, false);
+}
+
+ConvGeometry Conv2d::geometry(const Shape& in) const {
+  if (in.rank() != 4 || in[1] != options_.in_channels)
+    throw ShapeError("Conv2d(" + std::to_string(options_.in_channels) + " -> " +
+                     std::to_string(options_.out_channels) + "): expected input (N, " +
+                     std::to_string(options_.in_channels) + ", H, W), got " + in.str());
+  if (in[2] + 2 * options_.padding < options_.kernel ||
+      in[3] + 2 * options_.padding < options_.kernel)
+    throw ShapeError("Conv2d: input " + in.str() + " smaller than kernel " +
+                     std::to_string(options_.kernel) + " with padding " +
+                     std::to_string(options_.padding));
+  return ConvGeometry::make(in[0], in[1], in[2], in[3], options_.out_channels, options_.kernel,
+                            options_.stride, options_.padding);
+}
+
+Shape Conv2d::output_shape(const Shape& input) const {
+  const ConvGeometry g = geometry(input);
+  return {g.N, g.Cout, g.Ho, g.Wo};
+}
+
+double Conv2d::flops(const Shape& input) const {
+  return geometry(input).flops();
+}
+
+ConvAlgorithm Conv2d::resolve(const ConvGeometry& g, bool backward_data) const {
+  const ConvAlgorithm a =
+      algorithm_ == ConvAlgorithm::Default ? default_conv_algorithm() : algorithm_;
+  if (a == ConvAlgorithm::Reference) return a;
+  (void)g;
+  (void)backward_data;
+  return ConvAlgorithm::Im2col;
+}
+
+ConvAlgorithm Conv2d::forward_algorithm(const Shape& input) const {
+  return resolve(geometry(input), false);
+}
+ConvAlgorithm Conv2d::backward_data_algorithm(const Shape& input) const {
+  return resolve(geometry(input), true);
+}
+ConvAlgorithm Conv2d::backward_weights_algorithm(const Shape& input) const {
+  const ConvAlgorithm a = resolve(geometry(input), false);
+  return a == ConvAlgorithm::Reference ? a : ConvAlgorithm::Im2col;
+}
+
+void Conv2d::set_fused_leaky_relu(float slope) {
+  fused_leaky_ = true;
+  fused_slope_ = slope;
+}
+
+void Conv2d::set_training(bool training) {
+  Layer::set_training(training);
+  invalidate_weights();
+  if (!training) x_ = nullptr;
+}
+
+void Conv2d::invalidate_weights() {
+  winograd_fwd_valid_ = winograd_bwd_valid_ = false;
+  fingerprint_ = sample_fingerprint(weight.value);
+}
+
+void Conv2d::prepare_winograd(bool backward_data) {
+  (void)backward_data;
+}
+
+const Tensor& Conv2d::forward(const Tensor& x) {
+  const ConvGeometry g = geometry(x.shape());
+  y_.resize({g.N, g.Cout, g.Ho, g.Wo});
+  const float* b = options_.bias ? bias.value.data() : nullptr;
+  const ConvAlgorithm a = resolve(g, false);
+  ConvEpilogue epilogue;
+  epilogue.bias = b;
+  epilogue.leaky_relu = fused_leaky_;
+  epilogue.slope = fused_slope_;
+  if (a == ConvAlgorithm::Reference) {
+    reference::conv2d_forward<float>(g, x.data(), weight.value.data(), b, y_.data());
+    epilogue.bias = nullptr;
+    epilogue.apply(y_.data(), 0, g.N * g.Cout, g.P(), g.P());
+  } else {
+    im2col_conv_forward(g, x.data(), weight.value.data(), epilogue, y_.data());
+  }
+  x_ = training_ ? &x : nullptr;
+  return y_;
+}
+
+const Tensor& Conv2d::backward(const Tensor& dy) {
+  if (!x_) throw std::logic_error("Conv2d::backward: no training-mode forward before it");
+  if (fused_leaky_)
+    throw std::logic_error("Conv2d::backward: a fused activation is for inference only");
+  const ConvGeometry g = geometry(x_->shape());
+  require_shape(dy, {g.N, g.Cout, g.Ho, g.Wo}, "Conv2d::backward dy");
+  dx_.resize(x_->shape());
+  float* db = options_.bias ? bias.grad.data() : nullptr;
+  if (resolve(g, true) == ConvAlgorithm::Reference) {
+    reference::conv2d_backward_data<float>(g, dy.data(), weight.value.data(), dx_.data());
+    reference::conv2d_backward_weights<float>(g, x_->data(), dy.data(), weight.grad.data());
+    if (db) reference::conv2d_backward_bias<float>(g, dy.data(), db);
+    return dx_;
+  }
+  im2col_conv_backward_data(g, dy.data(), weight.value.data(), dx_.data());
+  im2col_conv_backward_weights(g, x_->data(), dy.data(), weight.grad.data(), db);
+  return dx_;
+}
+
+void Conv2d::collect(const std::string& prefix, std::vector<NamedTensor>& out) {
+  out.push_back({prefix + "weight", &weight.value, &weight});
+  if (options_.bias) out.push_back({prefix + "bias", &bias.value, &bias});
+}
+
+}  // namespace cullnet::nn

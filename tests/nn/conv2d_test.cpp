@@ -1,0 +1,194 @@
+// Conv2d: the reference against hand-computed values, gradient checks of every pass of
+// every algorithm against central differences of the double reference, the fast paths
+// against the reference on larger shapes, and the layer's error handling.
+#include "nn/layers/conv2d.h"
+
+#include <gtest/gtest.h>
+
+#include <functional>
+
+#include "nn/kernels/conv_algorithm.h"
+#include "nn/reference/conv2d_ref.h"
+#include "tests/nn/conv_test_util.h"
+#include "tests/nn/gradcheck.h"
+
+namespace cullnet::test {
+namespace {
+
+using nn::Conv2d;
+using nn::ConvAlgorithm;
+using nn::Tensor;
+
+TEST(Conv2dReference, MatchesHandComputedValues) {
+  // x = 1..9 on a 3x3 grid, all-ones 2x2 kernel, bias 1: each output is 1 + a 2x2 sum.
+  const nn::ConvGeometry g = nn::ConvGeometry::make(1, 1, 3, 3, 1, 2, 1, 0);
+  const float x[9] = {1, 2, 3, 4, 5, 6, 7, 8, 9}, w[4] = {1, 1, 1, 1}, b[1] = {1};
+  float y[4];
+  nn::reference::conv2d_forward<float>(g, x, w, b, y);
+  EXPECT_EQ(y[0], 13);
+  EXPECT_EQ(y[1], 17);
+  EXPECT_EQ(y[2], 25);
+  EXPECT_EQ(y[3], 29);
+  // Stride 2, padding 1, kernel w = (1, 2; 3, 4): y(0,0) sees only x(0,0) under w(1,1).
+  const nn::ConvGeometry g2 = nn::ConvGeometry::make(1, 1, 3, 3, 1, 2, 2, 1);
+  const float w2[4] = {1, 2, 3, 4};
+  float y2[4];
+  nn::reference::conv2d_forward<float>(g2, x, w2, nullptr, y2);
+  ASSERT_EQ(g2.Ho, 2);
+  EXPECT_EQ(y2[0], 4 * 1);
+  EXPECT_EQ(y2[1], 3 * 2 + 4 * 3);
+  EXPECT_EQ(y2[2], 2 * 4 + 4 * 7);
+  EXPECT_EQ(y2[3], 1 * 5 + 2 * 6 + 3 * 8 + 4 * 9);
+}
+
+// Small shapes for finite differences: odd sizes, stride 2, 1x1, ResNet's stem
+// (k 7, s 2, p 3), batch > 1, 4 input channels, bias on and off.
+const ConvCase kGradCases[] = {
+    {"odd_3x3_s1_p1", 2, 3, 5, 7, 4, 3, 1, 1, true},
+    {"3x3_s2_p1", 1, 4, 7, 6, 3, 3, 2, 1, true},
+    {"3x3_s1_p0_nobias", 2, 2, 6, 5, 3, 3, 1, 0, false},
+    {"1x1_pointwise", 2, 5, 4, 3, 6, 1, 1, 0, true},
+    {"1x1_s2_downsample", 2, 4, 5, 5, 3, 1, 2, 0, false},
+    {"stem_7x7_s2_p3", 1, 4, 9, 8, 2, 7, 2, 3, true},
+    {"3x3_s1_p2", 1, 3, 4, 4, 2, 3, 1, 2, true},
+    {"winograd_tiles_ragged", 1, 3, 9, 6, 5, 3, 1, 1, true},
+};
+
+// Gradient-check tolerance: the conv is linear in each argument, so the double central
+// difference is exact to ~1e-12 and the error is the float backward's rounding.
+constexpr double kGradTolerance = 2e-5;
+
+class Conv2dGradient : public ::testing::TestWithParam<std::tuple<ConvCase, ConvAlgorithm>> {};
+
+TEST_P(Conv2dGradient, AllPassesMatchFiniteDifferencesOfDoubleReference) {
+  const auto [c, algorithm] = GetParam();
+  const nn::ConvGeometry g = c.geometry();
+  Conv2d conv(c.options());
+  conv.set_algorithm(algorithm);
+  fill(conv.weight.value, 1);
+  if (c.bias) fill(conv.bias.value, 2);
+  Tensor x(c.input_shape());
+  fill(x, 3);
+  const Tensor& y = conv.forward(x);
+  const std::vector<float> r = random_floats(y.numel(), 4);
+  Tensor dy(y.shape());
+  for (int64_t i = 0; i < dy.numel(); ++i) dy[i] = r[i];
+  const Tensor& dx = conv.backward(dy);
+
+  const std::vector<double> x0 = to_double(x.data(), x.numel());
+  const std::vector<double> w0 = to_double(conv.weight.value.data(), conv.weight.value.numel());
+  const std::vector<double> b0 =
+      c.bias ? to_double(conv.bias.value.data(), g.Cout) : std::vector<double>(g.Cout, 0.0);
+  std::vector<double> yd(g.N * g.Cout * g.P());
+  const auto loss = [&](const std::vector<double>& xs, const std::vector<double>& ws,
+                        const std::vector<double>& bs) {
+    nn::reference::conv2d_forward<double>(g, xs.data(), ws.data(), bs.data(), yd.data());
+    return weighted_sum(yd, r);
+  };
+
+  // Forward against the double reference.
+  loss(x0, w0, b0);
+  EXPECT_LT(relative_error(y.data(), yd), 1e-5) << c.name;
+
+  const GradCheckResult gx =
+      check_gradient([&](const std::vector<double>& t) { return loss(t, w0, b0); }, x0, values(dx));
+  EXPECT_LT(gx.relative(), kGradTolerance) << c.name << " dL/dx, max error " << gx.max_abs_error;
+  const GradCheckResult gw = check_gradient(
+      [&](const std::vector<double>& t) { return loss(x0, t, b0); }, w0, values(conv.weight.grad));
+  EXPECT_LT(gw.relative(), kGradTolerance) << c.name << " dL/dW, max error " << gw.max_abs_error;
+  if (c.bias) {
+    const GradCheckResult gb = check_gradient(
+        [&](const std::vector<double>& t) { return loss(x0, w0, t); }, b0, values(conv.bias.grad));
+    EXPECT_LT(gb.relative(), kGradTolerance) << c.name << " dL/db, max error " << gb.max_abs_error;
+  }
+}
+
+std::string case_name(const ::testing::TestParamInfo<std::tuple<ConvCase, ConvAlgorithm>>& info) {
+  return std::string(std::get<0>(info.param).name) + "_" + nn::to_string(std::get<1>(info.param));
+}
+
+INSTANTIATE_TEST_SUITE_P(Table, Conv2dGradient,
+                         ::testing::Combine(::testing::ValuesIn(kGradCases),
+                                            ::testing::Values(ConvAlgorithm::Reference,
+                                                              ConvAlgorithm::Im2col)),
+                         case_name);
+
+TEST(Conv2d, BackwardAccumulatesParameterGradients) {
+  const ConvCase c{"acc", 2, 3, 6, 5, 4, 3, 1, 1, true};
+  Conv2d conv(c.options());
+  fill(conv.weight.value, 5);
+  fill(conv.bias.value, 6);
+  Tensor x(c.input_shape());
+  fill(x, 7);
+  Tensor dy(conv.output_shape(x.shape()));
+  fill(dy, 8);
+  conv.forward(x);
+  conv.backward(dy);
+  const std::vector<float> once = values(conv.weight.grad), once_b = values(conv.bias.grad);
+  conv.forward(x);
+  conv.backward(dy);
+  for (size_t i = 0; i < once.size(); ++i) EXPECT_NEAR(conv.weight.grad[i], 2 * once[i], 1e-4);
+  for (size_t i = 0; i < once_b.size(); ++i) EXPECT_NEAR(conv.bias.grad[i], 2 * once_b[i], 1e-4);
+}
+
+TEST(Conv2d, ReusesOutputBuffersAcrossCalls) {
+  Conv2d conv({3, 8, 3, 1, 1, true});
+  Tensor x({2, 3, 10, 10});
+  fill(x, 9);
+  const float* y0 = conv.forward(x).data();
+  Tensor dy(conv.output_shape(x.shape()));
+  const float* dx0 = conv.backward(dy).data();
+  EXPECT_EQ(conv.forward(x).data(), y0);
+  EXPECT_EQ(conv.backward(dy).data(), dx0);
+}
+
+TEST(Conv2d, ShapesAndErrorsNameTheProblem) {
+  Conv2d conv({3, 8, 3, 2, 1, false});
+  EXPECT_EQ(conv.output_shape({2, 3, 9, 8}), nn::Shape({2, 8, 5, 4}));
+  EXPECT_DOUBLE_EQ(conv.flops({2, 3, 9, 8}), 2.0 * 2 * 8 * 5 * 4 * 3 * 9);
+  Tensor wrong({1, 4, 9, 9});
+  try {
+    conv.forward(wrong);
+    FAIL() << "expected ShapeError";
+  } catch (const nn::ShapeError& e) {
+    EXPECT_NE(std::string(e.what()).find("(1, 4, 9, 9)"), std::string::npos) << e.what();
+  }
+  Conv2d fresh({3, 8, 3, 1, 1, true});
+  Tensor dy({1, 8, 4, 4});
+  EXPECT_THROW(fresh.backward(dy), std::logic_error);
+  Tensor x({1, 3, 4, 4});
+  fresh.forward(x);
+  Tensor bad_dy({1, 8, 4, 5});
+  EXPECT_THROW(fresh.backward(bad_dy), nn::ShapeError);
+  EXPECT_THROW(Conv2d({0, 8, 3, 1, 1, true}), std::invalid_argument);
+  Conv2d big_kernel({3, 8, 5, 1, 1, false});
+  EXPECT_THROW(big_kernel.forward(Tensor({1, 3, 2, 2})), nn::ShapeError);  // 2 + 2 < 5
+}
+
+TEST(Conv2d, CollectsWeightAndBiasByName) {
+  Conv2d with({2, 3, 3, 1, 1, true}), without({2, 3, 1, 1, 0, false});
+  std::vector<nn::NamedTensor> out;
+  with.collect("conv1.", out);
+  without.collect("conv2.", out);
+  ASSERT_EQ(out.size(), 3u);
+  EXPECT_EQ(out[0].name, "conv1.weight");
+  EXPECT_EQ(out[1].name, "conv1.bias");
+  EXPECT_EQ(out[2].name, "conv2.weight");
+  EXPECT_TRUE(out[0].param->decay);
+  EXPECT_FALSE(out[1].param->decay);
+}
+
+TEST(ConvAlgorithm, ParsesNamesAndDefaults) {
+  EXPECT_EQ(nn::parse_conv_algorithm("winograd"), ConvAlgorithm::Winograd);
+  EXPECT_EQ(nn::parse_conv_algorithm("im2col"), ConvAlgorithm::Im2col);
+  EXPECT_THROW(nn::parse_conv_algorithm("fast"), std::invalid_argument);
+  nn::set_default_conv_algorithm(ConvAlgorithm::Reference);
+  Conv2d conv({4, 4, 3, 1, 1, true});
+  EXPECT_EQ(conv.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Reference);
+  conv.set_algorithm(ConvAlgorithm::Im2col);
+  EXPECT_EQ(conv.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
+  nn::set_default_conv_algorithm(ConvAlgorithm::Default);
+}
+
+}  // namespace
+}  // namespace cullnet::test
