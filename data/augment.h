@@ -1,0 +1,80 @@
+// Training-time augmentation as in the paper (after single-shot pose / YOLO):
+//  - hue shifted by up to +-hue of the colour circle, saturation and exposure (HSV value)
+//    multiplied by a factor in [1, 1.5] or its reciprocal (YOLO's rand_scale);
+//  - random scale and translation by up to 20 % of the image size. This is a change of
+//    the intrinsics, not of the pose: a pixel u maps to u' = s u + b, so
+//    fx' = s fx, cx' = s cx + b (same for y) and every keypoint projects to u' (the pose
+//    is unchanged; keypoints and K stay consistent);
+//  - the background of a training image replaced using its object mask.
+// Everything is deterministic for the Rng's state.
+#pragma once
+
+#include <Eigen/Core>
+
+#include "data/background.h"
+#include "data/random.h"
+#include "data/resample.h"
+#include "pose/camera.h"
+#include "render/image.h"
+
+namespace cullnet::data {
+
+// Per-axis affine pixel map dst = s * src + b (pixel centres at integers).
+struct ImageTransform {
+  double sx = 1, sy = 1, bx = 0, by = 0;
+
+  Eigen::Vector2d apply(const Eigen::Vector2d& uv) const {
+    return {sx * uv.x() + bx, sy * uv.y() + by};
+  }
+  // (2, n) pixel points.
+  Eigen::Matrix2Xd apply(const Eigen::Matrix2Xd& uv) const;
+  pose::Intrinsics apply(const pose::Intrinsics& K) const {
+    return {sx * K.fx, sy * K.fy, sx * K.cx + bx, sy * K.cy + by};
+  }
+  // The source coordinate of a destination pixel, per axis (for resample()).
+  AxisMap inverse_x() const { return {1 / sx, -bx / sx}; }
+  AxisMap inverse_y() const { return {1 / sy, -by / sy}; }
+};
+
+// `second` after `first`.
+ImageTransform compose(const ImageTransform& second, const ImageTransform& first);
+// Resize from (src_w, src_h) to (dst_w, dst_h), pixel centres aligned (data/resample.h).
+ImageTransform resize_transform(int src_w, int src_h, int dst_w, int dst_h);
+
+struct AugmentOptions {
+  double hue = 0.1;                     // max |hue shift|, fraction of the colour circle
+  double saturation = 1.5;              // max factor
+  double exposure = 1.5;                // max factor (HSV value)
+  double jitter = 0.2;                  // max |scale - 1| and max |shift| / image size
+  double background_probability = 0.5;  // chance to replace the background (needs a mask)
+  uint8_t fill[3] = {127, 127, 127};    // colour of pixels shifted in from outside
+};
+
+// Random draws of one augmentation, in a fixed order so a seed gives the same result.
+struct AugmentParams {
+  double scale = 1, shift_x = 0, shift_y = 0;  // shift in pixels of the source image
+  double dhue = 0, sat = 1, exposure = 1;
+  bool replace_background = false;
+};
+AugmentParams sample_augment(int width, int height, const AugmentOptions& opt, Rng& rng);
+
+// The scale-and-shift part as a pixel map of the source image (scale about the centre).
+ImageTransform jitter_transform(int width, int height, const AugmentParams& p);
+
+// HSV jitter in place (RGB images): h += dhue (wrapping), s *= sat, v *= exposure, clamped.
+void color_jitter(render::Image& image, double dhue, double sat, double exposure);
+
+// Pixels where mask == 0 take the background's colour (same size required).
+void replace_background(render::Image& image, const render::Image& mask,
+                        const render::Image& background);
+
+// One augmented view at (out_w, out_h): the source warped by T = resize o jitter in one
+// resampling pass, background replaced (when drawn and a mask is given), colours
+// jittered. `mask` may be empty; `out_mask` is then cleared. Returns T (apply it to K or
+// to keypoints). out and out_mask buffers are reused.
+ImageTransform augment(const render::Image& image, const render::Image& mask, int out_w, int out_h,
+                       const AugmentParams& p, const AugmentOptions& opt,
+                       const BackgroundSource* backgrounds, Rng& rng, render::Image& out,
+                       render::Image& out_mask);
+
+}  // namespace cullnet::data

@@ -1,0 +1,218 @@
+#include "data/loader.h"
+
+#include <algorithm>
+#include <stdexcept>
+
+#include "render/image.h"
+
+namespace cullnet::data {
+namespace {
+
+render::Image load_checked(const std::string& path, int width, int height, bool grayscale) {
+  render::Image im = render::load_image(path, grayscale);  // throws naming the file
+  if (width > 0 && (im.width != width || im.height != height))
+    throw DataError(path + ": image is " + std::to_string(im.width) + "x" +
+                    std::to_string(im.height) + ", expected " + std::to_string(width) + "x" +
+                    std::to_string(height));
+  return im;
+}
+
+}  // namespace
+
+Loader::Loader(const Dataset& dataset, const LoaderOptions& options)
+    : dataset_(dataset), opt_(options), backgrounds_(options.backgrounds) {
+  if (opt_.width <= 0 || opt_.height <= 0 || opt_.batch_size <= 0 || opt_.workers < 0 ||
+      opt_.prefetch <= 0)
+    throw std::invalid_argument(
+        "Loader: width, height, batch_size and prefetch must be > 0 and "
+        "workers >= 0");
+  if (dataset_.samples.empty()) throw std::invalid_argument("Loader: the dataset has no samples");
+  int k = 0;
+  for (const auto& [id, info] : dataset_.objects) class_index_[id] = k++;
+  ring_.resize(opt_.prefetch);
+  start_epoch(0);
+}
+
+Loader::~Loader() {
+  stop();
+}
+
+std::vector<int> Loader::order_for(int epoch) const {
+  std::vector<int> order(dataset_.samples.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
+  if (opt_.shuffle) {
+    Rng rng(mix_seed(opt_.seed, 0x5348554646ULL, static_cast<uint64_t>(epoch)));
+    for (size_t i = order.size(); i > 1; --i) std::swap(order[i - 1], order[rng.below(i)]);
+  }
+  return order;
+}
+
+int Loader::batches_per_epoch() const {
+  const int n = static_cast<int>(dataset_.samples.size());
+  return opt_.drop_last ? n / opt_.batch_size : (n + opt_.batch_size - 1) / opt_.batch_size;
+}
+
+int Loader::batch_count(int b) const {
+  return std::min(opt_.batch_size, num_positions_ - b * opt_.batch_size);
+}
+
+void Loader::prepare(Batch& batch, int b) const {
+  const int n = batch_count(b);
+  batch.epoch = epoch_;
+  batch.index = b;
+  batch.images.resize(nn::Shape{n, 3, opt_.height, opt_.width});
+  batch.masks.resize(nn::Shape{n, 1, opt_.height, opt_.width});
+  batch.K.assign(n, pose::Intrinsics{});
+  batch.targets.assign(n, {});
+  batch.samples.assign(n, -1);
+}
+
+void Loader::load_into(int sample, uint64_t seed, int n, Batch& batch) const {
+  const Sample& s = dataset_.samples[sample];
+  const render::Image image = load_checked(s.image_path, s.width, s.height, false);
+
+  // Union of the instances' masks (visible part by default).
+  render::Image mask;
+  for (const Instance& inst : s.instances) {
+    const std::string& path =
+        opt_.visible_mask && !inst.mask_visib_path.empty() ? inst.mask_visib_path : inst.mask_path;
+    if (path.empty()) continue;
+    const render::Image m = load_checked(path, image.width, image.height, true);
+    if (mask.empty()) mask = render::Image(image.width, image.height, 1);
+    for (size_t i = 0; i < m.data.size(); ++i)
+      if (m.data[i]) mask.data[i] = 255;
+  }
+
+  Rng rng(seed);
+  AugmentParams p;  // identity unless augmenting
+  if (opt_.augment) p = sample_augment(image.width, image.height, opt_.augment_options, rng);
+  thread_local render::Image out, out_mask;  // reused per worker thread
+  const ImageTransform T = augment(image, mask, opt_.width, opt_.height, p, opt_.augment_options,
+                                   &backgrounds_, rng, out, out_mask);
+  const pose::Intrinsics K = T.apply(s.K);
+
+  // (3, H, W) floats of image n: byte / 255.
+  const size_t plane = static_cast<size_t>(opt_.width) * opt_.height;
+  float* dst = batch.images.data() + static_cast<size_t>(n) * 3 * plane;
+  for (size_t i = 0; i < plane; ++i)
+    for (int c = 0; c < 3; ++c) dst[c * plane + i] = out.data[i * 3 + c] * (1.0f / 255.0f);
+  float* dm = batch.masks.data() + static_cast<size_t>(n) * plane;
+  if (out_mask.empty())
+    std::fill(dm, dm + plane, 0.0f);
+  else
+    for (size_t i = 0; i < plane; ++i) dm[i] = out_mask.data[i] ? 1.0f : 0.0f;
+
+  batch.K[n] = K;
+  batch.samples[n] = sample;
+  std::vector<ObjectTarget>& targets = batch.targets[n];
+  targets.clear();
+  for (const Instance& inst : s.instances) {
+    auto it = dataset_.objects.find(inst.obj_id);
+    if (it == dataset_.objects.end())
+      throw DataError(s.id + ": object " + std::to_string(inst.obj_id) + " has no model info");
+    ObjectTarget t;
+    t.obj_id = inst.obj_id;
+    t.class_index = class_index_.at(inst.obj_id);
+    t.symmetric = it->second.symmetric;
+    t.pose = inst.pose;
+    t.keypoints = pose::project(K, inst.pose, bbox_keypoints(it->second));
+    targets.push_back(std::move(t));
+  }
+}
+
+void Loader::stop() {
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    stopping_ = true;
+  }
+  cv_work_.notify_all();
+  cv_done_.notify_all();
+  for (std::thread& t : threads_) t.join();
+  threads_.clear();
+  stopping_ = false;
+}
+
+void Loader::start_epoch(int epoch, int first_batch) {
+  stop();
+  if (first_batch < 0 || first_batch > batches_per_epoch())
+    throw std::invalid_argument("Loader::start_epoch: first_batch out of range");
+  epoch_ = epoch;
+  order_ = order_for(epoch);
+  num_positions_ =
+      opt_.drop_last ? batches_per_epoch() * opt_.batch_size : static_cast<int>(order_.size());
+  next_batch_ = first_batch;
+  next_position_ = first_batch * opt_.batch_size;
+  for (Slot& s : ring_) {
+    s.batch_index = -1;
+    s.done = 0;
+    s.error = nullptr;
+  }
+  for (int i = 0; i < opt_.workers; ++i) threads_.emplace_back([this] { worker(); });
+}
+
+void Loader::worker() {
+  std::unique_lock<std::mutex> lock(mu_);
+  const int P = static_cast<int>(ring_.size());
+  for (;;) {
+    // Claim the next position once its batch fits in the ring.
+    cv_work_.wait(lock, [&] {
+      return stopping_ || next_position_ >= num_positions_ ||
+             next_position_ / opt_.batch_size < next_batch_ + P;
+    });
+    if (stopping_ || next_position_ >= num_positions_) return;
+    const int k = next_position_++;
+    const int b = k / opt_.batch_size, n = k % opt_.batch_size;
+    Slot& slot = ring_[b % P];
+    if (slot.batch_index != b) {  // first image of batch b: claims are in order
+      prepare(slot.batch, b);
+      slot.batch_index = b;
+      slot.done = 0;
+      slot.error = nullptr;
+    }
+    const int sample = order_[k];
+    const uint64_t seed =
+        mix_seed(opt_.seed, static_cast<uint64_t>(epoch_), static_cast<uint64_t>(k));
+    lock.unlock();
+    std::exception_ptr error;
+    try {
+      load_into(sample, seed, n, slot.batch);
+    } catch (...) {
+      error = std::current_exception();
+    }
+    lock.lock();
+    if (error && !slot.error) slot.error = error;
+    if (++slot.done == batch_count(b)) cv_done_.notify_all();
+  }
+}
+
+bool Loader::next(Batch& out) {
+  const int b = next_batch_;
+  if (b * opt_.batch_size >= num_positions_) return false;
+  const int P = static_cast<int>(ring_.size());
+  Slot& slot = ring_[b % P];
+  if (opt_.workers == 0) {
+    prepare(slot.batch, b);
+    for (int n = 0; n < batch_count(b); ++n) {
+      const int k = b * opt_.batch_size + n;
+      load_into(order_[k],
+                mix_seed(opt_.seed, static_cast<uint64_t>(epoch_), static_cast<uint64_t>(k)), n,
+                slot.batch);
+    }
+    std::swap(out, slot.batch);
+    ++next_batch_;
+    return true;
+  }
+  std::unique_lock<std::mutex> lock(mu_);
+  cv_done_.wait(lock, [&] { return slot.batch_index == b && slot.done == batch_count(b); });
+  std::exception_ptr error = slot.error;
+  std::swap(out, slot.batch);
+  slot.batch_index = -1;
+  slot.error = nullptr;
+  ++next_batch_;
+  lock.unlock();
+  cv_work_.notify_all();
+  if (error) std::rethrow_exception(error);
+  return true;
+}
+
+}  // namespace cullnet::data

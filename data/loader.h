@@ -1,0 +1,123 @@
+// Loader: training batches from a Dataset, decoded and augmented on worker threads ahead
+// of the training step.
+//
+// Each image is decoded, warped to the network input (width, height) in one resampling
+// pass (resize o random scale/shift, data/augment.h), its background optionally replaced
+// and its colours jittered; K and the keypoints are transformed with it.
+//
+// Determinism: the order of an epoch is a shuffle seeded by (seed, epoch), and the
+// augmentation of position k of epoch e is seeded by (seed, e, k). Batches therefore
+// depend only on (seed, epoch, batch index), never on the number of workers or thread
+// timing, so training resumed at (epoch, batch) sees exactly the batches it would have.
+//
+// Threads: `workers` std::threads claim images in order and write them into a ring of
+// `prefetch` batch slots (a bounded queue: workers wait when the ring is full); next()
+// hands out batches in order. workers = 0 loads synchronously inside next(). The
+// destructor (or start_epoch) stops and joins the workers. An exception on a worker
+// (e.g. a bad image file) is rethrown by next().
+#pragma once
+
+#include <Eigen/Core>
+#include <condition_variable>
+#include <cstdint>
+#include <exception>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <thread>
+#include <vector>
+
+#include "data/augment.h"
+#include "data/dataset.h"
+#include "nn/tensor.h"
+
+namespace cullnet::data {
+
+struct LoaderOptions {
+  int width = 416, height = 416;  // network input
+  int batch_size = 8;
+  int workers = 2;
+  int prefetch = 3;  // batches in flight (ring size)
+  bool shuffle = true;
+  bool drop_last = false;  // drop a final partial batch
+  bool augment = true;
+  AugmentOptions augment_options;
+  std::string backgrounds;   // folder for background replacement; empty = procedural
+  bool visible_mask = true;  // use mask_visib/ (else mask/) for the target mask
+  uint64_t seed = 0;
+};
+
+// The ground truth of one object instance, in the network input's pixels.
+struct ObjectTarget {
+  int obj_id = 0;
+  int class_index = 0;  // position of obj_id among the dataset's objects
+  bool symmetric = false;
+  Eigen::Matrix2Xd keypoints;  // (2, 9) pixels, order of pose/keypoints.h
+  pose::Pose pose;             // unchanged by augmentation (it changes K)
+};
+
+struct Batch {
+  int epoch = 0, index = 0;
+  // (N, 3, H, W) RGB in [0, 1] (byte / 255, no mean subtraction, as YOLO / single-shot pose).
+  nn::Tensor images;
+  // (N, 1, H, W): 1 on pixels of any instance's mask, else 0 (all 0 when a sample has none).
+  nn::Tensor masks;
+  std::vector<pose::Intrinsics> K;                 // (N) at the network input
+  std::vector<std::vector<ObjectTarget>> targets;  // (N) instances per image
+  std::vector<int> samples;                        // (N) dataset sample indices
+  int size() const { return static_cast<int>(samples.size()); }
+};
+
+class Loader {
+ public:
+  // `dataset` must outlive the loader. Throws std::invalid_argument on bad options.
+  Loader(const Dataset& dataset, const LoaderOptions& options);
+  ~Loader();
+  Loader(const Loader&) = delete;
+  Loader& operator=(const Loader&) = delete;
+
+  int batches_per_epoch() const;
+  // Starts producing epoch `epoch` from batch `first_batch` (to resume). Stops any
+  // previous epoch's workers first.
+  void start_epoch(int epoch, int first_batch = 0);
+  // The next batch of the current epoch into `out` (its buffers are recycled into the
+  // ring); false when the epoch is finished.
+  bool next(Batch& out);
+
+  // The order of an epoch: dataset sample indices (a permutation when shuffling).
+  std::vector<int> order_for(int epoch) const;
+
+ private:
+  struct Slot {
+    Batch batch;
+    int batch_index = -1;
+    int done = 0;
+    std::exception_ptr error;
+  };
+
+  // Decodes and augments dataset sample `sample` (augmentation seeded by `seed`) into
+  // image n of a prepared batch: what the workers run.
+  void load_into(int sample, uint64_t seed, int n, Batch& batch) const;
+  int batch_count(int b) const;  // images in batch b
+  void prepare(Batch& batch, int b) const;
+  void worker();
+  void stop();
+
+  const Dataset& dataset_;
+  LoaderOptions opt_;
+  BackgroundSource backgrounds_;
+  std::map<int, int> class_index_;
+
+  int epoch_ = 0;
+  std::vector<int> order_;
+  int num_positions_ = 0;  // images in the epoch after drop_last
+  int next_batch_ = 0;     // next batch to hand out
+  int next_position_ = 0;  // next image to claim
+  std::vector<Slot> ring_;
+  bool stopping_ = false;
+  std::mutex mu_;
+  std::condition_variable cv_work_, cv_done_;
+  std::vector<std::thread> threads_;
+};
+
+}  // namespace cullnet::data

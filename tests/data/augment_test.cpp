@@ -1,0 +1,144 @@
+#include "data/augment.h"
+
+#include <gtest/gtest.h>
+
+#include "data/dataset.h"
+
+namespace cullnet::data {
+namespace {
+
+TEST(Augment, TransformOfIntrinsicsMatchesTransformOfPixels) {
+  const pose::Intrinsics K{572.4, 573.6, 325.3, 242.0};
+  pose::Pose p;
+  p.t = Eigen::Vector3d(0.05, -0.02, 0.7);
+  Rng rng(3);
+  for (int i = 0; i < 20; ++i) {
+    const AugmentParams a = sample_augment(640, 480, {}, rng);
+    const ImageTransform T =
+        compose(resize_transform(640, 480, 416, 416), jitter_transform(640, 480, a));
+    const Eigen::Vector3d X(rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1));
+    const Eigen::Vector2d via_pixels = T.apply(pose::project(K, p, X));
+    const Eigen::Vector2d via_K = pose::project(T.apply(K), p, X);
+    EXPECT_LT((via_pixels - via_K).norm(), 1e-9);
+  }
+}
+
+TEST(Augment, ParametersStayInTheirRanges) {
+  Rng rng(11);
+  AugmentOptions opt;
+  for (int i = 0; i < 200; ++i) {
+    const AugmentParams a = sample_augment(100, 50, opt, rng);
+    EXPECT_GE(a.scale, 0.8);
+    EXPECT_LE(a.scale, 1.2);
+    EXPECT_LE(std::abs(a.shift_x), 20.0);
+    EXPECT_LE(std::abs(a.shift_y), 10.0);
+    EXPECT_LE(std::abs(a.dhue), 0.1);
+    EXPECT_GE(a.sat, 1 / 1.5 - 1e-12);
+    EXPECT_LE(a.sat, 1.5);
+    EXPECT_GE(a.exposure, 1 / 1.5 - 1e-12);
+    EXPECT_LE(a.exposure, 1.5);
+  }
+}
+
+TEST(Augment, ColorJitter) {
+  render::Image im(3, 1, 3);
+  im.data = {200, 20, 20, 20, 200, 20, 90, 90, 90};
+  render::Image same = im;
+  color_jitter(same, 0, 1, 1);
+  EXPECT_EQ(same.data, im.data);
+  render::Image hue = im;
+  color_jitter(hue, 1.0 / 3.0, 1, 1);  // red -> green, green -> blue, grey stays
+  EXPECT_EQ(std::vector<uint8_t>(hue.data.begin(), hue.data.end()),
+            (std::vector<uint8_t>{20, 200, 20, 20, 20, 200, 90, 90, 90}));
+  render::Image grey = im;
+  color_jitter(grey, 0, 0, 1);  // no saturation: max channel everywhere
+  for (uint8_t v : std::vector<uint8_t>(grey.data.begin(), grey.data.begin() + 3))
+    EXPECT_EQ(v, 200);
+  render::Image dark = im;
+  color_jitter(dark, 0, 1, 0.5);
+  EXPECT_EQ(dark.data[0], 100);
+  EXPECT_EQ(dark.data[1], 10);
+}
+
+// A marker at the projection of a 3D point: after augmentation the transformed keypoint
+// (from the new K) still falls on the marker's pixels in the output image and mask.
+TEST(Augment, KeypointStaysOnTheMarker) {
+  const int W = 160, H = 120;
+  const pose::Intrinsics K{150, 150, 80, 60};
+  Rng rng(5);
+  AugmentOptions opt;
+  opt.background_probability = 1.0;
+  const BackgroundSource procedural;
+  for (int trial = 0; trial < 30; ++trial) {
+    pose::Pose p;
+    p.t = Eigen::Vector3d(rng.uniform(-0.1, 0.1), rng.uniform(-0.08, 0.08), 0.6);
+    const Eigen::Vector3d X(0.01, 0.02, 0.0);
+    const Eigen::Vector2d uv = pose::project(K, p, X);
+    render::Image im(W, H, 3, 128), mask(W, H, 1, 0);
+    const int cx = static_cast<int>(std::lround(uv.x())),
+              cy = static_cast<int>(std::lround(uv.y()));
+    for (int y = cy - 4; y <= cy + 4; ++y)
+      for (int x = cx - 4; x <= cx + 4; ++x) {
+        uint8_t* px = im.pixel(x, y);
+        px[0] = 255, px[1] = 0, px[2] = 0;
+        mask.pixel(x, y)[0] = 255;
+      }
+    AugmentParams a = sample_augment(W, H, opt, rng);
+    a.dhue = 0;  // keep red red so that the colour can be checked too
+    render::Image out, out_mask;
+    const ImageTransform T = augment(im, mask, 96, 80, a, opt, &procedural, rng, out, out_mask);
+    const Eigen::Vector2d k = pose::project(T.apply(K), p, X);
+    const int kx = static_cast<int>(std::lround(k.x())), ky = static_cast<int>(std::lround(k.y()));
+    if (kx < 0 || ky < 0 || kx >= 96 || ky >= 80) continue;  // shifted out of view
+    EXPECT_EQ(out_mask.pixel(kx, ky)[0], 255) << "trial " << trial;
+    const uint8_t* px = out.pixel(kx, ky);
+    EXPECT_GT(px[0], 2 * std::max(px[1], px[2]) + 40) << "trial " << trial;
+  }
+}
+
+TEST(Augment, DeterministicForASeed) {
+  render::Image im(64, 48, 3), mask(64, 48, 1);
+  Rng fillrng(1);
+  for (auto& v : im.data) v = static_cast<uint8_t>(fillrng.below(256));
+  for (int y = 10; y < 30; ++y)
+    for (int x = 20; x < 40; ++x) mask.pixel(x, y)[0] = 255;
+  AugmentOptions opt;
+  opt.background_probability = 1.0;
+  const BackgroundSource bg;
+  auto run = [&](uint64_t seed) {
+    Rng rng(seed);
+    const AugmentParams a = sample_augment(64, 48, opt, rng);
+    render::Image out, out_mask;
+    augment(im, mask, 32, 32, a, opt, &bg, rng, out, out_mask);
+    return out.data;
+  };
+  EXPECT_EQ(run(42), run(42));
+  EXPECT_NE(run(42), run(43));
+}
+
+TEST(Augment, ReplaceBackgroundKeepsMaskedPixels) {
+  render::Image im(4, 1, 3, 10), mask(4, 1, 1, 0), bg(4, 1, 3, 200);
+  mask.data[1] = 255;
+  replace_background(im, mask, bg);
+  EXPECT_EQ(im.pixel(0, 0)[0], 200);
+  EXPECT_EQ(im.pixel(1, 0)[0], 10);
+  EXPECT_THROW(replace_background(im, render::Image(3, 1, 1), bg), std::invalid_argument);
+}
+
+TEST(Background, ProceduralKindsDifferAndAreDeterministic) {
+  for (int kind = 0; kind < 3; ++kind) {
+    Rng a(9), b(9);
+    const render::Image x = procedural_background(50, 40, static_cast<ProceduralKind>(kind), a);
+    const render::Image y = procedural_background(50, 40, static_cast<ProceduralKind>(kind), b);
+    EXPECT_EQ(x.data, y.data);
+    ASSERT_EQ(x.width, 50);
+    ASSERT_EQ(x.channels, 3);
+    int lo = 255, hi = 0;  // not a flat colour
+    for (uint8_t v : x.data) lo = std::min<int>(lo, v), hi = std::max<int>(hi, v);
+    EXPECT_GT(hi - lo, 10) << "kind " << kind;
+  }
+  EXPECT_THROW(BackgroundSource("/nonexistent-folder-for-test"), DataError);
+}
+
+}  // namespace
+}  // namespace cullnet::data
