@@ -1,8 +1,14 @@
 // BatchNorm2d over (N, H, W) per channel, PyTorch semantics.
 // Training: mu, var (biased) from the batch; y = gamma (x - mu) / sqrt(var + eps) + beta;
 //   running = (1 - momentum) running + momentum * batch stat (running_var uses the
-//   unbiased batch variance, N*H*W / (N*H*W - 1)).
+//   unbiased batch variance, N*H*W / (N*H*W - 1)). Needs N*H*W > 1.
 // Inference: running statistics.
+// Backward follows the mode of the forward before it: after a training forward it goes
+// through the batch statistics (mu and var depend on x); after an inference forward it
+// treats the running statistics as constants (dx = gamma dy / sqrt(running_var + eps)).
+// x must stay alive and unchanged until backward (xhat is recomputed from it).
+// Fast path: Eigen + OpenMP over channels; set_use_reference(true) runs the plain loops
+// of nn/reference/batchnorm2d_ref.h instead (default: fast).
 #pragma once
 
 #include "nn/layer.h"
@@ -19,6 +25,10 @@ class BatchNorm2d : public Layer {
 
   int64_t channels() const { return channels_; }
   float eps() const { return eps_; }
+  float momentum() const { return momentum_; }
+
+  void set_use_reference(bool on) { use_reference_ = on; }
+  bool use_reference() const { return use_reference_; }
 
   Parameter weight;     // gamma (C), init 1
   Parameter bias;       // beta (C), init 0
@@ -26,9 +36,17 @@ class BatchNorm2d : public Layer {
   Tensor running_var;   // (C), init 1
 
  private:
+  void forward_fast(const Tensor& x);
+  void backward_fast(const Tensor& dy);
+
   int64_t channels_;
   float eps_, momentum_;
-  Tensor y_, dx_, mean_, inv_std_, xhat_;
+  bool use_reference_ = false;
+  const Tensor* x_ = nullptr;
+  bool batch_stats_ = false;  // whether the last forward used batch statistics
+  // Statistics the last forward normalised with, (C) each: batch or running ones.
+  Tensor mean_, var_, inv_std_;
+  Tensor y_, dx_;
 };
 
 }  // namespace cullnet::nn
