@@ -1,0 +1,116 @@
+// The training loss of the keypoint proposal network (CullNet paper, Sec. 3.1, eq. 4-7;
+// the single-shot (YOLO-6D, Tekin et al. 2018) formulation it builds on).
+//
+// KPN output contract (nn/models/kpn.h, pose/proposals.h): per scale a raw tensor
+// (N, 2n+1+c, G, G), G = S/32, S/16, S/8; channels 2k, 2k+1 are keypoint k's x, y
+// offset in grid units from the cell's top-left corner, channel 2n the confidence, the
+// last c channels the class scores. Keypoint 0 (the box centre) is squashed into its cell
+// by a sigmoid, the others are free:
+//   x_0 = sigmoid(o_0), y_0 = sigmoid(o_1);  x_k = o_2k, y_k = o_2k+1 (k >= 1);
+//   pixel u = (j + x) * S / G, v = (i + y) * S / G   for the cell in row i, column j.
+// Confidence: sigmoid(o_2n). Classes: softmax over the last c channels.
+//
+// Per scale, with R the responsible cells (the cell containing the projected centre of
+// each object instance; when two instances fall into one cell the later one is kept)
+// and B the other cells, over the whole batch:
+//   L_pt    = 1/|R| sum_{r in R} sum_k |x_k(r) - x^_k(r)|^2            (eq. 5, grid units)
+//   L_obj   = 1/|R| sum_{r in R} (sigmoid(o_conf(r)) - c^(r))^2           (eq. 6, object)
+//   L_noobj = 1/|B| sum_{b in B} sigmoid(o_conf(b))^2                     (eq. 6, no object)
+//   L_id    = 1/|R| sum_{r in R} -log softmax(o_cls(r))[class(r)]        (eq. 7)
+//   L       = sum over scales of lambda_pt L_pt + lambda_obj L_obj + lambda_noobj L_noobj
+//             + lambda_id L_id                                            (eq. 4)
+// c^(r) is the confidence function of eq. 1 (pose/confidence.h) of the predicted keypoints
+// against the ground truth, in pixels of the network input, averaged over the keypoints.
+// It is a target: no gradient flows through it (as in YOLO-6D).
+// Staged schedule (paper: 50 + 50 epochs): stage 1 uses only L_pt and L_id (the
+// predictions are too poor for a meaningful confidence target), stage 2 all terms.
+#pragma once
+
+#include <Eigen/Core>
+#include <array>
+#include <cstdint>
+#include <vector>
+
+#include "nn/tensor.h"
+
+namespace cullnet::pipeline {
+
+// One object instance of one training image, in the network's input pixels.
+struct KpnInstance {
+  Eigen::Matrix2Xd keypoints;  // (2, n), pixel (0, 0) = centre of the top-left pixel
+  int class_id = 0;
+};
+
+struct KpnLossOptions {
+  // Our defaults: the per-count normalisation already balances the many no-object cells
+  // against the few responsible ones, so all weights are 1 except the object confidence,
+  // which YOLO-6D also weights up (object_scale 5) so that the responsible cells learn to
+  // stand out of the background.
+  int64_t keypoints = 9;  // n, as the network's KpnConfig
+  double lambda_pt = 1.0;
+  double lambda_obj = 5.0;
+  double lambda_noobj = 1.0;
+  double lambda_id = 1.0;
+  int stage = 2;       // 1: L_pt + L_id; 2: all terms
+  double alpha = 2.0;  // eq. 1 sharpness
+  double d_th = 30.0;  // eq. 1 distance threshold, pixels of the network input
+};
+
+struct KpnLossTerms {
+  double total = 0;         // L (weighted, stage applied)
+  double keypoints = 0;     // sum over scales of L_pt (unweighted)
+  double obj = 0;           // sum over scales of L_obj
+  double noobj = 0;         // sum over scales of L_noobj
+  double id = 0;            // sum over scales of L_id
+  int64_t responsible = 0;  // |R| summed over scales
+};
+
+// The targets of one scale, built from the ground truth and the current predictions.
+struct KpnScaleTargets {
+  int64_t grid = 0;  // G
+  struct Cell {
+    int64_t n = 0, i = 0, j = 0;  // image in batch, row, column
+    Eigen::VectorXd offsets;      // (2n) target x^_0, y^_0, x^_1, ... in grid units
+    double confidence = 0;        // c^ of eq. 1 (from the prediction, detached)
+    int class_id = 0;
+  };
+  std::vector<Cell> cells;  // responsible cells, unique (n, i, j)
+};
+
+class KpnLoss {
+ public:
+  explicit KpnLoss(const KpnLossOptions& options = {});
+
+  // outputs: the three KPN outputs (N, 2n+1+c, G_s, G_s); instances[n]: the objects of
+  // image n; input_size S (pixels). Builds the targets, computes L and fills gradients()
+  // with dL/d(outputs). Throws ShapeError / std::invalid_argument on inconsistent input.
+  KpnLossTerms compute(const std::array<const nn::Tensor*, 3>& outputs,
+                       const std::vector<std::vector<KpnInstance>>& instances, int64_t input_size);
+
+  // dL/d(output s), shapes as the outputs; valid after compute().
+  const std::array<nn::Tensor, 3>& gradients() const { return grads_; }
+  const std::array<KpnScaleTargets, 3>& targets() const { return targets_; }
+  const KpnLossOptions& options() const { return options_; }
+  void set_stage(int stage);
+
+  // The two halves of compute(), public for the gradient check.
+  // Targets of one scale from ground truth and the current output (N, C, G, G).
+  KpnScaleTargets build_targets(const nn::Tensor& output,
+                                const std::vector<std::vector<KpnInstance>>& instances,
+                                int64_t input_size) const;
+
+ private:
+  KpnLossOptions options_;
+  std::array<KpnScaleTargets, 3> targets_;
+  std::array<nn::Tensor, 3> grads_;
+};
+
+// The loss of one scale for fixed targets, in T = float (training) or double (gradient
+// check). out: (N, C, G, G) contiguous; grad (same size) receives dL/d(out) when not
+// null (overwritten). Adds the unweighted terms to *terms and returns the weighted sum.
+template <class T>
+double kpn_scale_loss(const T* out, int64_t N, int64_t C, int64_t G, int64_t keypoints,
+                      const KpnScaleTargets& targets, const KpnLossOptions& options, T* grad,
+                      KpnLossTerms* terms);
+
+}  // namespace cullnet::pipeline
