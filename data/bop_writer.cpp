@@ -61,10 +61,10 @@ void write_bop_models_info(const std::string& root, const std::vector<ObjectInfo
   write_text_file((fs::path(root) / "models" / "models_info.json").string(), j.dump(2) + "\n");
 }
 
-void write_ply_mm(const std::string& path, const pose::Mesh& mesh) {
+void write_ply(const std::string& path, const pose::Mesh& mesh, double scale) {
   const bool colours = mesh.colors.cols() == mesh.vertices.cols() && mesh.colors.cols() > 0;
   std::ostringstream s;
-  s << "ply\nformat ascii 1.0\ncomment cullnet synth, units: millimetres\n"
+  s << "ply\nformat ascii 1.0\ncomment cullnet, units: metres x " << scale << "\n"
     << "element vertex " << mesh.vertices.cols() << "\n"
     << "property float x\nproperty float y\nproperty float z\n";
   if (colours) s << "property uchar red\nproperty uchar green\nproperty uchar blue\n";
@@ -72,8 +72,8 @@ void write_ply_mm(const std::string& path, const pose::Mesh& mesh) {
     << "end_header\n";
   char buf[128];
   for (Eigen::Index v = 0; v < mesh.vertices.cols(); ++v) {
-    std::snprintf(buf, sizeof buf, "%.6f %.6f %.6f", mm(mesh.vertices(0, v)),
-                  mm(mesh.vertices(1, v)), mm(mesh.vertices(2, v)));
+    std::snprintf(buf, sizeof buf, "%.9g %.9g %.9g", mesh.vertices(0, v) * scale,
+                  mesh.vertices(1, v) * scale, mesh.vertices(2, v) * scale);
     s << buf;
     if (colours) {
       for (int c = 0; c < 3; ++c) {

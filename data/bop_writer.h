@@ -29,8 +29,10 @@ struct BopFrame {
 void write_bop_camera(const std::string& root, const pose::Intrinsics& K, int width, int height);
 // models/models_info.json for the given objects (metres in, mm written).
 void write_bop_models_info(const std::string& root, const std::vector<ObjectInfo>& objects);
-// Mesh (metres) as models/obj_XXXXXX.ply in mm, with vertex colours when it has them.
-void write_ply_mm(const std::string& path, const pose::Mesh& mesh);
+// Mesh (metres) as ASCII PLY with vertices multiplied by `scale` (1000: millimetres, as
+// BOP's models/obj_XXXXXX.ply; 1: metres, as single-shot pose's LINEMOD .ply), with
+// vertex colours when it has them.
+void write_ply(const std::string& path, const pose::Mesh& mesh, double scale = 1000.0);
 // scene_camera.json, scene_gt.json, scene_gt_info.json of one scene folder.
 void write_bop_scene(const std::string& scene_dir, const std::vector<BopFrame>& frames);
 

@@ -37,6 +37,9 @@ struct Instance {
   std::string mask_path;        // full silhouette (BOP mask/), may be empty
   std::string mask_visib_path;  // visible part (BOP mask_visib/), may be empty
   double visib_fract = 1;       // from scene_gt_info.json when present
+  // (2, 9) annotated keypoints in pixels, our order, when the dataset stores them
+  // (LINEMOD labels); empty otherwise (the loader projects them from the pose).
+  Eigen::Matrix2Xd keypoints_2d;
 };
 
 struct Sample {
