@@ -6,6 +6,6 @@ if(CULLNET_POSE_SOURCES)
   target_include_directories(cullnet_pose PUBLIC $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}>
                                                  $<INSTALL_INTERFACE:include/cullnet>)
   target_link_libraries(cullnet_pose PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX
-                                     PRIVATE assimp::assimp nanoflann::nanoflann
+                                     PRIVATE assimp::assimp nanoflann::nanoflann nlohmann_json::nlohmann_json
                                              $<BUILD_INTERFACE:cullnet_flags>)
 endif()
