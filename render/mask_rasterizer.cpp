@@ -56,27 +56,29 @@ void fill_small(const TriangleSetup& s, uint8_t* data, int stride, Bounds& bound
     int64_t e1 = s.A[1] * s.xmin + s.B[1] * y + s.C[1];
     int64_t e2 = s.A[2] * s.xmin + s.B[2] * y + s.C[2];
     uint8_t* row = data + static_cast<size_t>(y) * stride;
-    int first = -1, last = -1;
+    // Branch-free: whether a pixel of a tiny triangle is covered is a coin toss for the
+    // branch predictor.
+    int first = s.xmax + 1, last = -1;
     for (int x = s.xmin; x <= s.xmax; ++x) {
-      if ((e0 | e1 | e2) >= 0) {  // all three non-negative
-        row[x] = 1;
-        if (first < 0) first = x;
-        last = x;
-      }
+      const bool covered = (e0 | e1 | e2) >= 0;  // all three non-negative
+      row[x] |= static_cast<uint8_t>(covered);
+      first = covered && x < first ? x : first;
+      last = covered ? x : last;
       e0 += s.A[0];
       e1 += s.A[1];
       e2 += s.A[2];
     }
-    if (first >= 0) bounds.add_span(y, first, last);
+    if (last >= 0) bounds.add_span(y, first, last);
   }
 }
 
 // The plain version: every pixel centre of the triangle's box tested against the three
 // directed edges, with the top-left rule written out.
-void fill_reference(const FixedPoint in[3], uint8_t* data, int width, int height) {
+void fill_reference(const FixedPoint in[3], uint8_t* data, int width, int height,
+                    bool cull_back_faces) {
   FixedPoint v[3] = {in[0], in[1], in[2]};
   const int64_t area2 = raster::edge_function(v[0], v[1], v[2].x, v[2].y);
-  if (area2 == 0) return;
+  if (area2 == 0 || (cull_back_faces && area2 > 0)) return;
   if (area2 < 0) std::swap(v[1], v[2]);
   int64_t minx = v[0].x, maxx = v[0].x, miny = v[0].y, maxy = v[0].y;
   for (const FixedPoint& p : v) {
@@ -153,9 +155,9 @@ void MaskRasterizer::raster(const pose::Mesh& mesh, const pose::Intrinsics& K,
   Bounds bounds;
   const bool reference = method_ == RasterMethod::kReference;
   auto draw = [&](const FixedPoint v[3]) {
-    if (reference) return fill_reference(v, data, W, H);
+    if (reference) return fill_reference(v, data, W, H, cull_back_faces_);
     TriangleSetup s;
-    if (!raster::setup_triangle(v, W, H, s)) return;
+    if (!raster::setup_triangle(v, W, H, cull_back_faces_, s)) return;
     if (s.xmax - s.xmin + 1 > kSpanMinWidth)
       fill_spans(s, data, W, bounds);
     else

@@ -32,6 +32,11 @@ class MaskRasterizer {
   void set_method(RasterMethod m) { method_ = m; }
   RasterMethod method() const { return method_; }
   double z_near() const { return z_near_; }
+  // Skip triangles facing away from the camera (off by default). Only for closed meshes
+  // seen from outside and not cut by the near plane: then the silhouette is the union of
+  // the front faces and half the triangles need no work.
+  void set_cull_back_faces(bool on) { cull_back_faces_ = on; }
+  bool cull_back_faces() const { return cull_back_faces_; }
 
   // Renders into out over `window` (image coordinates; at most 65536 pixels a side) and
   // sets out.bbox. Throws std::invalid_argument for bad triangle indices, non-finite
@@ -51,6 +56,7 @@ class MaskRasterizer {
 
   double z_near_;
   RasterMethod method_;
+  bool cull_back_faces_ = false;
   Eigen::Matrix3Xd cam_;                   // (3, V) camera-frame vertices
   std::vector<raster::FixedPoint> fixed_;  // (V) window-relative fixed-point projections
   std::vector<uint8_t> inside_;            // (V) vertex inside all clip planes

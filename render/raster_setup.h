@@ -22,6 +22,15 @@ inline int64_t to_fixed(double v) {
   return std::llrint(v * double(kOne));
 }
 
+// Whole pixels below / above a fixed-point value (arithmetic shift: GCC and Clang
+// define >> on negative values as floor, C++20 requires it).
+inline int64_t floor_pixel(int64_t v) {
+  return v >> kSubpixelBits;
+}
+inline int64_t ceil_pixel(int64_t v) {
+  return (v + kOne - 1) >> kSubpixelBits;
+}
+
 // floor(a / b) and ceil(a / b) for b > 0.
 inline int64_t floor_div(int64_t a, int64_t b) {
   const int64_t q = a / b;
@@ -60,12 +69,20 @@ struct TriangleSetup {
   int xmin, xmax, ymin, ymax;  // inclusive pixel bounds, clamped to the window
 };
 
-// False for a degenerate triangle or one whose bounds miss the width x height window.
-inline bool setup_triangle(const FixedPoint in[3], int width, int height, TriangleSetup& s) {
+// A triangle counter-clockwise seen from outside (pose/mesh.h) has NEGATIVE
+// edge-function area when it faces the camera (x right, y down, looking along +z).
+inline bool is_back_facing(int64_t area2) {
+  return area2 > 0;
+}
+
+// False for a degenerate triangle, one whose bounds miss the width x height window, or,
+// with cull_back_faces, one that faces away from the camera.
+inline bool setup_triangle(const FixedPoint in[3], int width, int height, bool cull_back_faces,
+                           TriangleSetup& s) {
   FixedPoint v[3] = {in[0], in[1], in[2]};
   s.order[0] = 0, s.order[1] = 1, s.order[2] = 2;
   int64_t area2 = edge_function(v[1], v[2], v[0].x, v[0].y);
-  if (area2 == 0) return false;
+  if (area2 == 0 || (cull_back_faces && is_back_facing(area2))) return false;
   if (area2 < 0) {
     std::swap(v[1], v[2]);
     std::swap(s.order[1], s.order[2]);
@@ -76,10 +93,10 @@ inline bool setup_triangle(const FixedPoint in[3], int width, int height, Triang
                 maxx = std::max({v[0].x, v[1].x, v[2].x});
   const int64_t miny = std::min({v[0].y, v[1].y, v[2].y}),
                 maxy = std::max({v[0].y, v[1].y, v[2].y});
-  s.xmin = static_cast<int>(std::max<int64_t>(0, ceil_div(minx, kOne)));
-  s.xmax = static_cast<int>(std::min<int64_t>(width - 1, floor_div(maxx, kOne)));
-  s.ymin = static_cast<int>(std::max<int64_t>(0, ceil_div(miny, kOne)));
-  s.ymax = static_cast<int>(std::min<int64_t>(height - 1, floor_div(maxy, kOne)));
+  s.xmin = static_cast<int>(std::max<int64_t>(0, ceil_pixel(minx)));
+  s.xmax = static_cast<int>(std::min<int64_t>(width - 1, floor_pixel(maxx)));
+  s.ymin = static_cast<int>(std::max<int64_t>(0, ceil_pixel(miny)));
+  s.ymax = static_cast<int>(std::min<int64_t>(height - 1, floor_pixel(maxy)));
   if (s.xmin > s.xmax || s.ymin > s.ymax) return false;
   for (int i = 0; i < 3; ++i) {
     const FixedPoint a = v[(i + 1) % 3], b = v[(i + 2) % 3];

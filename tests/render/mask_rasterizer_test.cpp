@@ -187,6 +187,35 @@ TEST(MaskRasterizer, ScanlineMatchesReferenceOnSpheres) {
   }
 }
 
+TEST(MaskRasterizer, BackFaceCullingKeepsClosedSilhouette) {
+  std::mt19937 rng(5);
+  const pose::Mesh sphere = make_icosphere(0.06, 3);
+  const pose::Mesh box = make_box({-0.05, -0.03, -0.04}, {0.05, 0.03, 0.04});
+  for (int trial = 0; trial < 4; ++trial) {
+    const pose::Pose pose = testing::random_pose(rng, 0.4);
+    for (const pose::Mesh* mesh : {&sphere, &box})
+      for (RasterMethod m : kMethods) {
+        MaskRasterizer r(0.01, m);
+        Mask all, front;
+        r.rasterize(*mesh, vga_camera(), pose, PixelBox::of_size(640, 480), all);
+        r.set_cull_back_faces(true);
+        r.rasterize(*mesh, vga_camera(), pose, PixelBox::of_size(640, 480), front);
+        EXPECT_EQ(all.data, front.data);
+        EXPECT_EQ(all.bbox, front.bbox);
+      }
+  }
+  // A lone quad seen from behind disappears when culled.
+  MaskRasterizer r;
+  r.set_cull_back_faces(true);
+  Mask mask;
+  r.rasterize(make_grid_quad(0.1, 0.1), vga_camera(), make_pose({0, M_PI, 0}, {0, 0, 1}),
+              PixelBox::of_size(640, 480), mask);
+  EXPECT_EQ(mask.count(), 0);
+  r.rasterize(make_grid_quad(0.1, 0.1), vga_camera(), make_pose({0, 0, 0}, {0, 0, 1}),
+              PixelBox::of_size(640, 480), mask);
+  EXPECT_EQ(mask.count(), 100 * 100);
+}
+
 TEST(MaskRasterizer, WindowIsCropOfFullMask) {
   const pose::Mesh sphere = make_icosphere(0.08, 3);
   const pose::Pose pose = make_pose({0.2, 0.1, 0}, {0.1, 0.05, 0.5});
