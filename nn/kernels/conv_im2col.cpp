@@ -1,9 +1,5 @@
 #include "nn/kernels/conv_im2col.h"
 
-// GCC 12 reports false -Wmaybe-uninitialized inside its own AVX-512 intrinsics when
-// inlining Eigen's GEMM packing; the warning is about the compiler's header, not ours.
-#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
-
 #include <omp.h>
 
 #include <Eigen/Core>

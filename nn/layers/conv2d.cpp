@@ -4,6 +4,7 @@
 #include <stdexcept>
 
 #include "nn/kernels/conv_im2col.h"
+#include "nn/kernels/winograd.h"
 #include "nn/reference/conv2d_ref.h"
 
 namespace cullnet::nn {
@@ -59,10 +60,12 @@ double Conv2d::flops(const Shape& input) const {
 ConvAlgorithm Conv2d::resolve(const ConvGeometry& g, bool backward_data) const {
   const ConvAlgorithm a =
       algorithm_ == ConvAlgorithm::Default ? default_conv_algorithm() : algorithm_;
-  if (a == ConvAlgorithm::Reference) return a;
-  (void)g;
-  (void)backward_data;
-  return ConvAlgorithm::Im2col;
+  if (a == ConvAlgorithm::Reference || a == ConvAlgorithm::Im2col) return a;
+  const bool applicable =
+      backward_data ? winograd_backward_data_applicable(g) : winograd_forward_applicable(g);
+  if (!applicable) return ConvAlgorithm::Im2col;
+  if (a == ConvAlgorithm::Winograd) return a;
+  return winograd_pays_off(g, backward_data) ? ConvAlgorithm::Winograd : ConvAlgorithm::Im2col;
 }
 
 ConvAlgorithm Conv2d::forward_algorithm(const Shape& input) const {
@@ -89,11 +92,26 @@ void Conv2d::set_training(bool training) {
 
 void Conv2d::invalidate_weights() {
   winograd_fwd_valid_ = winograd_bwd_valid_ = false;
-  fingerprint_ = sample_fingerprint(weight.value);
 }
 
-void Conv2d::prepare_winograd(bool backward_data) {
-  (void)backward_data;
+const Tensor& Conv2d::prepare_winograd(bool backward_data) {
+  Tensor& u = backward_data ? winograd_bwd_ : winograd_fwd_;
+  bool& valid = backward_data ? winograd_bwd_valid_ : winograd_fwd_valid_;
+  if (valid) {
+    if (sample_fingerprint(weight.value) != fingerprint_)
+      throw std::logic_error(
+          "Conv2d: weights changed in inference mode without invalidate_weights() (see "
+          "conv2d.h)");
+    return u;
+  }
+  const int64_t Cout = options_.out_channels, Cin = options_.in_channels;
+  u.resize(backward_data ? Shape{kWinogradPositions, Cin, Cout}
+                         : Shape{kWinogradPositions, Cout, Cin});
+  winograd_transform_weights(weight.value.data(), Cout, Cin, backward_data, u.data());
+  // Training changes the weights every step: recompute on every call there.
+  valid = !training_;
+  fingerprint_ = sample_fingerprint(weight.value);
+  return u;
 }
 
 const Tensor& Conv2d::forward(const Tensor& x) {
@@ -107,8 +125,11 @@ const Tensor& Conv2d::forward(const Tensor& x) {
   epilogue.slope = fused_slope_;
   if (a == ConvAlgorithm::Reference) {
     reference::conv2d_forward<float>(g, x.data(), weight.value.data(), b, y_.data());
-    epilogue.bias = nullptr;
-    epilogue.apply(y_.data(), 0, g.N * g.Cout, g.P(), g.P());
+    for (int64_t n = 0; n < g.N; ++n)  // the bias is in y already; apply the activation
+      ConvEpilogue{nullptr, fused_leaky_, fused_slope_}.apply(y_.data() + n * g.Cout * g.P(), 0,
+                                                              g.Cout, g.P(), g.P());
+  } else if (a == ConvAlgorithm::Winograd) {
+    winograd_conv_forward(g, x.data(), prepare_winograd(false).data(), epilogue, y_.data());
   } else {
     im2col_conv_forward(g, x.data(), weight.value.data(), epilogue, y_.data());
   }
@@ -130,7 +151,10 @@ const Tensor& Conv2d::backward(const Tensor& dy) {
     if (db) reference::conv2d_backward_bias<float>(g, dy.data(), db);
     return dx_;
   }
-  im2col_conv_backward_data(g, dy.data(), weight.value.data(), dx_.data());
+  if (resolve(g, true) == ConvAlgorithm::Winograd)
+    winograd_conv_backward_data(g, dy.data(), prepare_winograd(true).data(), dx_.data());
+  else
+    im2col_conv_backward_data(g, dy.data(), weight.value.data(), dx_.data());
   im2col_conv_backward_weights(g, x_->data(), dy.data(), weight.grad.data(), db);
   return dx_;
 }

@@ -72,7 +72,7 @@ class Conv2d : public Layer {
 
  private:
   ConvAlgorithm resolve(const ConvGeometry& g, bool backward_data) const;
-  void prepare_winograd(bool backward_data);
+  const Tensor& prepare_winograd(bool backward_data);
 
   Conv2dOptions options_;
   ConvAlgorithm algorithm_ = ConvAlgorithm::Default;

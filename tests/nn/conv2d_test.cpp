@@ -110,7 +110,8 @@ std::string case_name(const ::testing::TestParamInfo<std::tuple<ConvCase, ConvAl
 INSTANTIATE_TEST_SUITE_P(Table, Conv2dGradient,
                          ::testing::Combine(::testing::ValuesIn(kGradCases),
                                             ::testing::Values(ConvAlgorithm::Reference,
-                                                              ConvAlgorithm::Im2col)),
+                                                              ConvAlgorithm::Im2col,
+                                                              ConvAlgorithm::Winograd)),
                          case_name);
 
 TEST(Conv2d, BackwardAccumulatesParameterGradients) {
@@ -188,6 +189,20 @@ TEST(ConvAlgorithm, ParsesNamesAndDefaults) {
   conv.set_algorithm(ConvAlgorithm::Im2col);
   EXPECT_EQ(conv.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
   nn::set_default_conv_algorithm(ConvAlgorithm::Default);
+  // Winograd covers only 3x3 stride-1 forward/backward-data; other layers fall back.
+  Conv2d pointwise({4, 4, 1, 1, 0, true}), strided({4, 4, 3, 2, 1, true});
+  pointwise.set_algorithm(ConvAlgorithm::Winograd);
+  strided.set_algorithm(ConvAlgorithm::Winograd);
+  conv.set_algorithm(ConvAlgorithm::Winograd);
+  EXPECT_EQ(pointwise.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(strided.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(conv.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(conv.backward_data_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(conv.backward_weights_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
+  Conv2d wide_pad({4, 4, 3, 1, 3, true});
+  wide_pad.set_algorithm(ConvAlgorithm::Winograd);
+  EXPECT_EQ(wide_pad.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(wide_pad.backward_data_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
 }
 
 }  // namespace

@@ -1,0 +1,57 @@
+// Winograd F(4x4, 3x3) convolution (Lavin & Gray, "Fast Algorithms for Convolutional
+// Neural Networks", 2016) for 3x3 stride-1 layers with any zero padding.
+//
+// Each 4x4 output tile Y of one channel pair is, with d the 6x6 input tile at
+// (4 i - p, 4 j - p) and g the 3x3 kernel (eq. 8 of the paper, m = 4, r = 3):
+//   Y = A^T [ (G g G^T) . (B^T d B) ] A
+// Summed over input channels, the element-wise product becomes 36 GEMMs, one per
+// transform position xi = 6 a + b:
+//   M(xi) (Cout, T) = U(xi) (Cout, Cin) * V(xi) (Cin, T),   T = tiles of the chunk.
+// U = G g G^T is made once per weight update (winograd_transform_weights); V = B^T d B
+// and the output transform run per chunk of tile rows, all three stages over OpenMP.
+//
+// Backward-data of a 3x3 stride-1 conv with padding p is the same algorithm: dx is the
+// 3x3 convolution of dy with the flipped, transposed kernel W'(ci, co, a, b) =
+// W(co, ci, 2 - a, 2 - b) and padding 2 - p (so p <= 2), which is what `flip` builds.
+//
+// Error: the transforms' constants (1/4, 1/6, 1/24, 8, ...) cost about two decimal digits
+// against direct float convolution; the tests bound the error (see winograd_test.cpp).
+#pragma once
+
+#include "nn/kernels/conv_epilogue.h"
+#include "nn/kernels/conv_geometry.h"
+
+namespace cullnet::nn {
+
+constexpr int kWinogradTile = 4;           // m: output tile side
+constexpr int kWinogradInput = 6;          // m + r - 1: input tile side
+constexpr int kWinogradPositions = 6 * 6;  // GEMMs per chunk
+
+// Whether the forward pass of g can run as Winograd F(4x4, 3x3).
+inline bool winograd_forward_applicable(const ConvGeometry& g) {
+  return g.k == 3 && g.stride == 1;
+}
+// Whether the backward-data pass of g can (padding 2 - p must not be negative).
+inline bool winograd_backward_data_applicable(const ConvGeometry& g) {
+  return winograd_forward_applicable(g) && g.pad <= 2;
+}
+
+// Auto's choice: whether Winograd measured faster than im2col on this shape
+// (bench/conv.cpp). It needs enough tiles per image and channels to amortise the
+// transforms; on small images (13x13) streaming the 4x larger U costs more than it saves.
+bool winograd_pays_off(const ConvGeometry& g, bool backward_data);
+
+// w: (Cout, Cin, 3, 3). Writes u: (36, Cout, Cin), or with flip the backward-data
+// transform (36, Cin, Cout) of the flipped kernel.
+void winograd_transform_weights(const float* w, int64_t Cout, int64_t Cin, bool flip, float* u);
+
+// y = conv(x) + epilogue for a 3x3 stride-1 geometry g, from u = transform of W
+// (36, g.Cout, g.Cin). x: (N, Cin, H, W); y: (N, Cout, Ho, Wo) overwritten.
+void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u,
+                           const ConvEpilogue& epilogue, float* y);
+
+// dx of the 3x3 stride-1 geometry g from dy and u = flipped transform (36, Cin, Cout).
+// dx: (N, Cin, H, W) overwritten.
+void winograd_conv_backward_data(const ConvGeometry& g, const float* dy, const float* u, float* dx);
+
+}  // namespace cullnet::nn

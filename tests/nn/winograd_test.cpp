@@ -1,0 +1,131 @@
+// The fast convolution paths on the two networks' layer shapes (channels and images
+// scaled down to keep the suite fast), each algorithm against the double reference,
+// forward and both gradients; plus the Winograd weight-transform cache rules.
+//
+// Error bounds, as max |fast - ref| / max |ref| over the whole output/gradient:
+//   Reference, Im2col   1e-5  (float accumulation over K <= 4608)
+//   Winograd F(4x4,3x3) 5e-4  (the transforms' constants lose about two digits)
+#include "nn/kernels/winograd.h"
+
+#include <gtest/gtest.h>
+
+#include "nn/layers/conv2d.h"
+#include "tests/nn/conv_test_util.h"
+
+namespace cullnet::test {
+namespace {
+
+using nn::Conv2d;
+using nn::ConvAlgorithm;
+using nn::Tensor;
+
+double bound(ConvAlgorithm a) {
+  return a == ConvAlgorithm::Winograd ? 5e-4 : 1e-5;
+}
+
+// Darknet-53 + YOLOv3 head (416 -> 13) and ResNet-50 (4-channel stem, 112 -> 4): the
+// distinct kinds of layer, channels / 8 and images / 8 (K and tile counts stay
+// representative; odd image sizes as in the networks: 13, 7).
+const ConvCase kNetworkCases[] = {
+    {"darknet_stem_3x3_3to32", 1, 3, 52, 52, 4, 3, 1, 1, false},
+    {"darknet_down_3x3_s2", 1, 4, 52, 52, 8, 3, 2, 1, false},
+    {"darknet_res_1x1", 1, 16, 26, 26, 8, 1, 1, 0, false},
+    {"darknet_res_3x3", 1, 8, 26, 26, 16, 3, 1, 1, false},
+    {"darknet_3x3_at_13", 1, 64, 13, 13, 128, 3, 1, 1, false},
+    {"yolo_head_1x1_bias", 1, 128, 13, 13, 27, 1, 1, 0, true},
+    {"resnet_stem_7x7_s2", 2, 4, 28, 28, 8, 7, 2, 3, false},
+    {"resnet_1x1_s2_downsample", 2, 32, 14, 14, 64, 1, 2, 0, false},
+    {"resnet_3x3_at_7", 2, 32, 7, 7, 32, 3, 1, 1, false},
+    {"resnet_bottleneck_3x3_batch", 3, 16, 14, 14, 16, 3, 1, 1, true},
+};
+
+class ConvNetworkShapes : public ::testing::TestWithParam<std::tuple<ConvCase, ConvAlgorithm>> {};
+
+TEST_P(ConvNetworkShapes, ForwardAndGradientsMatchDoubleReference) {
+  const auto [c, algorithm] = GetParam();
+  Conv2d conv(c.options());
+  conv.set_algorithm(algorithm);
+  fill(conv.weight.value, 11, 0.3f);
+  if (c.bias) fill(conv.bias.value, 12);
+  Tensor x(c.input_shape());
+  fill(x, 13);
+  Tensor dy(conv.output_shape(x.shape()));
+  fill(dy, 14);
+  const Tensor& y = conv.forward(x);
+  const Tensor& dx = conv.backward(dy);
+  const ReferencePasses ref = reference_passes(conv, x, dy);
+  // The layer accumulated into zeroed grads, so they hold this call's gradients.
+  const double tol = bound(algorithm);
+  EXPECT_LT(relative_error(y.data(), ref.y), tol) << c.name << " forward";
+  EXPECT_LT(relative_error(dx.data(), ref.dx), tol) << c.name << " dL/dx";
+  EXPECT_LT(relative_error(conv.weight.grad.data(), ref.dw), 1e-5) << c.name << " dL/dW";
+  if (c.bias) {
+    EXPECT_LT(relative_error(conv.bias.grad.data(), ref.db), 1e-5) << c.name << " dL/db";
+  }
+}
+
+std::string case_name(const ::testing::TestParamInfo<std::tuple<ConvCase, ConvAlgorithm>>& info) {
+  return std::string(std::get<0>(info.param).name) + "_" + nn::to_string(std::get<1>(info.param));
+}
+
+INSTANTIATE_TEST_SUITE_P(Networks, ConvNetworkShapes,
+                         ::testing::Combine(::testing::ValuesIn(kNetworkCases),
+                                            ::testing::Values(ConvAlgorithm::Im2col,
+                                                              ConvAlgorithm::Winograd,
+                                                              ConvAlgorithm::Auto)),
+                         case_name);
+
+TEST(Winograd, TransformOfDeltaKernelIsIdentityOnTiles) {
+  // A kernel with 1 at the centre copies x: every output equals the input (pad 1).
+  const nn::ConvGeometry g = nn::ConvGeometry::make(1, 1, 9, 11, 1, 3, 1, 1);
+  const float w[9] = {0, 0, 0, 0, 1, 0, 0, 0, 0};
+  std::vector<float> u(36);
+  nn::winograd_transform_weights(w, 1, 1, false, u.data());
+  const std::vector<float> x = random_floats(99, 21);
+  std::vector<float> y(99);
+  nn::winograd_conv_forward(g, x.data(), u.data(), {}, y.data());
+  for (int i = 0; i < 99; ++i) EXPECT_NEAR(y[i], x[i], 1e-5) << i;
+}
+
+TEST(Winograd, InferenceCachesTransformUntilInvalidated) {
+  Conv2d conv({8, 8, 3, 1, 1, true});
+  conv.set_algorithm(ConvAlgorithm::Winograd);
+  fill(conv.weight.value, 31);
+  conv.set_training(false);
+  Tensor x({1, 8, 12, 12});
+  fill(x, 32);
+  const std::vector<float> y1 = values(conv.forward(x));
+  // Writing the weights in inference mode without invalidating is caught.
+  for (int64_t i = 0; i < conv.weight.value.numel(); ++i) conv.weight.value[i] *= 2;
+  EXPECT_THROW(conv.forward(x), std::logic_error);
+  conv.invalidate_weights();
+  const Tensor& y2 = conv.forward(x);
+  for (size_t i = 0; i < y1.size(); ++i) EXPECT_NEAR(y2[i], 2 * y1[i], 1e-4);
+  // Training mode recomputes every call: changing weights just works.
+  conv.set_training(true);
+  for (int64_t i = 0; i < conv.weight.value.numel(); ++i) conv.weight.value[i] *= 0.5f;
+  const Tensor& y3 = conv.forward(x);
+  for (size_t i = 0; i < y1.size(); ++i) EXPECT_NEAR(y3[i], y1[i], 1e-4);
+}
+
+TEST(Conv2d, FusedLeakyReluMatchesSeparateActivation) {
+  for (ConvAlgorithm a :
+       {ConvAlgorithm::Reference, ConvAlgorithm::Im2col, ConvAlgorithm::Winograd}) {
+    Conv2d conv({6, 5, 3, 1, 1, true});
+    conv.set_algorithm(a);
+    fill(conv.weight.value, 41);
+    fill(conv.bias.value, 42);
+    Tensor x({2, 6, 9, 7});
+    fill(x, 43);
+    const std::vector<float> plain = values(conv.forward(x));
+    conv.set_fused_leaky_relu(0.1f);
+    const Tensor& fused = conv.forward(x);
+    for (size_t i = 0; i < plain.size(); ++i)
+      EXPECT_NEAR(fused[i], plain[i] > 0 ? plain[i] : 0.1f * plain[i], 1e-5) << nn::to_string(a);
+    Tensor dy(fused.shape());
+    EXPECT_THROW(conv.backward(dy), std::logic_error);
+  }
+}
+
+}  // namespace
+}  // namespace cullnet::test
