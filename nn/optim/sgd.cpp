@@ -1,0 +1,211 @@
+#include "nn/optim/sgd.h"
+
+#include <cerrno>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <map>
+#include <set>
+#include <stdexcept>
+
+namespace cullnet::nn {
+
+namespace {
+
+const std::string kPrefix = std::string(kOptimiserStatePrefix) + "sgd/";
+const std::string kMomentumPrefix = kPrefix + "momentum/";
+
+std::string format_double(double v) {
+  char buf[40];
+  std::snprintf(buf, sizeof buf, "%.17g", v);  // 17 significant digits read back exactly
+  return buf;
+}
+
+std::string format_milestones(const std::vector<int64_t>& m) {
+  std::string s;
+  for (size_t i = 0; i < m.size(); ++i) s += (i ? "," : "") + std::to_string(m[i]);
+  return s;
+}
+
+// Reads the optimiser's metadata, each error naming the file and the key.
+class StateReader {
+ public:
+  StateReader(const TensorFile& file, const std::string& source) : file_(file), source_(source) {}
+
+  FormatError error(const std::string& what) const { return FormatError(source_ + ": " + what); }
+
+  const std::string& text(const std::string& key) const {
+    const auto it = file_.metadata.find(kPrefix + key);
+    if (it == file_.metadata.end())
+      throw error("missing optimiser metadata '" + kPrefix + key + "'");
+    return it->second;
+  }
+  double real(const std::string& key) const {
+    const std::string& s = text(key);
+    char* end = nullptr;
+    errno = 0;
+    const double v = std::strtod(s.c_str(), &end);
+    if (s.empty() || end != s.c_str() + s.size() || errno == ERANGE)
+      throw error("optimiser metadata '" + kPrefix + key + "' = '" + s + "' is not a number");
+    return v;
+  }
+  int64_t integer(const std::string& key) const { return parse_integer(key, text(key)); }
+  std::vector<int64_t> integers(const std::string& key) const {
+    const std::string& s = text(key);
+    std::vector<int64_t> out;
+    size_t begin = 0;
+    while (begin < s.size()) {
+      const size_t comma = std::min(s.find(',', begin), s.size());
+      out.push_back(parse_integer(key, s.substr(begin, comma - begin)));
+      begin = comma + 1;
+      if (comma + 1 == s.size())
+        throw error("optimiser metadata '" + kPrefix + key + "' ends in ','");
+    }
+    return out;
+  }
+
+ private:
+  int64_t parse_integer(const std::string& key, const std::string& s) const {
+    char* end = nullptr;
+    errno = 0;
+    const long long v = std::strtoll(s.c_str(), &end, 10);
+    if (s.empty() || end != s.c_str() + s.size() || errno == ERANGE)
+      throw error("optimiser metadata '" + kPrefix + key + "' = '" + s + "' is not an integer");
+    return v;
+  }
+
+  const TensorFile& file_;
+  const std::string& source_;
+};
+
+}  // namespace
+
+Sgd::Sgd(const std::vector<NamedTensor>& tensors, const SgdOptions& options) : options_(options) {
+  if (!(options.momentum >= 0 && options.momentum < 1))
+    throw std::invalid_argument("Sgd: momentum " + std::to_string(options.momentum) +
+                                " must be in [0, 1)");
+  if (!(options.weight_decay >= 0) || !std::isfinite(options.weight_decay))
+    throw std::invalid_argument("Sgd: weight decay " + std::to_string(options.weight_decay) +
+                                " must be >= 0");
+  options.schedule.validate();
+  std::set<std::string> names;
+  for (const NamedTensor& t : tensors) {
+    if (!t.param) continue;  // a buffer (running statistics): never optimised
+    if (!names.insert(t.name).second)
+      throw std::invalid_argument("Sgd: two parameters named '" + t.name + "'");
+    if (t.param->grad.shape() != t.param->value.shape())
+      throw std::invalid_argument("Sgd: parameter '" + t.name + "' has value " +
+                                  t.param->value.shape().str() + " but grad " +
+                                  t.param->grad.shape().str());
+    slots_.push_back({t.name, t.param, Tensor(t.param->value.shape())});
+  }
+}
+
+double Sgd::lr() const {
+  return options_.schedule.lr_at(options_.schedule.unit == ScheduleUnit::kEpoch ? epoch_
+                                                                                : step_count_);
+}
+
+void Sgd::set_epoch(int64_t epoch) {
+  if (epoch < 0) throw std::invalid_argument("Sgd::set_epoch: epoch " + std::to_string(epoch));
+  epoch_ = epoch;
+}
+
+void Sgd::step() {
+  const float lr = static_cast<float>(this->lr());
+  const float mu = static_cast<float>(options_.momentum);
+  for (Slot& s : slots_) {
+    const float wd = s.param->decay ? static_cast<float>(options_.weight_decay) : 0.f;
+    float* w = s.param->value.data();
+    const float* g = s.param->grad.data();
+    float* v = s.v.data();
+    const int64_t n = s.v.numel();
+    // Element-wise, so threads do not change the result.
+#pragma omp parallel for schedule(static) if (n >= (int64_t{1} << 16))
+    for (int64_t i = 0; i < n; ++i) {
+      const float d = g[i] + wd * w[i];
+      v[i] = mu * v[i] + d;
+      w[i] -= lr * v[i];
+    }
+  }
+  ++step_count_;
+}
+
+void Sgd::zero_grad() {
+  for (Slot& s : slots_) s.param->grad.zero();
+}
+
+const Tensor& Sgd::momentum(const std::string& name) const {
+  for (const Slot& s : slots_)
+    if (s.name == name) return s.v;
+  throw std::out_of_range("Sgd: no parameter named '" + name + "'");
+}
+
+void Sgd::save_state(TensorFile& file) const {
+  for (const Slot& s : slots_) file.tensors.emplace_back(kMomentumPrefix + s.name, s.v);
+  const StepSchedule& sch = options_.schedule;
+  file.metadata[kPrefix + "step"] = std::to_string(step_count_);
+  file.metadata[kPrefix + "epoch"] = std::to_string(epoch_);
+  file.metadata[kPrefix + "lr"] = format_double(lr());
+  file.metadata[kPrefix + "lr0"] = format_double(sch.lr0);
+  file.metadata[kPrefix + "gamma"] = format_double(sch.gamma);
+  file.metadata[kPrefix + "milestones"] = format_milestones(sch.milestones);
+  file.metadata[kPrefix + "schedule_unit"] = to_string(sch.unit);
+  file.metadata[kPrefix + "momentum"] = format_double(options_.momentum);
+  file.metadata[kPrefix + "weight_decay"] = format_double(options_.weight_decay);
+}
+
+void Sgd::load_state(const TensorFile& file, const std::string& source) {
+  const StateReader r(file, source);
+  const StepSchedule& sch = options_.schedule;
+  const auto same = [&](const std::string& key, double saved, double ours) {
+    if (saved != ours)
+      throw r.error("optimiser setting '" + kPrefix + key + "' is " + format_double(saved) +
+                    " in the file but " + format_double(ours) + " here");
+  };
+  same("momentum", r.real("momentum"), options_.momentum);
+  same("weight_decay", r.real("weight_decay"), options_.weight_decay);
+  same("lr0", r.real("lr0"), sch.lr0);
+  same("gamma", r.real("gamma"), sch.gamma);
+  if (r.integers("milestones") != sch.milestones)
+    throw r.error("optimiser milestones are '" + r.text("milestones") + "' in the file but '" +
+                  format_milestones(sch.milestones) + "' here");
+  if (r.text("schedule_unit") != to_string(sch.unit))
+    throw r.error("optimiser schedule unit is '" + r.text("schedule_unit") + "' in the file but '" +
+                  to_string(sch.unit) + "' here");
+  const int64_t step = r.integer("step"), epoch = r.integer("epoch");
+  if (step < 0 || epoch < 0)
+    throw r.error("negative optimiser step " + std::to_string(step) + " or epoch " +
+                  std::to_string(epoch));
+  const double lr = r.real("lr");
+  const double expected_lr = sch.lr_at(sch.unit == ScheduleUnit::kEpoch ? epoch : step);
+  if (lr != expected_lr)
+    throw r.error("optimiser learning rate " + format_double(lr) +
+                  " does not follow the schedule (" + format_double(expected_lr) + " at " +
+                  to_string(sch.unit) + " " +
+                  std::to_string(sch.unit == ScheduleUnit::kEpoch ? epoch : step) + ")");
+
+  std::map<std::string, const Tensor*> buffers;
+  for (const auto& [name, t] : file.tensors)
+    if (name.compare(0, kMomentumPrefix.size(), kMomentumPrefix) == 0)
+      buffers.emplace(name.substr(kMomentumPrefix.size()), &t);
+  std::set<std::string> ours;
+  for (const Slot& s : slots_) {
+    ours.insert(s.name);
+    const auto it = buffers.find(s.name);
+    if (it == buffers.end())
+      throw r.error("no momentum buffer for parameter '" + s.name + "' (tensor '" +
+                    kMomentumPrefix + s.name + "')");
+    if (it->second->shape() != s.v.shape())
+      throw r.error("momentum buffer of parameter '" + s.name + "': expected shape " +
+                    s.v.shape().str() + ", found " + it->second->shape().str());
+  }
+  for (const auto& [name, t] : buffers)
+    if (!ours.count(name)) throw r.error("momentum buffer for unknown parameter '" + name + "'");
+
+  for (Slot& s : slots_) s.v = *buffers.at(s.name);
+  step_count_ = step;
+  epoch_ = epoch;
+}
+
+}  // namespace cullnet::nn
