@@ -1,8 +1,10 @@
 #include "nn/layers/pooling.h"
 
-// GCC 12 reports false -Wmaybe-uninitialized inside its own AVX-512 intrinsics when
-// inlining Eigen's vector code; the warning is about the compiler's header, not ours.
+// GCC 12 reports false -W(maybe-)uninitialized inside its own AVX-512 intrinsics when
+// inlining Eigen's vector code (-O3, and -O1 in the sanitizer build); the warning is about
+// the compiler's header, not ours.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"
 
 #include <Eigen/Core>
 #include <algorithm>
