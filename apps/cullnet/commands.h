@@ -7,5 +7,9 @@
 
 namespace cullnet::app {
 
+void add_info_command(CLI::App& app);
+void add_forward_command(CLI::App& app);
+void add_convert_darknet_command(CLI::App& app);
+
 
 }  // namespace cullnet::app

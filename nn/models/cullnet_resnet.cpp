@@ -120,6 +120,18 @@ void Bottleneck::set_training(bool training) {
   }
 }
 
+void Bottleneck::set_use_reference(bool on) {
+  const ConvAlgorithm a = on ? ConvAlgorithm::Reference : ConvAlgorithm::Default;
+  for (Conv2d* c : {&conv1_, &conv2_, &conv3_}) c->set_algorithm(a);
+  for (GroupNorm* g : {&gn1_, &gn2_, &gn3_}) g->set_use_reference(on);
+  for (ReLU* r : {&relu1_, &relu2_, &relu3_}) r->set_use_reference(on);
+  add_.set_use_reference(on);
+  if (down_conv_) {
+    down_conv_->set_algorithm(a);
+    down_gn_->set_use_reference(on);
+  }
+}
+
 void Bottleneck::init(std::mt19937_64& rng) {
   for (Conv2d* c : {&conv1_, &conv2_, &conv3_}) kaiming_normal(c->weight.value, Fan::Out, 0, rng);
   for (GroupNorm* g : {&gn1_, &gn2_, &gn3_}) init_gn(*g);
@@ -192,13 +204,7 @@ const Tensor& CullNetResNet::backward_logits(const Tensor& dlogit) {
   if (!training_) throw std::logic_error("CullNetResNet::backward in inference mode");
   if (!logits_) throw std::logic_error("CullNetResNet::backward before forward");
   require_shape(dlogit, logits_->shape(), "CullNetResNet::backward dL/dlogit");
-  // fc's dL/dx may come back flattened (N, C); the pool wants (N, C, 1, 1).
-  const Tensor& dfeat = fc_.backward(dlogit);
-  dfeat_.resize(Shape{dlogit.dim(0), fc_.weight.value.dim(1), 1, 1});
-  if (dfeat.numel() != dfeat_.numel())
-    throw ShapeError("CullNetResNet: fc dL/dx has shape " + dfeat.shape().str());
-  std::copy(dfeat.data(), dfeat.data() + dfeat.numel(), dfeat_.data());
-  const Tensor* d = &avgpool_.backward(dfeat_);
+  const Tensor* d = &avgpool_.backward(fc_.backward(dlogit));  // fc: dx shaped as x
   for (auto l = layers_.rbegin(); l != layers_.rend(); ++l)
     for (auto b = l->rbegin(); b != l->rend(); ++b) d = &(*b)->backward(*d);
   return conv1_.backward(gn1_.backward(relu_.backward(maxpool_.backward(*d))));
@@ -222,6 +228,18 @@ void CullNetResNet::set_training(bool training) {
     l->set_training(training);
   for (auto& layer : layers_)
     for (auto& block : layer) block->set_training(training);
+}
+
+void CullNetResNet::set_use_reference(bool on) {
+  conv1_.set_algorithm(on ? ConvAlgorithm::Reference : ConvAlgorithm::Default);
+  gn1_.set_use_reference(on);
+  relu_.set_use_reference(on);
+  maxpool_.set_use_reference(on);
+  avgpool_.set_use_reference(on);
+  fc_.set_use_reference(on);
+  sigmoid_.set_use_reference(on);
+  for (auto& layer : layers_)
+    for (auto& block : layer) block->set_use_reference(on);
 }
 
 double CullNetResNet::flops(int64_t batch) const {

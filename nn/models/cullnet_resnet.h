@@ -60,6 +60,7 @@ class Bottleneck : public Layer {
   const Tensor& backward(const Tensor& dy) override;
   void collect(const std::string& prefix, std::vector<NamedTensor>& out) override;
   void set_training(bool training) override;
+  void set_use_reference(bool on);  // see CullNetResNet::set_use_reference
   void init(std::mt19937_64& rng);
   double flops(const Shape& input, Shape& output) const;
 
@@ -92,6 +93,9 @@ class CullNetResNet {
   std::vector<NamedTensor> collect();
   void set_training(bool training);
   bool training() const { return training_; }
+  // true: every layer runs its plain reference loops (conv: ConvAlgorithm::Reference);
+  // false (default): the fast kernels.
+  void set_use_reference(bool on);
   // torchvision's init: conv kaiming_normal(fan_out, relu), GN gamma 1 / beta 0,
   // fc U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weight and bias. Seeded.
   void init(uint64_t seed);
@@ -114,7 +118,6 @@ class CullNetResNet {
   Linear fc_;
   Sigmoid sigmoid_;
   const Tensor* logits_ = nullptr;
-  Tensor dfeat_;  // dL/d(pooled features) as (N, C, 1, 1)
 };
 
 }  // namespace cullnet::nn::models

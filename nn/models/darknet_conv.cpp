@@ -51,6 +51,14 @@ void DarknetConv::set_training(bool training) {
   }
 }
 
+void DarknetConv::set_use_reference(bool on) {
+  conv_.set_algorithm(on ? ConvAlgorithm::Reference : ConvAlgorithm::Default);
+  if (bn_) {
+    bn_->set_use_reference(on);
+    act_->set_use_reference(on);
+  }
+}
+
 void DarknetConv::init(std::mt19937_64& rng) {
   kaiming_normal(conv_.weight.value, Fan::In, bn_ ? 0.1 : 1.0, rng);
   if (!bn_) {

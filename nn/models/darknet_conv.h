@@ -28,6 +28,9 @@ class DarknetConv : public Layer {
   const Tensor& backward(const Tensor& dy) override;
   void collect(const std::string& prefix, std::vector<NamedTensor>& out) override;
   void set_training(bool training) override;
+  // true: every part runs its plain reference loops (conv: ConvAlgorithm::Reference);
+  // false: the fast paths (conv: the process-wide default algorithm).
+  void set_use_reference(bool on);
 
   // He init for the kernel (fan_in, slope 0.1 when followed by LeakyReLU); BN gamma 1,
   // beta 0, running mean 0, var 1; output-conv bias 0.

@@ -109,6 +109,16 @@ void KeypointProposalNet::set_training(bool training) {
   up97_.set_training(training);
 }
 
+void KeypointProposalNet::set_use_reference(bool on) {
+  for (auto& [i, cv] : convs()) cv->set_use_reference(on);
+  for (Stage& s : stages_)
+    for (Residual& r : s.blocks) r.add.set_use_reference(on);
+  up85_.set_use_reference(on);
+  up97_.set_use_reference(on);
+  route86_.set_use_reference(on);
+  route98_.set_use_reference(on);
+}
+
 const Tensor& KeypointProposalNet::chain_forward(int first, int last, const Tensor& x) {
   const Tensor* h = &x;
   for (int i = first; i <= last; ++i) h = &conv(i).forward(*h);

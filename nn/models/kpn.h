@@ -74,6 +74,9 @@ class KeypointProposalNet {
   std::vector<NamedTensor> collect();
   void set_training(bool training);
   bool training() const { return training_; }
+  // true: every layer runs its plain reference loops (the tests' independent path);
+  // false (default): the fast kernels.
+  void set_use_reference(bool on);
   // He init (seeded), BN gamma 1 / beta 0, running stats (0, 1), output biases 0.
   void init(uint64_t seed);
 

@@ -140,7 +140,8 @@ std::vector<std::pair<std::string, const Tensor*>> LoadedNetwork::forward(
 
 LoadedNetwork load_network(const std::string& path) {
   LoadedNetwork net;
-  net.metadata = load_tensor_file(path).metadata;
+  const TensorFile file = load_tensor_file(path);
+  net.metadata = file.metadata;
   const std::string& arch = require_key(net.metadata, "arch", path);
   if (arch == kKpnArch) {
     net.kpn = std::make_unique<KeypointProposalNet>(kpn_config_from_metadata(net.metadata, path));
@@ -150,9 +151,33 @@ LoadedNetwork load_network(const std::string& path) {
     throw FormatError(path + ": unknown arch '" + arch + "' (expected '" + kKpnArch + "' or '" +
                       kCullNetArch + "')");
   }
-  load_weights(path, net.collect());
+  apply_weights(file, path, net.collect());
   net.set_training(false);
   return net;
+}
+
+int load_kpn_backbone(const std::string& path, KeypointProposalNet& net) {
+  const TensorFile file = load_tensor_file(path);
+  std::vector<std::pair<const NamedTensor*, const Tensor*>> copies;
+  const std::vector<NamedTensor> tensors = net.collect();
+  for (const NamedTensor& t : tensors) {
+    // "layers.<i>.<rest>"
+    const size_t dot = t.name.find('.', 7);
+    const int layer = std::stoi(t.name.substr(7, dot - 7));
+    if (layer > 74) continue;
+    const Tensor* src = file.find(t.name);
+    if (!src)
+      throw FormatError(path + ": backbone tensor '" + t.name + "' " + t.value->shape().str() +
+                        " is missing");
+    if (src->shape() != t.value->shape())
+      throw FormatError(path + ": tensor '" + t.name + "' has shape " + src->shape().str() +
+                        ", the network expects " + t.value->shape().str());
+    copies.emplace_back(&t, src);
+  }
+  for (const auto& [dst, src] : copies) *dst->value = *src;
+  for (auto& [i, cv] : net.convs())
+    if (i <= 74) cv->conv().invalidate_weights();
+  return static_cast<int>(copies.size());
 }
 
 void save_network(const std::string& path, KeypointProposalNet& net, const Metadata& extra) {

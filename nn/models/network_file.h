@@ -53,7 +53,7 @@ struct LoadedNetwork {
 };
 
 // Reads the metadata, builds the network it names and loads every tensor (names and
-// shapes checked by load_weights). Throws nn::FormatError naming the file. The network
+// shapes checked by apply_weights). Throws nn::FormatError naming the file. The network
 // is in inference mode.
 LoadedNetwork load_network(const std::string& path);
 
@@ -61,6 +61,14 @@ LoadedNetwork load_network(const std::string& path);
 // the architecture keys (std::invalid_argument).
 void save_network(const std::string& path, KeypointProposalNet& net, const Metadata& extra = {});
 void save_network(const std::string& path, CullNetResNet& net, const Metadata& extra = {});
+
+// Copies every backbone tensor (names "layers.<i>." with cfg index i <= 74, i.e. the 52
+// convs of darknet53.conv.74) from the weights file at `path` into `net`, leaving the
+// head as it is: how a converted Darknet backbone starts a KPN with other keypoints,
+// classes or input size. Throws nn::FormatError naming the file and a missing tensor or
+// a wrong shape (name, expected, found) before anything is written. Returns the number
+// of tensors copied.
+int load_kpn_backbone(const std::string& path, KeypointProposalNet& net);
 
 // Shortest decimal string that parses back to exactly `v`.
 std::string format_double(double v);

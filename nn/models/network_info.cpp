@@ -13,9 +13,12 @@ std::string with_thousands(int64_t v) {
   return s;
 }
 
-std::string gflop(double flops) {
+std::string flop_string(double flops) {
   char buf[32];
-  std::snprintf(buf, sizeof buf, "%.3f GFLOP", flops * 1e-9);
+  if (flops >= 1e9)
+    std::snprintf(buf, sizeof buf, "%.3f GFLOP", flops * 1e-9);
+  else
+    std::snprintf(buf, sizeof buf, "%.3f MFLOP", flops * 1e-6);
   return buf;
 }
 
@@ -33,8 +36,8 @@ std::string describe_network(LoadedNetwork& net) {
   } else {
     const CullNetConfig& c = net.cullnet->config();
     o << "  ResNet-50 (bottlenecks [3, 4, 6, 3]) with GroupNorm (" << c.channels_per_group
-      << " channels per group), " << c.in_channels << "-channel 7x7/2 stem, global average\n"
-      << "  pool, fc to 1 output, sigmoid\n";
+      << " channels per group),\n  " << c.in_channels
+      << "-channel 7x7/2 stem, max pool 3/2, global average pool, fc to 1 output, sigmoid\n";
   }
   o << "hyper-parameters:\n";
   for (const auto& [k, v] : net.metadata) o << "  " << k << " = " << v << "\n";
@@ -42,7 +45,8 @@ std::string describe_network(LoadedNetwork& net) {
   const double flops = net.kpn ? net.kpn->flops(1) : net.cullnet->flops(1);
   const Shape in = net.input_shape(1);
   o << "parameters: " << with_thousands(params) << "\n";
-  o << "FLOPs (2 x MACs, conv + linear) at input " << in.str() << ": " << gflop(flops) << "\n";
+  o << "FLOPs (2 x MACs, conv + linear) at input " << in.str() << ": " << flop_string(flops)
+    << "\n";
   o << "outputs:";
   if (net.kpn) {
     const KpnConfig& c = net.kpn->config();

@@ -1,0 +1,110 @@
+// The two networks at width 1.0 on random weights: forward (inference mode) and one
+// training step (train-mode forward + backward of L = sum(r * y); no optimiser update),
+// at the shapes the pipeline runs them:
+//   kpn_forward          (1, 3, 416, 416)
+//   cullnet_forward      (6, 4, 112, 112)   six pose hypotheses
+//   kpn_train_step       (1, 3, 416, 416)
+//   cullnet_train_step   (8, 4, 112, 112)
+// Counters: GFLOP/s (forward convs + fc, 2 x MACs; a train step counts 3x the forward),
+// peak_rss_MiB (VmHWM of /proc/self/status: the process's high-water mark so far, so run
+// one benchmark alone, --benchmark_filter=..., to see its own peak).
+// Every layer's kernel switch applies: CULLNET_CONV_ALGO=reference|im2col|winograd|auto.
+#include <benchmark/benchmark.h>
+
+#include <fstream>
+#include <memory>
+#include <random>
+#include <string>
+
+#include "nn/models/cullnet_resnet.h"
+#include "nn/models/kpn.h"
+
+namespace {
+
+using namespace cullnet::nn;
+using namespace cullnet::nn::models;
+
+double peak_rss_mib() {
+  std::ifstream status("/proc/self/status");
+  std::string line;
+  while (std::getline(status, line))
+    if (line.rfind("VmHWM:", 0) == 0) return std::stod(line.substr(6)) / 1024.0;  // kB
+  return 0;
+}
+
+void fill(Tensor& t, uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(-1, 1);
+  for (int64_t i = 0; i < t.numel(); ++i) t[i] = u(rng);
+}
+
+void report(benchmark::State& state, double flops_per_iteration) {
+  state.counters["GFLOP/s"] =
+      benchmark::Counter(flops_per_iteration * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["peak_rss_MiB"] = peak_rss_mib();
+}
+
+void kpn_forward(benchmark::State& state) {
+  KeypointProposalNet net(KpnConfig{});
+  net.init(1);
+  net.set_training(false);
+  Tensor x({1, 3, 416, 416});
+  fill(x, 2);
+  for (auto _ : state) benchmark::DoNotOptimize(net.forward(x)[2]->data());
+  report(state, net.flops(1));
+}
+
+void kpn_train_step(benchmark::State& state) {
+  KeypointProposalNet net(KpnConfig{});
+  net.init(1);
+  Tensor x({1, 3, 416, 416});
+  fill(x, 2);
+  auto out = net.forward(x);
+  std::array<Tensor, 3> r;
+  for (int k = 0; k < 3; ++k) {
+    r[k] = Tensor(out[k]->shape());
+    fill(r[k], 10 + k);
+  }
+  const auto tensors = net.collect();
+  for (auto _ : state) {
+    zero_grad(tensors);
+    net.forward(x);
+    benchmark::DoNotOptimize(net.backward(r[0], r[1], r[2]).data());
+  }
+  report(state, 3 * net.flops(1));
+}
+
+void cullnet_forward(benchmark::State& state) {
+  CullNetResNet net(CullNetConfig{});
+  net.init(1);
+  net.set_training(false);
+  Tensor x({6, 4, 112, 112});
+  fill(x, 3);
+  for (auto _ : state) benchmark::DoNotOptimize(net.forward(x).data());
+  report(state, net.flops(6));
+}
+
+void cullnet_train_step(benchmark::State& state) {
+  CullNetResNet net(CullNetConfig{});
+  net.init(1);
+  Tensor x({8, 4, 112, 112});
+  fill(x, 3);
+  Tensor r({8, 1});
+  fill(r, 4);
+  const auto tensors = net.collect();
+  for (auto _ : state) {
+    zero_grad(tensors);
+    net.forward(x);
+    benchmark::DoNotOptimize(net.backward(r).data());
+  }
+  report(state, 3 * net.flops(8));
+}
+
+BENCHMARK(kpn_forward)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(cullnet_forward)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(kpn_train_step)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(cullnet_train_step)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+}  // namespace
+
+BENCHMARK_MAIN();

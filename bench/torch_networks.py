@@ -1,0 +1,82 @@
+#!/usr/bin/env python3
+"""PyTorch timings of the same two networks and shapes as bench/networks.cpp, for a
+side-by-side comparison on one machine (issue 3):
+
+    python3 bench/torch_networks.py [--threads N] [--repeat R]
+
+kpn_forward (1, 3, 416, 416), cullnet_forward (6, 4, 112, 112), kpn_train_step
+(1, 3, 416, 416), cullnet_train_step (8, 4, 112, 112), width 1.0, random weights;
+forward in eval mode under no_grad, a train step = train-mode forward + backward of
+sum(r * y) (no optimiser update), as in the C++ benchmark. The networks are the ones
+tests/models/make_golden.py checks our implementation against. Prints the median wall
+time of R runs after one warm-up, and the peak RSS (ru_maxrss) so far.
+"""
+import argparse
+import os
+import resource
+import statistics
+import sys
+import time
+
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests",
+                                "models"))
+from make_golden import CullNetTorch, DarknetFromCfg, yolov3_sections  # noqa: E402
+
+
+def timed(fn, repeat):
+    fn()  # warm-up: allocations, first touch of pages
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--threads", type=int, default=os.cpu_count())
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+
+    kpn = DarknetFromCfg(yolov3_sections(20), 1.0, 20)  # n = 9, c = 1
+    cullnet = CullNetTorch(1.0, 4, 32)
+
+    def forward(net, shape):
+        x = torch.rand(shape)
+
+        def run():
+            net.eval()
+            with torch.no_grad():
+                net(x)
+        return run
+
+    def train_step(net, shape):
+        x = torch.rand(shape)
+        net.train()
+        rs = [torch.rand(o.shape) for o in net(x)]
+
+        def run():
+            net.train()
+            net.zero_grad()
+            loss = sum((r * o).sum() for r, o in zip(rs, net(x)))
+            loss.backward()
+        return run
+
+    cases = [("kpn_forward", forward(kpn, (1, 3, 416, 416))),
+             ("cullnet_forward", forward(cullnet, (6, 4, 112, 112))),
+             ("kpn_train_step", train_step(kpn, (1, 3, 416, 416))),
+             ("cullnet_train_step", train_step(cullnet, (8, 4, 112, 112)))]
+    print("torch %s, %d threads" % (torch.__version__, args.threads))
+    for name, fn in cases:
+        t = timed(fn, args.repeat)
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        print("%-20s %10.1f ms   peak_rss %.0f MiB" % (name, t * 1e3, rss))
+
+
+if __name__ == "__main__":
+    main()

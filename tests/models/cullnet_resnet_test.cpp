@@ -1,0 +1,114 @@
+// CullNetResNet: GroupNorm grouping, torchvision names, FLOPs and parameter counts
+// (reference figures from make_golden.py's PyTorch build), one full-width forward.
+#include "nn/models/cullnet_resnet.h"
+
+#include <gtest/gtest.h>
+
+#include <set>
+
+#include "model_test_util.h"
+
+namespace cullnet::nn::models {
+namespace {
+
+TEST(CullNetConfig, GroupsAlwaysDivideChannels) {
+  CullNetConfig c;  // 32 channels per group
+  EXPECT_EQ(c.groups(64), 2);
+  EXPECT_EQ(c.groups(2048), 64);
+  EXPECT_EQ(c.groups(16), 1);  // fewer channels than a group: one group
+  c.channels_per_group = 3;
+  EXPECT_EQ(c.groups(16), 4);  // round(16 / 3) = 5 does not divide 16
+  for (int64_t ch = 1; ch <= 300; ++ch)
+    for (int64_t cpg : {1, 2, 3, 7, 32}) {
+      c.channels_per_group = cpg;
+      const int64_t g = c.groups(ch);
+      ASSERT_GE(g, 1);
+      ASSERT_EQ(ch % g, 0) << ch << " " << cpg;
+      if (ch % cpg == 0) {
+        ASSERT_EQ(g, ch / cpg);
+      }
+    }
+}
+
+TEST(CullNetConfig, RejectsBadValues) {
+  CullNetConfig c;
+  c.input_size = 16;
+  EXPECT_THROW(c.validate(), std::invalid_argument);
+  c = CullNetConfig{};
+  c.channels_per_group = 0;
+  EXPECT_THROW(CullNetResNet{c}, std::invalid_argument);
+  c = CullNetConfig{};
+  c.width = -1;
+  EXPECT_THROW(c.validate(), std::invalid_argument);
+}
+
+TEST(CullNet, TorchvisionNames) {
+  CullNetConfig c;
+  c.width = 0.0625;
+  CullNetResNet net(c);
+  std::vector<std::string> order;
+  std::set<std::string> names;
+  for (const NamedTensor& t : net.collect()) {
+    order.push_back(t.name);
+    names.insert(t.name);
+    EXPECT_NE(t.param, nullptr) << t.name << ": GroupNorm has no buffers";
+  }
+  EXPECT_EQ(names.size(), 161u);  // torchvision resnet50 parameters
+  EXPECT_EQ(order.front(), "conv1.weight");
+  EXPECT_EQ(order.back(), "fc.bias");
+  for (const char* n :
+       {"gn1.weight", "gn1.bias", "layer1.0.conv1.weight", "layer1.0.gn1.weight",
+        "layer1.0.gn3.bias", "layer1.0.downsample.0.weight", "layer1.0.downsample.1.weight",
+        "layer1.0.downsample.1.bias", "layer2.3.conv2.weight", "layer3.5.gn2.bias",
+        "layer4.0.downsample.0.weight", "layer4.2.conv3.weight", "fc.weight"})
+    EXPECT_EQ(names.count(n), 1u) << n;
+  for (const char* n : {"layer1.1.downsample.0.weight", "layer3.6.conv1.weight", "bn1.weight"})
+    EXPECT_EQ(names.count(n), 0u) << n;
+}
+
+// Width 1.0, 4-channel input at 112x112. Exact FLOPs of conv + fc and parameter count
+// from the PyTorch build; the issue quotes 2.18 GFLOP (the 2.171 of conv + fc plus the
+// norm/activation element-wise work rounds there), checked to 0.5%.
+TEST(CullNet, FullWidthFlopsAndParameters) {
+  CullNetResNet net(CullNetConfig{});
+  EXPECT_NEAR(net.flops(1) * 1e-9, 2.171375616, 1e-6);
+  EXPECT_NEAR(net.flops(1) * 1e-9, 2.18, 2.18 * 0.005);
+  EXPECT_EQ(net.parameter_count(), 23513217);
+}
+
+TEST(CullNet, FullWidthForwardOnce) {
+  CullNetConfig c;
+  c.input_size = test::sanitized() ? 64 : 112;
+  CullNetResNet net(c);
+  net.init(3);
+  net.set_training(false);
+  Tensor x({1, 4, c.input_size, c.input_size});
+  test::fill_uniform(x, 4, 0, 1);
+  const Tensor& y = net.forward(x);
+  ASSERT_EQ(y.shape(), (Shape{1, 1}));
+  EXPECT_TRUE(test::all_finite(y));
+  EXPECT_GT(y[0], 0.0f);
+  EXPECT_LT(y[0], 1.0f);
+  EXPECT_NEAR(1.0 / (1.0 + std::exp(-net.logits()[0])), y[0], 1e-6);
+  EXPECT_THROW(net.forward(Tensor({1, 3, 112, 112})), ShapeError);
+  EXPECT_THROW(net.backward(y), std::logic_error);  // inference mode
+}
+
+TEST(CullNet, OddInputSizeAndBatch) {
+  CullNetConfig c;
+  c.width = 0.0625;
+  c.channels_per_group = 4;
+  CullNetResNet net(c);
+  Tensor x({3, 4, 50, 37});
+  test::fill_uniform(x, 5);
+  const Tensor& y = net.forward(x);
+  ASSERT_EQ(y.shape(), (Shape{3, 1}));
+  Tensor dy({3, 1});
+  dy.fill(1);
+  const Tensor& dx = net.backward(dy);
+  EXPECT_EQ(dx.shape(), x.shape());
+  EXPECT_TRUE(test::all_finite(dx));
+}
+
+}  // namespace
+}  // namespace cullnet::nn::models

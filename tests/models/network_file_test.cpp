@@ -1,0 +1,179 @@
+// Weights files that rebuild their network: save/load round trips of both networks,
+// metadata errors, input checks of the file-level forward, and the `info` description.
+#include "nn/models/network_file.h"
+
+#include <gtest/gtest.h>
+
+#include <cstdio>
+
+#include "model_test_util.h"
+#include "nn/io/tensor_file.h"
+#include "nn/models/network_info.h"
+
+namespace cullnet::nn::models {
+namespace {
+
+template <class F>
+std::string error_of(F&& f) {
+  try {
+    f();
+  } catch (const std::exception& e) {
+    return e.what();
+  }
+  return "(no exception)";
+}
+
+bool contains(const std::string& s, const std::string& part) {
+  return s.find(part) != std::string::npos;
+}
+
+void expect_same_tensors(const std::vector<NamedTensor>& a, const std::vector<NamedTensor>& b) {
+  ASSERT_EQ(a.size(), b.size());
+  for (size_t i = 0; i < a.size(); ++i) {
+    EXPECT_EQ(a[i].name, b[i].name);
+    ASSERT_EQ(a[i].value->shape(), b[i].value->shape()) << a[i].name;
+    EXPECT_EQ(test::max_relative_error(*a[i].value, *b[i].value), 0.0) << a[i].name;
+  }
+}
+
+TEST(NetworkFile, KpnRoundTrip) {
+  KpnConfig c;
+  c.width = 0.0625;
+  c.input_size = 64;
+  c.keypoints = 8;
+  c.classes = 2;
+  KeypointProposalNet net(c);
+  net.init(7);
+  // Non-default running statistics must survive too.
+  for (const NamedTensor& t : net.collect())
+    if (!t.param) test::fill_uniform(*t.value, 11, 0.5f, 1.5f);
+  const std::string path = test::temp_path("kpn.cnt");
+  save_network(path, net, {{"note", "round trip"}});
+  LoadedNetwork loaded = load_network(path);
+  std::remove(path.c_str());
+  ASSERT_TRUE(loaded.kpn);
+  EXPECT_FALSE(loaded.kpn->training());
+  EXPECT_EQ(loaded.metadata.at("note"), "round trip");
+  EXPECT_EQ(loaded.metadata.at("width"), "0.0625");
+  EXPECT_EQ(loaded.kpn->config().keypoints, 8);
+  EXPECT_EQ(loaded.kpn->config().output_channels(), 19);
+  expect_same_tensors(net.collect(), loaded.collect());
+
+  net.set_training(false);
+  Tensor x(loaded.input_shape(2));
+  test::fill_uniform(x, 3);
+  const auto a = net.forward(x);
+  const auto b = loaded.forward(x, "x");
+  ASSERT_EQ(b.size(), 3u);
+  EXPECT_EQ(b[0].first, "output.s32");
+  for (int k = 0; k < 3; ++k) EXPECT_EQ(test::max_relative_error(*a[k], *b[k].second), 0.0);
+}
+
+TEST(NetworkFile, CullNetRoundTrip) {
+  CullNetConfig c;
+  c.width = 0.125;
+  c.input_size = 48;
+  c.channels_per_group = 4;
+  CullNetResNet net(c);
+  net.init(9);
+  const std::string path = test::temp_path("cullnet.cnt");
+  save_network(path, net);
+  LoadedNetwork loaded = load_network(path);
+  std::remove(path.c_str());
+  ASSERT_TRUE(loaded.cullnet);
+  EXPECT_EQ(loaded.arch(), kCullNetArch);
+  EXPECT_EQ(loaded.cullnet->config().channels_per_group, 4);
+  expect_same_tensors(net.collect(), loaded.collect());
+  net.set_training(false);
+  Tensor x(loaded.input_shape(2));
+  test::fill_uniform(x, 3);
+  const Tensor& a = net.forward(x);
+  const auto b = loaded.forward(x, "x");
+  EXPECT_EQ(test::max_relative_error(a, *b[0].second), 0.0);
+  EXPECT_EQ(b[1].first, "logit");
+
+  // Wrong channel count or size: the error names both shapes.
+  const std::string e = error_of([&] { loaded.forward(Tensor({1, 3, 48, 48}), "in.cnt"); });
+  EXPECT_TRUE(contains(e, "in.cnt") && contains(e, "(1, 4, 48, 48)") &&
+              contains(e, "(1, 3, 48, 48)"))
+      << e;
+  EXPECT_THROW(loaded.forward(Tensor({1, 4, 64, 64}), "x"), ShapeError);
+  EXPECT_THROW(loaded.forward(Tensor({4, 48, 48}), "x"), ShapeError);
+}
+
+TEST(NetworkFile, MetadataErrors) {
+  const Metadata good = kpn_metadata(KpnConfig{});
+  EXPECT_EQ(kpn_config_from_metadata(good, "f").input_size, 416);
+  auto broken = [&](const std::string& key, const std::string* value) {
+    Metadata m = good;
+    if (value)
+      m[key] = *value;
+    else
+      m.erase(key);
+    return error_of([&] { kpn_config_from_metadata(m, "w.cnt"); });
+  };
+  const std::string abc = "abc", hundred = "100", other = "resnet", half = "0.5x";
+  EXPECT_TRUE(contains(broken("keypoints", nullptr), "'keypoints' is missing"));
+  EXPECT_TRUE(contains(broken("classes", &abc), "'abc' is not an integer"));
+  EXPECT_TRUE(contains(broken("width", &half), "not a number"));
+  EXPECT_TRUE(contains(broken("input_size", &hundred), "multiple of 32"));
+  EXPECT_TRUE(contains(broken("arch", &other), "w.cnt: arch 'resnet'"));
+  EXPECT_THROW(cullnet_config_from_metadata(good, "w.cnt"), FormatError);
+
+  // A file of another kind: load_network names the file and the arch.
+  const std::string path = test::temp_path("unknown_arch.cnt");
+  TensorFile f;
+  f.metadata = {{"arch", "vgg16"}};
+  save_tensor_file(path, f);
+  const std::string e = error_of([&] { load_network(path); });
+  std::remove(path.c_str());
+  EXPECT_TRUE(contains(e, path) && contains(e, "unknown arch 'vgg16'")) << e;
+  EXPECT_THROW(load_network(test::temp_path("does_not_exist.cnt")), FormatError);
+
+  KeypointProposalNet net(kpn_config_from_metadata({{"arch", kKpnArch},
+                                                    {"width", "0.03125"},
+                                                    {"input_size", "32"},
+                                                    {"keypoints", "1"},
+                                                    {"classes", "0"}},
+                                                   "f"));
+  EXPECT_THROW(save_network(test::temp_path("x.cnt"), net, {{"arch", "other"}}),
+               std::invalid_argument);
+}
+
+TEST(NetworkFile, FormatDoubleRoundTrips) {
+  for (double v : {1.0, 0.0625, 0.1, 0.25, 1.0 / 3.0, 1e-7}) {
+    const std::string s = format_double(v);
+    EXPECT_EQ(std::strtod(s.c_str(), nullptr), v) << s;
+  }
+  EXPECT_EQ(format_double(0.125), "0.125");
+  EXPECT_EQ(format_double(1.0), "1");
+}
+
+TEST(NetworkInfo, DescribesBothNetworks) {
+  const std::string path = test::temp_path("info.cnt");
+  KpnConfig k;
+  k.width = 0.125;
+  k.input_size = 96;
+  KeypointProposalNet kpn(k);
+  save_network(path, kpn);
+  LoadedNetwork a = load_network(path);
+  const std::string da = describe_network(a);
+  EXPECT_TRUE(contains(da, "architecture: kpn-darknet53")) << da;
+  EXPECT_TRUE(contains(da, "width = 0.125")) << da;
+  EXPECT_TRUE(contains(da, "(1, 20, 3, 3) (1, 20, 6, 6) (1, 20, 12, 12)")) << da;
+  char expected[64];
+  std::snprintf(expected, sizeof expected, "%.3f MFLOP", kpn.flops(1) * 1e-6);
+  EXPECT_TRUE(contains(da, expected)) << da;
+
+  CullNetResNet cn(CullNetConfig{});
+  save_network(path, cn);
+  LoadedNetwork b = load_network(path);
+  std::remove(path.c_str());
+  const std::string db = describe_network(b);
+  EXPECT_TRUE(contains(db, "parameters: 23,513,217")) << db;
+  EXPECT_TRUE(contains(db, "2.171 GFLOP")) << db;
+  EXPECT_TRUE(contains(db, "channels_per_group = 32")) << db;
+}
+
+}  // namespace
+}  // namespace cullnet::nn::models
