@@ -1,0 +1,63 @@
+// Random views for synthetic data (data/synth.h): camera pose, light, distance range.
+//
+// Poses: the viewing direction is uniform over the sphere around the object, the in-plane
+// rotation uniform in [0, 2 pi), the distance uniform in a range derived from the object's
+// bounding-sphere radius r (about its box centre) and the camera: at distance z the
+// sphere's image has a radius of at most f r / (z - r) pixels; z_min makes that
+// max_fill * min(W, H) / 2 and z_max makes it min_fill * min(W, H) / 2. The box centre is
+// then placed uniformly (rejection sampling) among the points at that depth whose sphere
+// lies inside all four side planes of the view frustum, so the object is always fully in
+// view. Light: direction uniform over the hemisphere facing the camera, ambient and
+// diffuse strengths uniform in their ranges.
+#pragma once
+
+#include <Eigen/Core>
+#include <functional>
+#include <string>
+
+#include "data/random.h"
+#include "pose/camera.h"
+
+namespace cullnet::data {
+
+struct SynthOptions {
+  int count = 100;
+  uint64_t seed = 0;
+  int width = 640, height = 480;
+  pose::Intrinsics K{572.4114, 573.57043, 325.2611, 242.04899};  // LINEMOD's camera
+  double test_fraction = 0.2;  // the last round(count * f) images form the test split
+  std::string backgrounds;     // folder of JPEG/PNG; empty = procedural backgrounds
+  int obj_id = 1;
+  bool symmetric = false;                  // written to models_info.json
+  double min_fill = 0.25, max_fill = 0.6;  // projected sphere size / min(W, H)
+  double ambient_min = 0.2, ambient_max = 0.5;
+  double diffuse_min = 0.5, diffuse_max = 1.0;
+  bool jpeg = false;  // rgb/ as .jpg (quality of OpenCV's default) instead of .png
+  // Called after each image with (done, total); e.g. progress on stderr.
+  std::function<void(int, int)> progress;
+};
+
+struct SynthView {
+  pose::Pose pose;
+  Eigen::Vector3d light_dir;  // unit, camera frame, pointing from the surface to the light
+  double ambient = 0, diffuse = 0;
+};
+
+struct SynthRange {
+  double z_min = 0, z_max = 0;  // metres, distance of the box centre
+  double radius = 0;            // bounding-sphere radius about the box centre
+};
+
+// Distance range for a mesh (metres) and camera; throws std::invalid_argument when the
+// options cannot be met (e.g. min_fill >= max_fill).
+SynthRange synth_range(const Eigen::Matrix3Xd& vertices, const SynthOptions& opt);
+
+// True when the sphere of radius r about camera-frame point c lies inside the four side
+// planes of the view frustum through the image borders (u = -0.5 .. W - 0.5, same for v).
+bool sphere_in_view(const Eigen::Vector3d& c, double r, const SynthOptions& opt);
+
+// One random view from `rng`.
+SynthView sample_view(const Eigen::Vector3d& box_centre, const SynthRange& range,
+                      const SynthOptions& opt, Rng& rng);
+
+}  // namespace cullnet::data
