@@ -274,7 +274,7 @@ Eigen::VectorXd gauss_newton(const NullSpace& ns, const Eigen::Matrix3Xd& cw,
     for (int tries = 0; tries < 8 && !improved; ++tries) {
       Eigen::MatrixXd A = JtJ;
       A.diagonal() += Eigen::VectorXd::Constant(Nb, mu * JtJ.diagonal().maxCoeff());
-      const Eigen::VectorXd trial = beta - A.completeOrthogonalDecomposition().solve(g);
+      const Eigen::VectorXd trial = beta - A.ldlt().solve(g);
       const double trial_err = residuals(trial, false);
       if (std::isfinite(trial_err) && trial_err < err) {
         beta = trial;

@@ -3,6 +3,7 @@
 #include <assimp/postprocess.h>
 #include <assimp/scene.h>
 
+#include <Eigen/LU>
 #include <assimp/Importer.hpp>
 #include <cmath>
 #include <fstream>

@@ -1,0 +1,92 @@
+#include "pose/mesh.h"
+
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include "pose/model_info.h"
+
+namespace cullnet::pose {
+namespace {
+
+std::string temp_path(const std::string& name) {
+  return (std::filesystem::temp_directory_path() / ("cullnet_mesh_test_" + name)).string();
+}
+
+TEST(Mesh, PlyWithVertexColoursAndScale) {
+  const std::string path = temp_path("colored.ply");
+  std::ofstream(path) << "ply\nformat ascii 1.0\nelement vertex 4\n"
+                         "property float x\nproperty float y\nproperty float z\n"
+                         "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+                         "element face 2\nproperty list uchar int vertex_indices\nend_header\n"
+                         "0 0 0 255 0 0\n100 0 0 0 255 0\n100 50 0 0 0 255\n0 50 20 255 255 0\n"
+                         "3 0 1 2\n3 0 2 3\n";
+  const Mesh m = load_mesh(path, 0.001);  // millimetres -> metres
+  std::filesystem::remove(path);
+  ASSERT_EQ(m.vertices.cols(), 4);
+  ASSERT_EQ(m.triangles.cols(), 2);
+  ASSERT_EQ(m.colors.cols(), 4);
+  const ModelInfo info = compute_model_info(m);
+  EXPECT_NEAR(info.box_max.x(), 0.1, 1e-9);
+  EXPECT_NEAR(info.box_max.y(), 0.05, 1e-9);
+  EXPECT_NEAR(info.box_max.z(), 0.02, 1e-9);
+  // Find the red vertex at the origin and the blue one at (0.1, 0.05, 0).
+  for (Eigen::Index v = 0; v < 4; ++v) {
+    if (m.vertices.col(v).norm() < 1e-9) {
+      EXPECT_EQ(m.colors.col(v), Eigen::Vector3f(1, 0, 0));
+    }
+    if ((m.vertices.col(v) - Eigen::Vector3d(0.1, 0.05, 0)).norm() < 1e-9) {
+      EXPECT_EQ(m.colors.col(v), Eigen::Vector3f(0, 0, 1));
+    }
+  }
+  EXPECT_GE(m.triangles.minCoeff(), 0);
+  EXPECT_LT(m.triangles.maxCoeff(), 4);
+}
+
+TEST(Mesh, ObjSubMeshesMergedQuadsTriangulatedNoColours) {
+  const std::string path = temp_path("two.obj");
+  std::ofstream(path) << "o a\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"
+                         "o b\nv 0 0 2\nv 1 0 2\nv 0 1 2\nf 5 6 7\n";
+  const Mesh m = load_mesh(path);
+  std::filesystem::remove(path);
+  EXPECT_EQ(m.triangles.cols(), 3);  // quad -> 2 triangles, plus 1
+  EXPECT_EQ(m.colors.cols(), 0);
+  EXPECT_NEAR(m.vertices.row(2).maxCoeff(), 2.0, 1e-12);
+  EXPECT_LT(m.triangles.maxCoeff(), m.vertices.cols());
+}
+
+TEST(Mesh, BadInputThrowsNamingTheFile) {
+  const std::string missing = temp_path("missing.ply");
+  try {
+    load_mesh(missing);
+    FAIL() << "no exception";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find(missing), std::string::npos) << e.what();
+  }
+  const std::string junk = temp_path("junk.ply");
+  std::ofstream(junk) << "this is not a mesh\n";
+  EXPECT_THROW(load_mesh(junk), std::runtime_error);
+  std::filesystem::remove(junk);
+  EXPECT_THROW(load_mesh(junk, -1.0), std::invalid_argument);
+}
+
+TEST(Mesh, Glmark2ModelsWhenInstalled) {
+  const std::string dir = "/usr/share/glmark2/models/";
+  int loaded = 0;
+  for (const char* name : {"cat.3ds", "horse.3ds", "bunny.obj"}) {
+    if (!std::filesystem::exists(dir + name)) continue;
+    const Mesh m = load_mesh(dir + name);
+    EXPECT_GT(m.vertices.cols(), 100) << name;
+    EXPECT_GT(m.triangles.cols(), 100) << name;
+    EXPECT_TRUE(m.vertices.allFinite()) << name;
+    EXPECT_LT(m.triangles.maxCoeff(), m.vertices.cols()) << name;
+    EXPECT_GT(compute_model_info(m).diameter, 0) << name;
+    ++loaded;
+  }
+  if (loaded == 0) GTEST_SKIP() << "glmark2-data not installed";
+}
+
+}  // namespace
+}  // namespace cullnet::pose
