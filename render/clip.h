@@ -7,6 +7,7 @@
 #include <Eigen/Core>
 
 #include "pose/camera.h"
+#include "render/raster_setup.h"
 
 namespace cullnet::render {
 
@@ -41,5 +42,14 @@ constexpr int kMaxClipVertices = 3 + 5;
 // cut at bit-identical points in both.
 int clip_triangle(const ClipVertex in[3], const ClipPlanes& planes,
                   ClipVertex out[kMaxClipVertices]);
+
+// The fixed-point pixel position of camera-frame point p (z > 0) relative to the window
+// origin (ox, oy), given in fixed point. Snapped in image coordinates and shifted by whole
+// pixels, so that a pixel's coverage does not depend on the window it is rendered in.
+inline raster::FixedPoint project_fixed(const pose::Intrinsics& K, const Eigen::Vector3d& p,
+                                        int64_t ox, int64_t oy) {
+  return {raster::to_fixed(K.fx * p.x() / p.z() + K.cx) - ox,
+          raster::to_fixed(K.fy * p.y() / p.z() + K.cy) - oy};
+}
 
 }  // namespace cullnet::render

@@ -135,20 +135,15 @@ void MaskRasterizer::raster(const pose::Mesh& mesh, const pose::Intrinsics& K,
   const ClipPlanes planes(K, z_near_, window.x0 - raster::kGuardBand,
                           window.x1 + raster::kGuardBand, window.y0 - raster::kGuardBand,
                           window.y1 + raster::kGuardBand);
-  // Snapped in image coordinates, then shifted by whole pixels: a pixel's coverage does
-  // not depend on the window it is rendered in.
   const int64_t ox = int64_t{window.x0} * raster::kOne, oy = int64_t{window.y0} * raster::kOne;
-  auto project_fixed = [&](const Eigen::Vector3d& p) {
-    return FixedPoint{raster::to_fixed(K.fx * p.x() / p.z() + K.cx) - ox,
-                      raster::to_fixed(K.fy * p.y() / p.z() + K.cy) - oy};
-  };
+  auto project = [&](const Eigen::Vector3d& p) { return project_fixed(K, p, ox, oy); };
   const Eigen::Index V = cam_.cols();
   fixed_.resize(static_cast<size_t>(V));
   inside_.resize(static_cast<size_t>(V));
   for (Eigen::Index i = 0; i < V; ++i) {
     const Eigen::Vector3d p = cam_.col(i);
     inside_[i] = planes.inside(p);
-    if (inside_[i]) fixed_[i] = project_fixed(p);
+    if (inside_[i]) fixed_[i] = project(p);
   }
 
   uint8_t* data = out.data.data();
@@ -185,7 +180,7 @@ void MaskRasterizer::raster(const pose::Mesh& mesh, const pose::Intrinsics& K,
     ClipVertex poly[kMaxClipVertices];
     const int n = clip_triangle(in, planes, poly);
     FixedPoint f[kMaxClipVertices];
-    for (int j = 0; j < n; ++j) f[j] = project_fixed(poly[j].p);
+    for (int j = 0; j < n; ++j) f[j] = project(poly[j].p);
     for (int j = 1; j + 1 < n; ++j) {
       const FixedPoint v[3] = {f[0], f[j], f[j + 1]};
       draw(v);
