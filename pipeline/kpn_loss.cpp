@@ -6,6 +6,8 @@
 #include <string>
 #include <tuple>
 
+#include "pose/confidence.h"
+
 namespace cullnet::pipeline {
 namespace {
 
@@ -16,19 +18,6 @@ T sigmoid(T x) {
 
 int64_t channels_of(int64_t keypoints, int64_t C) {
   return C - 2 * keypoints - 1;
-}
-
-// Eq. 1 of the paper averaged over the keypoints:
-//   c(x) = (exp(alpha (1 - D(x) / d_th)) - 1) / (exp(alpha) - 1) if D(x) < d_th, else 0,
-// D the pixel distance of a predicted keypoint to its ground truth.
-double mean_confidence(const Eigen::Matrix2Xd& predicted, const Eigen::Matrix2Xd& truth,
-                       double alpha, double d_th) {
-  double sum = 0;
-  for (Eigen::Index k = 0; k < truth.cols(); ++k) {
-    const double D = (predicted.col(k) - truth.col(k)).norm();
-    if (D < d_th) sum += (std::exp(alpha * (1 - D / d_th)) - 1) / (std::exp(alpha) - 1);
-  }
-  return sum / static_cast<double>(truth.cols());
 }
 
 }  // namespace
@@ -96,7 +85,8 @@ KpnScaleTargets KpnLoss::build_targets(const nn::Tensor& output,
         predicted(0, k) = (static_cast<double>(j) + x) * cell;
         predicted(1, k) = (static_cast<double>(i) + y) * cell;
       }
-      c.confidence = mean_confidence(predicted, inst.keypoints, options_.alpha, options_.d_th);
+      c.confidence =
+          pose::keypoint_confidence(predicted, inst.keypoints, {options_.alpha, options_.d_th});
       auto [it, fresh] = index.emplace(std::make_tuple(n, i, j), t.cells.size());
       if (fresh)
         t.cells.push_back(std::move(c));

@@ -1,0 +1,60 @@
+// `cullnet train-kpn`: trains the keypoint proposal network (pipeline/train_kpn.h).
+#include <cstdio>
+#include <memory>
+
+#include "commands.h"
+#include "pipeline/train_kpn.h"
+
+namespace cullnet::app {
+
+void add_train_kpn_command(CLI::App& app) {
+  auto o = std::make_shared<pipeline::KpnTrainOptions>();
+  CLI::App* cmd = app.add_subcommand(
+      "train-kpn", "Train the keypoint proposal network on a BOP dataset (real or synthetic)");
+  cmd->add_option("--data", o->dataset, "BOP dataset root folder")->required();
+  cmd->add_option("--split", o->split, "Split to train on")->capture_default_str();
+  cmd->add_option("--out", o->out_dir, "Output folder (checkpoint, weights, log)")->required();
+  cmd->add_option("--width", o->width, "Channel width multiplier (1.0 = paper)")
+      ->capture_default_str();
+  cmd->add_option("--input-size", o->input_size, "Network input size (multiple of 32)")
+      ->capture_default_str();
+  cmd->add_option("--epochs-stage1", o->epochs_stage1, "Epochs of keypoint + class loss")
+      ->capture_default_str();
+  cmd->add_option("--epochs-stage2", o->epochs_stage2, "Epochs with every loss term")
+      ->capture_default_str();
+  cmd->add_option("--batch", o->batch_size, "Images per batch")->capture_default_str();
+  cmd->add_option("--lr", o->lr, "Learning rate")->capture_default_str();
+  cmd->add_option("--lr-steps", o->lr_steps, "Epochs at which lr is divided by 10 (a,b,..)")
+      ->delimiter(',');
+  cmd->add_option("--momentum", o->momentum, "SGD momentum")->capture_default_str();
+  cmd->add_option("--weight-decay", o->weight_decay, "SGD weight decay")->capture_default_str();
+  cmd->add_option("--seed", o->seed, "Random seed")->capture_default_str();
+  cmd->add_option("--init-backbone", o->init_backbone,
+                  "Converted darknet53.conv.74 (.cnt) to start the backbone from");
+  cmd->add_option("--checkpoint-every", o->checkpoint_every, "Iterations between checkpoints")
+      ->capture_default_str();
+  cmd->add_option("--log-every", o->log_every, "Iterations between log lines")
+      ->capture_default_str();
+  cmd->add_flag("--resume", o->resume, "Continue from <out>/kpn_checkpoint.cnt");
+  cmd->add_option("--max-iterations", o->max_iterations,
+                  "Stop after this many iterations without writing (testing)");
+  cmd->add_option("--max-seconds", o->max_seconds,
+                  "Time budget: checkpoint, save and stop after this many seconds");
+  cmd->add_option("--workers", o->workers, "Loader threads")->capture_default_str();
+  cmd->add_flag("!--no-augment", o->augment, "Disable augmentation");
+  cmd->add_option("--lambda-pt", o->loss.lambda_pt, "Keypoint loss weight")->capture_default_str();
+  cmd->add_option("--lambda-obj", o->loss.lambda_obj, "Object confidence loss weight")
+      ->capture_default_str();
+  cmd->add_option("--lambda-noobj", o->loss.lambda_noobj, "No-object confidence loss weight")
+      ->capture_default_str();
+  cmd->add_option("--lambda-id", o->loss.lambda_id, "Class loss weight")->capture_default_str();
+  cmd->add_flag("!--no-progress", o->progress, "No progress bar");
+  cmd->callback([o]() {
+    const auto r = pipeline::train_kpn(*o);
+    std::printf("train-kpn: %lld iterations%s; weights %s\n", static_cast<long long>(r.iterations),
+                r.finished ? " (finished)" : "",
+                r.weights_path.empty() ? "(not written)" : r.weights_path.c_str());
+  });
+}
+
+}  // namespace cullnet::app

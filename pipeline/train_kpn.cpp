@@ -1,0 +1,251 @@
+#include "pipeline/train_kpn.h"
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "data/bop.h"
+#include "data/loader.h"
+#include "nn/io/tensor_file.h"
+#include "nn/models/network_file.h"
+#include "nn/optim/sgd.h"
+#include "pipeline/checkpoint.h"
+#include "pipeline/progress.h"
+
+namespace cullnet::pipeline {
+namespace fs = std::filesystem;
+
+void check_gradients_finite(const std::vector<nn::NamedTensor>& tensors, int64_t iteration,
+                            const std::string& checkpoint) {
+  for (const auto& t : tensors) {
+    if (t.param == nullptr) continue;
+    const nn::Tensor& g = t.param->grad;
+    for (int64_t i = 0; i < g.numel(); ++i)
+      if (!std::isfinite(g[i]))
+        throw TrainingDiverged("non-finite gradient of '" + t.name + "' at iteration " +
+                               std::to_string(iteration) + "; stopped before the update. " +
+                               "Last good checkpoint: " + checkpoint);
+  }
+}
+
+int load_backbone(const std::string& path, nn::models::KeypointProposalNet& net) {
+  const nn::TensorFile file = nn::load_tensor_file(path);
+  int copied = 0;
+  for (const auto& nt : net.collect()) {
+    // Backbone tensors: "layers.<i>." with i < 75 (nn/models/kpn.h).
+    const size_t dot = nt.name.find('.', 7);
+    if (nt.name.rfind("layers.", 0) != 0 || dot == std::string::npos) continue;
+    if (std::stoi(nt.name.substr(7, dot - 7)) >= 75) continue;
+    const nn::Tensor* src = file.find(nt.name);
+    if (src == nullptr) throw nn::FormatError(path + ": backbone tensor '" + nt.name + "' missing");
+    if (src->shape() != nt.value->shape())
+      throw nn::FormatError(path + ": backbone tensor '" + nt.name + "' has shape " +
+                            src->shape().str() + ", the network expects " +
+                            nt.value->shape().str() + " (another width?)");
+    *nt.value = *src;
+    ++copied;
+  }
+  return copied;
+}
+
+namespace {
+
+// Keeps the log lines with iteration <= last (a resumed run rewrites what follows).
+void truncate_log(const std::string& path, int64_t last) {
+  std::ifstream in(path);
+  if (!in) return;
+  std::ostringstream kept;
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.empty()) continue;
+    try {
+      if (nlohmann::json::parse(line).at("iteration").get<int64_t>() <= last) kept << line << "\n";
+    } catch (const std::exception&) {
+      // A line cut by a kill: dropped.
+    }
+  }
+  in.close();
+  std::ofstream out(path, std::ios::trunc);
+  out << kept.str();
+}
+
+Terms terms_of(const KpnLossTerms& t, int stage) {
+  Terms out = {{"loss", t.total}, {"kp", t.keypoints}, {"id", t.id}};
+  if (stage >= 2) {
+    out.push_back({"obj", t.obj});
+    out.push_back({"noobj", t.noobj});
+  }
+  return out;
+}
+
+}  // namespace
+
+KpnTrainResult train_kpn(const KpnTrainOptions& o) {
+  if (o.dataset.empty()) throw std::invalid_argument("train-kpn: no dataset folder given");
+  if (o.out_dir.empty()) throw std::invalid_argument("train-kpn: no output folder given");
+  if (o.epochs_stage1 < 0 || o.epochs_stage2 < 0 || o.epochs_stage1 + o.epochs_stage2 < 1)
+    throw std::invalid_argument("train-kpn: need at least one epoch");
+  if (o.batch_size < 1) throw std::invalid_argument("train-kpn: batch size must be >= 1");
+  if (o.checkpoint_every < 1 || o.log_every < 1)
+    throw std::invalid_argument("train-kpn: checkpoint and log intervals must be >= 1");
+  fs::create_directories(o.out_dir);
+  const std::string ckpt = (fs::path(o.out_dir) / "kpn_checkpoint.cnt").string();
+  const std::string weights = (fs::path(o.out_dir) / "kpn.cnt").string();
+  const std::string log_path = (fs::path(o.out_dir) / "kpn_log.jsonl").string();
+
+  const data::Dataset dataset = data::read_bop(o.dataset, o.split);
+  if (dataset.samples.empty())
+    throw std::invalid_argument("train-kpn: split '" + o.split + "' of '" + o.dataset +
+                                "' has no images");
+
+  nn::models::KpnConfig cfg;
+  cfg.input_size = o.input_size;
+  cfg.keypoints = 9;
+  cfg.classes = static_cast<int64_t>(dataset.objects.size());
+  cfg.width = o.width;
+  cfg.validate();
+  nn::models::KeypointProposalNet net(cfg);
+  net.init(o.seed);
+  if (!o.init_backbone.empty() && !o.resume) load_backbone(o.init_backbone, net);
+  net.set_training(true);
+  std::vector<nn::NamedTensor> tensors = net.collect();
+
+  nn::SgdOptions so;
+  so.momentum = o.momentum;
+  so.weight_decay = o.weight_decay;
+  so.schedule.lr0 = o.lr;
+  so.schedule.gamma = 0.1;
+  so.schedule.milestones.assign(o.lr_steps.begin(), o.lr_steps.end());
+  so.schedule.unit = nn::ScheduleUnit::kEpoch;
+  nn::Sgd sgd(tensors, so);
+
+  TrainCounters counters;
+  counters.kind = "kpn";
+  counters.seed = o.seed;
+  if (o.resume) {
+    const nn::TensorFile file = nn::load_tensor_file(ckpt);
+    const nn::models::KpnConfig saved = nn::models::kpn_config_from_metadata(file.metadata, ckpt);
+    if (saved.width != cfg.width || saved.input_size != cfg.input_size ||
+        saved.classes != cfg.classes || saved.keypoints != cfg.keypoints)
+      throw std::invalid_argument(ckpt + ": checkpoint of another network (width " +
+                                  nn::models::format_double(saved.width) + ", input " +
+                                  std::to_string(saved.input_size) + ") than requested");
+    counters = read_counters(file, ckpt, "kpn");
+    if (counters.seed != o.seed)
+      throw std::invalid_argument(ckpt + ": checkpoint seed " + std::to_string(counters.seed) +
+                                  " differs from --seed " + std::to_string(o.seed));
+    nn::apply_weights(file, ckpt, tensors);
+    sgd.load_state(file, ckpt);
+    truncate_log(log_path, counters.iteration);
+  }
+
+  auto save_checkpoint = [&]() {
+    nn::TensorFile file;
+    file.metadata = net.metadata();
+    nn::add_weights(file, tensors);
+    sgd.save_state(file);
+    write_counters(file, counters);
+    nn::save_tensor_file(ckpt, file);
+  };
+
+  data::LoaderOptions lo;
+  lo.width = lo.height = static_cast<int>(o.input_size);
+  lo.batch_size = o.batch_size;
+  lo.workers = o.workers;
+  lo.shuffle = true;
+  lo.drop_last = static_cast<int>(dataset.samples.size()) >= o.batch_size;
+  lo.augment = o.augment;
+  lo.seed = o.seed;
+  data::Loader loader(dataset, lo);
+
+  KpnLossOptions lopt = o.loss;
+  lopt.keypoints = cfg.keypoints;
+  KpnLoss loss(lopt);
+
+  const int epochs = o.epochs_stage1 + o.epochs_stage2;
+  const int64_t per_epoch = loader.batches_per_epoch();
+  ProgressBar bar("train-kpn", epochs * per_epoch, counters.iteration,
+                  o.progress ? stderr : nullptr);
+  JsonlLog log(log_path, o.resume);
+  const auto start = std::chrono::steady_clock::now();
+  KpnTrainResult result;
+
+  data::Batch batch;
+  std::vector<std::vector<KpnInstance>> instances;
+  while (counters.epoch < epochs) {
+    const int stage = counters.epoch < o.epochs_stage1 ? 1 : 2;
+    loss.set_stage(stage);
+    sgd.set_epoch(counters.epoch);
+    loader.start_epoch(static_cast<int>(counters.epoch), static_cast<int>(counters.batch));
+    auto step_start = std::chrono::steady_clock::now();
+    while (loader.next(batch)) {
+      instances.assign(static_cast<size_t>(batch.size()), {});
+      for (int n = 0; n < batch.size(); ++n)
+        for (const auto& t : batch.targets[static_cast<size_t>(n)])
+          instances[static_cast<size_t>(n)].push_back({t.keypoints, t.class_index});
+
+      const auto outputs = net.forward(batch.images);
+      const KpnLossTerms terms = loss.compute(outputs, instances, o.input_size);
+      const int64_t it = counters.iteration + 1;
+      if (!std::isfinite(terms.total))
+        throw TrainingDiverged(
+            "non-finite KPN loss at iteration " + std::to_string(it) + " (epoch " +
+            std::to_string(counters.epoch) + "): keypoints " + std::to_string(terms.keypoints) +
+            ", obj " + std::to_string(terms.obj) + ", noobj " + std::to_string(terms.noobj) +
+            ", id " + std::to_string(terms.id) + ". Last good checkpoint: " + ckpt);
+      nn::zero_grad(tensors);
+      net.backward(loss.gradients()[0], loss.gradients()[1], loss.gradients()[2]);
+      check_gradients_finite(tensors, it, ckpt);
+      if (o.gradient_hook) o.gradient_hook(tensors);
+      sgd.step();
+      ++counters.iteration;
+      ++counters.batch;
+      result.losses.push_back(terms);
+
+      const auto now = std::chrono::steady_clock::now();
+      const double step_s = std::chrono::duration<double>(now - step_start).count();
+      step_start = now;
+      const Terms shown = terms_of(terms, stage);
+      bar.update(counters.iteration, batch.size(), shown);
+      if (counters.iteration % o.log_every == 0) {
+        Terms logged = shown;
+        logged.push_back({"lr", sgd.lr()});
+        logged.push_back({"images_per_s", step_s > 0 ? batch.size() / step_s : 0});
+        log.write(counters.iteration, counters.epoch, logged, {{"stage", std::to_string(stage)}});
+      }
+      if (o.max_iterations >= 0 && counters.iteration >= o.max_iterations) {
+        // As if killed here: nothing more is written.
+        bar.finish();
+        result.iterations = counters.iteration;
+        return result;
+      }
+      if (counters.iteration % o.checkpoint_every == 0) save_checkpoint();
+      if (o.max_seconds >= 0 &&
+          std::chrono::duration<double>(now - start).count() >= o.max_seconds) {
+        bar.finish();
+        save_checkpoint();
+        nn::models::save_network(weights, net);
+        result.iterations = counters.iteration;
+        result.weights_path = weights;
+        std::fprintf(stderr, "train-kpn: time budget of %.0f s reached at iteration %lld\n",
+                     o.max_seconds, static_cast<long long>(counters.iteration));
+        return result;
+      }
+    }
+    // Epoch finished: the checkpoint points at the start of the next one.
+    ++counters.epoch;
+    counters.batch = 0;
+    save_checkpoint();
+  }
+  bar.finish();
+  nn::models::save_network(weights, net);
+  result.iterations = counters.iteration;
+  result.weights_path = weights;
+  result.finished = true;
+  return result;
+}
+
+}  // namespace cullnet::pipeline

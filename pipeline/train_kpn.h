@@ -1,0 +1,86 @@
+// Training the keypoint proposal network: `cullnet train-kpn` (CullNet paper Sec. 3.1, 4.1).
+//
+// Data: a BOP folder (real or `cullnet synth`), read by data/bop.h and served by the
+// threaded, deterministic data/loader.h (augmentation as in the paper). Loss: KpnLoss
+// (eq. 4-7) with the staged schedule -- `epochs_stage1` epochs of keypoints + class,
+// then `epochs_stage2` with every term (paper: 50 + 50). SGD with momentum 0.9, weight
+// decay 5e-4, lr 1e-3 divided by 10 at the given epochs (nn/optim/sgd.h).
+//
+// Files in `out_dir`:
+//   kpn_checkpoint.cnt  every `checkpoint_every` iterations and at each epoch end
+//                       (weights + SGD state + counters, pipeline/checkpoint.h), atomic
+//   kpn.cnt             the final weights (nn::models::load_network reads it)
+//   kpn_log.jsonl       one line per logged step: iteration, epoch, stage, lr, loss terms,
+//                       images/s
+// `resume` continues from kpn_checkpoint.cnt exactly: same batches, same augmentation,
+// same losses bit for bit as a run that was never interrupted (the log is cut back to the
+// checkpoint's iteration first). A non-finite loss or gradient throws TrainingDiverged
+// before the optimiser step, leaving the last good checkpoint in place.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "nn/models/kpn.h"
+#include "pipeline/kpn_loss.h"
+
+namespace cullnet::pipeline {
+
+// A loss or gradient became NaN or Inf; the message says where and names the checkpoint
+// that is still valid.
+class TrainingDiverged : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+struct KpnTrainOptions {
+  std::string dataset;  // BOP root folder
+  std::string split = "train";
+  std::string out_dir;       // created when missing
+  double width = 0.25;       // KPN width multiplier (1.0 = the paper's network)
+  int64_t input_size = 416;  // multiple of 32
+  int epochs_stage1 = 50;    // keypoints + class only
+  int epochs_stage2 = 50;    // all terms
+  int batch_size = 16;
+  double lr = 1e-3;
+  std::vector<int> lr_steps;  // epochs at which lr is divided by 10
+  double momentum = 0.9;
+  double weight_decay = 5e-4;
+  uint64_t seed = 1;
+  std::string init_backbone;   // a converted darknet53.conv.74 (.cnt), or empty: from scratch
+  int checkpoint_every = 200;  // iterations; also at every epoch end
+  int log_every = 1;           // iterations between log lines
+  bool resume = false;
+  int64_t max_iterations = -1;  // stop after this many iterations in total (<0: no limit)
+  double max_seconds = -1;      // stop (with a checkpoint) after this wall time (<0: none)
+  int workers = 2;              // loader threads
+  bool augment = true;
+  KpnLossOptions loss;   // keypoints and stage are set by the trainer
+  bool progress = true;  // progress bar on stderr
+  // Called with the network's tensors after backward, before the optimiser step (e.g. to
+  // average gradients across processes).
+  std::function<void(std::vector<nn::NamedTensor>&)> gradient_hook;
+};
+
+struct KpnTrainResult {
+  int64_t iterations = 0;            // total optimiser steps (including earlier runs)
+  std::vector<KpnLossTerms> losses;  // one per step run by this call
+  std::string weights_path;          // kpn.cnt (written when training finished)
+  bool finished = false;             // all epochs done (not stopped by a limit)
+};
+
+KpnTrainResult train_kpn(const KpnTrainOptions& options);
+
+// Throws TrainingDiverged unless every parameter gradient is finite.
+void check_gradients_finite(const std::vector<nn::NamedTensor>& tensors, int64_t iteration,
+                            const std::string& checkpoint);
+
+// Copies the backbone (cfg layers 0..74) from a converted Darknet-53 file into the
+// network; throws nn::FormatError naming the file and the first missing/misshapen tensor.
+// Returns the number of tensors copied.
+int load_backbone(const std::string& path, nn::models::KeypointProposalNet& net);
+
+}  // namespace cullnet::pipeline

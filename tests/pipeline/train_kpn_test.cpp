@@ -1,0 +1,136 @@
+#include "pipeline/train_kpn.h"
+
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "nn/io/tensor_file.h"
+#include "pipeline/checkpoint.h"
+#include "tiny_dataset.h"
+
+namespace cullnet::pipeline {
+namespace {
+
+namespace fs = std::filesystem;
+
+class TrainKpn : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    root_ = test::scratch_dir("train_kpn");
+    test::make_tiny_dataset(root_ + "/data", {{"train", 4}}, 64, 64, 3);
+  }
+  static void TearDownTestSuite() { fs::remove_all(root_); }
+
+  static KpnTrainOptions base(const std::string& out) {
+    KpnTrainOptions o;
+    o.dataset = root_ + "/data";
+    o.out_dir = root_ + "/" + out;
+    o.width = 1.0 / 32;
+    o.input_size = 64;
+    o.batch_size = 2;
+    o.epochs_stage1 = 2;
+    o.epochs_stage2 = 2;
+    o.lr = 1e-2;
+    o.workers = 1;
+    o.progress = false;
+    o.checkpoint_every = 3;
+    return o;
+  }
+  static std::string root_;
+};
+std::string TrainKpn::root_;
+
+std::vector<nlohmann::json> read_log(const std::string& path) {
+  std::ifstream in(path);
+  std::vector<nlohmann::json> rows;
+  std::string line;
+  while (std::getline(in, line)) rows.push_back(nlohmann::json::parse(line));
+  return rows;
+}
+
+TEST_F(TrainKpn, KeypointLossFallsAndFilesAreWritten) {
+  KpnTrainOptions o = base("falls");
+  o.batch_size = 4;  // the whole set: every step sees the same images
+  o.augment = false;
+  o.epochs_stage1 = 12;
+  o.epochs_stage2 = 0;
+  const KpnTrainResult r = train_kpn(o);
+  ASSERT_EQ(r.losses.size(), 12u);
+  EXPECT_TRUE(r.finished);
+  EXPECT_LT(r.losses.back().keypoints, 0.7 * r.losses.front().keypoints);
+  EXPECT_TRUE(fs::exists(r.weights_path));
+  EXPECT_TRUE(fs::exists(o.out_dir + "/kpn_checkpoint.cnt"));
+  const auto log = read_log(o.out_dir + "/kpn_log.jsonl");
+  ASSERT_EQ(log.size(), 12u);
+  EXPECT_EQ(log[11]["iteration"], 12);
+  EXPECT_DOUBLE_EQ(log[0]["kp"].get<double>(), r.losses[0].keypoints);
+}
+
+// A run interrupted after 5 steps and resumed from its last checkpoint produces the same
+// losses, bit for bit, as a run that was never interrupted.
+TEST_F(TrainKpn, ResumeIsExact) {
+  const KpnTrainResult full = train_kpn(base("full"));
+  ASSERT_EQ(full.losses.size(), 8u);  // 4 epochs x 2 batches
+
+  KpnTrainOptions o = base("resumed");
+  o.max_iterations = 5;  // "killed" after step 5; last checkpoint: end of epoch 1 (step 4)
+  const KpnTrainResult first = train_kpn(o);
+  ASSERT_EQ(first.losses.size(), 5u);
+  const nn::TensorFile ck = nn::load_tensor_file(o.out_dir + "/kpn_checkpoint.cnt");
+  EXPECT_EQ(read_counters(ck, "ck", "kpn").iteration, 4);
+  o.max_iterations = -1;
+  o.resume = true;
+  const KpnTrainResult rest = train_kpn(o);
+  ASSERT_EQ(rest.losses.size(), 4u);
+  for (size_t i = 0; i < 4; ++i) {
+    EXPECT_EQ(rest.losses[i].total, full.losses[4 + i].total) << "step " << 5 + i;
+    EXPECT_EQ(rest.losses[i].keypoints, full.losses[4 + i].keypoints) << "step " << 5 + i;
+  }
+  const nn::TensorFile a = nn::load_tensor_file(full.weights_path);
+  const nn::TensorFile b = nn::load_tensor_file(rest.weights_path);
+  ASSERT_EQ(a.tensors.size(), b.tensors.size());
+  for (size_t t = 0; t < a.tensors.size(); ++t)
+    for (int64_t i = 0; i < a.tensors[t].second.numel(); ++i)
+      ASSERT_EQ(a.tensors[t].second[i], b.tensors[t].second[i]) << a.tensors[t].first;
+  // The log holds each iteration once, the resumed part rewritten.
+  const auto log = read_log(o.out_dir + "/kpn_log.jsonl");
+  ASSERT_EQ(log.size(), 8u);
+  for (size_t i = 0; i < 8; ++i) EXPECT_EQ(log[i]["iteration"], static_cast<int>(i) + 1);
+}
+
+TEST_F(TrainKpn, NonFiniteLossStopsAndKeepsTheCheckpoint) {
+  KpnTrainOptions o = base("nan");
+  o.lr = 1e30;  // the first update overflows the output layer
+  o.checkpoint_every = 1;
+  try {
+    train_kpn(o);
+    FAIL() << "expected TrainingDiverged";
+  } catch (const TrainingDiverged& e) {
+    EXPECT_NE(std::string(e.what()).find("non-finite"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("kpn_checkpoint.cnt"), std::string::npos) << e.what();
+  }
+  // Whatever checkpoint exists is a complete, loadable file of finite numbers.
+  if (fs::exists(o.out_dir + "/kpn_checkpoint.cnt")) {
+    const nn::TensorFile ck = nn::load_tensor_file(o.out_dir + "/kpn_checkpoint.cnt");
+    for (const auto& [name, t] : ck.tensors)
+      for (int64_t i = 0; i < t.numel(); ++i) ASSERT_TRUE(std::isfinite(t[i])) << name;
+  }
+  EXPECT_FALSE(fs::exists(o.out_dir + "/kpn.cnt"));
+}
+
+TEST_F(TrainKpn, BadInput) {
+  KpnTrainOptions o = base("bad");
+  o.dataset = root_ + "/no-such-dataset";
+  EXPECT_ANY_THROW(train_kpn(o));
+  o = base("bad");
+  o.input_size = 70;
+  EXPECT_THROW(train_kpn(o), std::invalid_argument);
+  o = base("bad2");
+  o.resume = true;  // nothing to resume from
+  EXPECT_ANY_THROW(train_kpn(o));
+}
+
+}  // namespace
+}  // namespace cullnet::pipeline
