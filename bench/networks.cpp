@@ -2,7 +2,7 @@
 // training step (train-mode forward + backward of L = sum(r * y); no optimiser update),
 // at the shapes the pipeline runs them:
 //   kpn_forward          (1, 3, 416, 416)
-//   cullnet_forward      (6, 4, 112, 112)   six pose hypotheses
+//   cullnet_forward/6    (6, 4, 112, 112)   six pose hypotheses (and /1: one patch)
 //   kpn_train_step       (1, 3, 416, 416)
 //   cullnet_train_step   (8, 4, 112, 112)
 // Counters: GFLOP/s (forward convs + fc, 2 x MACs; a train step counts 3x the forward),
@@ -78,10 +78,11 @@ void cullnet_forward(benchmark::State& state) {
   CullNetResNet net(CullNetConfig{});
   net.init(1);
   net.set_training(false);
-  Tensor x({6, 4, 112, 112});
+  const int64_t batch = state.range(0);
+  Tensor x({batch, 4, 112, 112});
   fill(x, 3);
   for (auto _ : state) benchmark::DoNotOptimize(net.forward(x).data());
-  report(state, net.flops(6));
+  report(state, net.flops(batch));
 }
 
 void cullnet_train_step(benchmark::State& state) {
@@ -101,7 +102,7 @@ void cullnet_train_step(benchmark::State& state) {
 }
 
 BENCHMARK(kpn_forward)->Unit(benchmark::kMillisecond)->UseRealTime();
-BENCHMARK(cullnet_forward)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(cullnet_forward)->Arg(1)->Arg(6)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(kpn_train_step)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(cullnet_train_step)->Unit(benchmark::kMillisecond)->UseRealTime();
 

@@ -4,7 +4,7 @@ side-by-side comparison on one machine (issue 3):
 
     python3 bench/torch_networks.py [--threads N] [--repeat R]
 
-kpn_forward (1, 3, 416, 416), cullnet_forward (6, 4, 112, 112), kpn_train_step
+kpn_forward (1, 3, 416, 416), cullnet_forward (1 and 6, 4, 112, 112), kpn_train_step
 (1, 3, 416, 416), cullnet_train_step (8, 4, 112, 112), width 1.0, random weights;
 forward in eval mode under no_grad, a train step = train-mode forward + backward of
 sum(r * y) (no optimiser update), as in the C++ benchmark. The networks are the ones
@@ -68,7 +68,8 @@ def main():
         return run
 
     cases = [("kpn_forward", forward(kpn, (1, 3, 416, 416))),
-             ("cullnet_forward", forward(cullnet, (6, 4, 112, 112))),
+             ("cullnet_forward/1", forward(cullnet, (1, 4, 112, 112))),
+             ("cullnet_forward/6", forward(cullnet, (6, 4, 112, 112))),
              ("kpn_train_step", train_step(kpn, (1, 3, 416, 416))),
              ("cullnet_train_step", train_step(cullnet, (8, 4, 112, 112)))]
     print("torch %s, %d threads" % (torch.__version__, args.threads))

@@ -142,7 +142,9 @@ LoadedNetwork load_network(const std::string& path) {
   LoadedNetwork net;
   const TensorFile file = load_tensor_file(path);
   net.metadata = file.metadata;
-  const std::string& arch = require_key(net.metadata, "arch", path);
+  if (!net.metadata.count("arch"))
+    throw FormatError(path + ": not a network weights file (no 'arch' metadata key)");
+  const std::string& arch = net.metadata.at("arch");
   if (arch == kKpnArch) {
     net.kpn = std::make_unique<KeypointProposalNet>(kpn_config_from_metadata(net.metadata, path));
   } else if (arch == kCullNetArch) {

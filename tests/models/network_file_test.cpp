@@ -129,6 +129,11 @@ TEST(NetworkFile, MetadataErrors) {
   std::remove(path.c_str());
   EXPECT_TRUE(contains(e, path) && contains(e, "unknown arch 'vgg16'")) << e;
   EXPECT_THROW(load_network(test::temp_path("does_not_exist.cnt")), FormatError);
+  f.metadata.clear();
+  save_tensor_file(path, f);
+  const std::string no_arch = error_of([&] { load_network(path); });
+  std::remove(path.c_str());
+  EXPECT_TRUE(contains(no_arch, "not a network weights file")) << no_arch;
 
   KeypointProposalNet net(kpn_config_from_metadata({{"arch", kKpnArch},
                                                     {"width", "0.03125"},
@@ -138,6 +143,36 @@ TEST(NetworkFile, MetadataErrors) {
                                                    "f"));
   EXPECT_THROW(save_network(test::temp_path("x.cnt"), net, {{"arch", "other"}}),
                std::invalid_argument);
+}
+
+TEST(NetworkFile, BackboneIntoAnotherHead) {
+  KpnConfig c;
+  c.width = 0.0625;
+  c.input_size = 64;
+  KeypointProposalNet src(c);
+  src.init(21);
+  const std::string path = test::temp_path("backbone.cnt");
+  save_network(path, src);
+  c.keypoints = 4;
+  c.classes = 3;
+  KeypointProposalNet dst(c);
+  dst.init(22);
+  EXPECT_EQ(load_kpn_backbone(path, dst), 52 * 5);
+  const auto a = src.collect(), b = dst.collect();
+  for (size_t i = 0; i < b.size(); ++i) {
+    const bool backbone = std::stoi(b[i].name.substr(7)) <= 74;
+    if (backbone) {
+      EXPECT_EQ(test::max_relative_error(*b[i].value, *a[i].value), 0.0) << b[i].name;
+    } else if (b[i].value->shape() == a[i].value->shape() &&
+               b[i].name.find("conv.weight") != std::string::npos) {  // head: dst's own init
+      EXPECT_GT(test::max_relative_error(*b[i].value, *a[i].value), 0.0) << b[i].name;
+    }
+  }
+  c.width = 0.125;  // another width: shapes differ
+  KeypointProposalNet wide(c);
+  const std::string e = error_of([&] { load_kpn_backbone(path, wide); });
+  std::remove(path.c_str());
+  EXPECT_TRUE(contains(e, "'layers.0.conv.weight' has shape (2, 3, 3, 3)")) << e;
 }
 
 TEST(NetworkFile, FormatDoubleRoundTrips) {
