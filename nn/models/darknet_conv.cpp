@@ -4,71 +4,81 @@
 
 namespace cullnet::nn::models {
 
-namespace {
-Conv2dOptions conv_options(int64_t in, int64_t out, int64_t k, int64_t s, bool bn) {
-  Conv2dOptions o;
-  o.in_channels = in;
-  o.out_channels = out;
-  o.kernel = k;
-  o.stride = s;
-  o.padding = k / 2;
-  o.bias = !bn;
-  return o;
-}
-}  // namespace
-
 DarknetConv::DarknetConv(int64_t in_channels, int64_t out_channels, int64_t kernel, int64_t stride,
-                         bool batch_normalize)
-    : conv_(conv_options(in_channels, out_channels, kernel, stride, batch_normalize)) {
+                         bool batch_normalize) {
   if (batch_normalize) {
-    bn_ = std::make_unique<BatchNorm2d>(out_channels);
-    act_ = std::make_unique<LeakyReLU>(0.1f);
+    ConvBnActOptions o;
+    o.in_channels = in_channels;
+    o.out_channels = out_channels;
+    o.kernel = kernel;
+    o.stride = stride;
+    o.padding = kernel / 2;
+    o.leaky_relu = true;
+    o.slope = 0.1f;
+    block_ = std::make_unique<ConvBnAct>(o);
+  } else {
+    Conv2dOptions o;
+    o.in_channels = in_channels;
+    o.out_channels = out_channels;
+    o.kernel = kernel;
+    o.stride = stride;
+    o.padding = kernel / 2;
+    o.bias = true;
+    linear_ = std::make_unique<Conv2d>(o);
   }
 }
 
 const Tensor& DarknetConv::forward(const Tensor& x) {
-  const Tensor& z = conv_.forward(x);
-  if (!bn_) return z;
-  return act_->forward(bn_->forward(z));
+  return block_ ? block_->forward(x) : linear_->forward(x);
 }
 
 const Tensor& DarknetConv::backward(const Tensor& dy) {
-  if (!bn_) return conv_.backward(dy);
-  return conv_.backward(bn_->backward(act_->backward(dy)));
+  return block_ ? block_->backward(dy) : linear_->backward(dy);
 }
 
 void DarknetConv::collect(const std::string& prefix, std::vector<NamedTensor>& out) {
-  conv_.collect(prefix + "conv.", out);
-  if (bn_) bn_->collect(prefix + "bn.", out);
+  if (block_)
+    block_->collect(prefix, out);
+  else
+    linear_->collect(prefix + "conv.", out);
 }
 
 void DarknetConv::set_training(bool training) {
   Layer::set_training(training);
-  conv_.set_training(training);
-  if (bn_) {
-    bn_->set_training(training);
-    act_->set_training(training);
-  }
+  if (block_)
+    block_->set_training(training);  // inference: folds BatchNorm into the conv
+  else
+    linear_->set_training(training);
 }
 
 void DarknetConv::set_use_reference(bool on) {
-  conv_.set_algorithm(on ? ConvAlgorithm::Reference : ConvAlgorithm::Default);
-  if (bn_) {
-    bn_->set_use_reference(on);
-    act_->set_use_reference(on);
+  const ConvAlgorithm a = on ? ConvAlgorithm::Reference : ConvAlgorithm::Default;
+  if (!block_) {
+    linear_->set_algorithm(a);
+    return;
   }
+  block_->set_algorithm(a);
+  block_->bn.set_use_reference(on);
+  block_->act.set_use_reference(on);
+}
+
+void DarknetConv::weights_changed() {
+  conv().invalidate_weights();
+  if (block_ && !training()) block_->prepare_inference();
 }
 
 void DarknetConv::init(std::mt19937_64& rng) {
-  kaiming_normal(conv_.weight.value, Fan::In, bn_ ? 0.1 : 1.0, rng);
-  if (!bn_) {
-    conv_.bias.value.zero();
-    return;
+  kaiming_normal(conv().weight.value, Fan::In, block_ ? 0.1 : 1.0, rng);
+  if (block_) {
+    BatchNorm2d& bn = block_->bn;
+    bn.weight.value.fill(1.0f);
+    bn.bias.value.zero();
+    bn.running_mean.zero();
+    bn.running_var.fill(1.0f);
+  } else {
+    linear_->bias.value.zero();
   }
-  bn_->weight.value.fill(1.0f);
-  bn_->bias.value.zero();
-  bn_->running_mean.zero();
-  bn_->running_var.fill(1.0f);
+  weights_changed();
 }
 
 }  // namespace cullnet::nn::models

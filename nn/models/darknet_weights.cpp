@@ -76,7 +76,7 @@ DarknetLoadResult load_darknet_weights(const std::string& path, KeypointProposal
       std::memcpy(t->data(), bytes.data() + offset, t->numel() * sizeof(float));
       offset += t->numel() * sizeof(float);
     }
-    cv->conv().invalidate_weights();  // cached transforms (Winograd) are stale now
+    cv->weights_changed();  // cached transforms and folded BatchNorm are stale now
     r.last_layer = index;
     ++r.convs_loaded;
   }

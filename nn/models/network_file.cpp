@@ -178,7 +178,7 @@ int load_kpn_backbone(const std::string& path, KeypointProposalNet& net) {
   }
   for (const auto& [dst, src] : copies) *dst->value = *src;
   for (auto& [i, cv] : net.convs())
-    if (i <= 74) cv->conv().invalidate_weights();
+    if (i <= 74) cv->weights_changed();
   return static_cast<int>(copies.size());
 }
 

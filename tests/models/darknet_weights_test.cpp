@@ -92,7 +92,21 @@ TEST(DarknetWeights, WholeNetworkWithNewHeader) {
   randomise(src, 100);
   const std::string path = write_darknet("all.weights", src, 75, 0, 2);
   const DarknetLoadResult r = load_darknet_weights(path, dst);
+  // Loading into a network already in inference mode refolds BatchNorm: same outputs.
+  KeypointProposalNet dst_eval(tiny());
+  dst_eval.set_training(false);
+  load_darknet_weights(path, dst_eval);
   std::remove(path.c_str());
+  {
+    KeypointProposalNet& a = dst;
+    a.set_training(false);
+    Tensor x({1, 3, 32, 32});
+    test::fill_uniform(x, 8);
+    const Tensor ya = *a.forward(x)[2];
+    const Tensor yb = *dst_eval.forward(x)[2];
+    EXPECT_EQ(test::max_relative_error(yb, ya), 0.0);
+    a.set_training(true);
+  }
   EXPECT_EQ(r.header.bytes(), 20);
   EXPECT_EQ(r.header.seen, 32013312);
   EXPECT_EQ(r.header.revision, 5);
