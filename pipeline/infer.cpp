@@ -1,0 +1,111 @@
+#include "pipeline/infer.h"
+
+#include <cstdio>
+#include <filesystem>
+
+#include "pipeline/svg_plot.h"
+#include "render/overlay.h"
+
+namespace cullnet::pipeline {
+namespace fs = std::filesystem;
+
+namespace {
+
+nlohmann::ordered_json pose_json(const pose::Pose& p) {
+  nlohmann::ordered_json j;
+  j["R"] = {{p.R(0, 0), p.R(0, 1), p.R(0, 2)},
+            {p.R(1, 0), p.R(1, 1), p.R(1, 2)},
+            {p.R(2, 0), p.R(2, 1), p.R(2, 2)}};
+  j["t"] = {p.t.x(), p.t.y(), p.t.z()};
+  return j;
+}
+
+// JSON has no NaN: unscored confidences are null.
+nlohmann::ordered_json number_or_null(double v) {
+  return std::isfinite(v) ? nlohmann::ordered_json(v) : nlohmann::ordered_json(nullptr);
+}
+
+}  // namespace
+
+nlohmann::ordered_json estimate_to_json(const std::string& image, const PoseEstimate& e,
+                                        bool use_cullnet) {
+  nlohmann::ordered_json j;
+  j["image"] = image;
+  j["found"] = e.found();
+  if (e.found()) {
+    const PoseHypothesis& b = e.best();
+    j["pose"] = pose_json(b.pose);
+    j["confidence"] = number_or_null(use_cullnet ? b.cullnet_confidence : b.kpn_confidence);
+    j["selected_by"] = use_cullnet ? "cullnet" : "kpn";
+  }
+  nlohmann::ordered_json cands = nlohmann::ordered_json::array();
+  for (const PoseHypothesis& h : e.hypotheses) {
+    nlohmann::ordered_json c;
+    c["valid"] = h.valid;
+    if (h.valid) c["pose"] = pose_json(h.pose);
+    c["kpn_confidence"] = h.kpn_confidence;
+    c["cullnet_confidence"] = number_or_null(h.cullnet_confidence);
+    c["scale"] = h.scale;
+    c["cell"] = {h.row, h.col};
+    cands.push_back(c);
+  }
+  j["candidates"] = cands;
+  const EstimateTimings& t = e.timings;
+  j["timings_ms"] = {{"resize", t.resize},   {"kpn", t.kpn},     {"decode", t.decode},
+                     {"epnp", t.epnp},       {"masks", t.masks}, {"patches", t.patches},
+                     {"cullnet", t.cullnet}, {"total", t.total}};
+  return j;
+}
+
+render::Image draw_estimate(const render::Image& image, const pose::Intrinsics& K,
+                            const Eigen::Matrix3Xd& model_keypoints, const PoseEstimate& e,
+                            bool use_cullnet, const pose::Pose* truth) {
+  render::Image out = image;
+  for (size_t i = e.hypotheses.size(); i-- > 1;)
+    if (e.hypotheses[i].valid)
+      render::draw_box(out, pose::project(K, e.hypotheses[i].pose, model_keypoints),
+                       {150, 150, 150});
+  if (truth) render::draw_box(out, pose::project(K, *truth, model_keypoints), {40, 90, 255}, 2);
+  if (e.found()) {
+    const PoseHypothesis& b = e.best();
+    render::draw_box(out, pose::project(K, b.pose, model_keypoints), {40, 230, 40}, 2);
+    const double c = use_cullnet ? b.cullnet_confidence : b.kpn_confidence;
+    char text[48];
+    std::snprintf(text, sizeof text, "%s %.2f", use_cullnet ? "CULLNET" : "KPN",
+                  std::isfinite(c) ? c : 0.0);
+    render::draw_text(out, 4, 4, text, {255, 255, 0}, 2);
+  }
+  return out;
+}
+
+nlohmann::ordered_json run_infer(const InferOptions& o) {
+  const pose::Intrinsics K = parse_intrinsics(o.camera);
+  if (o.images.empty()) throw std::invalid_argument("infer: no images given");
+  for (const auto& path : o.images)
+    if (!fs::is_regular_file(path))
+      throw std::invalid_argument("infer: image '" + path + "' not found");
+  PoseEstimatorOptions eo;
+  eo.k = o.k;
+  eo.use_cullnet = o.use_cullnet;
+  eo.bias_file = o.bias_file;
+  eo.mesh_scale = o.mesh_scale;
+  PoseEstimator estimator(o.kpn, o.cullnet, o.mesh, eo);
+  if (!o.overlay_dir.empty()) fs::create_directories(o.overlay_dir);
+  if (!o.out_dir.empty()) fs::create_directories(o.out_dir);
+  nlohmann::ordered_json all = nlohmann::ordered_json::array();
+  for (const auto& path : o.images) {
+    const render::Image image = render::load_image(path);
+    const PoseEstimate e = estimator.estimate(image, K);
+    nlohmann::ordered_json j = estimate_to_json(path, e, o.use_cullnet);
+    const std::string stem = fs::path(path).stem().string();
+    if (!o.out_dir.empty())
+      write_text_file((fs::path(o.out_dir) / (stem + ".json")).string(), j.dump(2) + "\n");
+    if (!o.overlay_dir.empty())
+      render::save_image((fs::path(o.overlay_dir) / (stem + ".png")).string(),
+                         draw_estimate(image, K, estimator.model_keypoints(), e, o.use_cullnet));
+    all.push_back(std::move(j));
+  }
+  return all;
+}
+
+}  // namespace cullnet::pipeline

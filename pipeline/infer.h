@@ -1,0 +1,41 @@
+// `cullnet infer`: pose estimates of images as JSON, and overlay images for people.
+#pragma once
+
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "pipeline/pose_estimator.h"
+
+namespace cullnet::pipeline {
+
+struct InferOptions {
+  std::string kpn, cullnet, mesh;
+  double mesh_scale = 1.0;
+  std::string camera;  // "fx,fy,cx,cy"
+  int k = 6;
+  bool use_cullnet = true;
+  std::string bias_file;
+  std::string overlay_dir;  // empty: no overlays
+  std::string out_dir;      // empty: no per-image JSON files
+  std::vector<std::string> images;
+};
+
+// The estimate of one image: the chosen pose (R row-major 3x3, t in metres), its
+// calibrated confidence (CullNet's score, or the KPN confidence with use_cullnet off),
+// every candidate with both confidences, and the latency breakdown in milliseconds.
+nlohmann::ordered_json estimate_to_json(const std::string& image, const PoseEstimate& e,
+                                        bool use_cullnet);
+
+// A copy of the image with every candidate's projected 3D box (grey), the chosen one
+// (green) and its confidence as text; `truth` (optional) drawn in blue.
+render::Image draw_estimate(const render::Image& image, const pose::Intrinsics& K,
+                            const Eigen::Matrix3Xd& model_keypoints, const PoseEstimate& e,
+                            bool use_cullnet, const pose::Pose* truth = nullptr);
+
+// Runs the whole command: checks every image exists before loading networks; throws
+// std::invalid_argument naming a missing image or a bad camera string. Returns the JSON
+// array of all images (also written per image under out_dir as <stem>.json).
+nlohmann::ordered_json run_infer(const InferOptions& options);
+
+}  // namespace cullnet::pipeline

@@ -1,0 +1,108 @@
+// PoseEstimator: the embedding API of cullnet -- one RGB image and its camera in, ranked
+// 6-DoF pose hypotheses of the known object out (CullNet paper, Sec. 3):
+//   1. the KPN proposes n = 9 keypoints per cell at three scales (image resized to the
+//      network input; keypoints mapped back to image pixels),
+//   2. the top-k proposals by KPN confidence each give a pose by EPnP,
+//   3. for each pose, the mesh's mask is rasterised and a (k, 4, 112, 112) RGB + mask
+//      patch batch is cut from the image,
+//   4. CullNet scores every patch with its estimate of the calibrated confidence (eq. 2-3);
+//      hypotheses are ranked by it (or, without CullNet, by the KPN confidence),
+//   5. optionally the per-object bias correction of the z translation (Sec. 3.4) is added.
+//
+// Thread safety: an instance keeps its networks' buffers, so one instance serves one
+// thread at a time; separate instances share nothing (no globals) and may run
+// concurrently from different threads.
+#pragma once
+
+#include <Eigen/Core>
+#include <limits>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "nn/tensor.h"
+#include "pose/camera.h"
+#include "pose/mesh.h"
+#include "render/image.h"
+
+namespace cullnet::pipeline {
+
+struct PoseEstimatorOptions {
+  int k = 6;                // proposals turned into poses (paper: 6 at test time)
+  bool use_cullnet = true;  // false: rank by the KPN confidence (the argmax baseline)
+  std::string bias_file;    // z offsets written by `cullnet bias`; empty: none
+  double mesh_scale = 1.0;  // factor to metres for load_mesh (BOP .ply: 0.001)
+  int class_id = 0;         // the KPN class of this object
+  bool refine = false;      // Levenberg-Marquardt refinement after EPnP
+  int patch_size = 112;     // without CullNet (train-cull); else CullNet's input size
+};
+
+struct PoseHypothesis {
+  pose::Pose pose;            // model -> camera, metres (bias correction applied if set)
+  bool valid = false;         // EPnP gave a pose
+  double kpn_confidence = 0;  // the KPN cell's sigmoid confidence
+  double cullnet_confidence = std::numeric_limits<double>::quiet_NaN();  // NaN: not scored
+  Eigen::Matrix2Xd keypoints;                                            // (2, 9) in image pixels
+  int scale = 0;            // KPN output 0 (S/32), 1 (S/16), 2 (S/8)
+  int row = 0, col = 0;     // the proposing cell
+  bool mask_empty = false;  // the pose's mask missed the image (patch is blank)
+};
+
+// Milliseconds per stage of the last estimate().
+struct EstimateTimings {
+  double resize = 0, kpn = 0, decode = 0, epnp = 0, masks = 0, patches = 0, cullnet = 0;
+  double total = 0;
+};
+
+struct PoseEstimate {
+  std::vector<PoseHypothesis> hypotheses;  // ranked, best first
+  EstimateTimings timings;
+  bool found() const { return !hypotheses.empty() && hypotheses.front().valid; }
+  const PoseHypothesis& best() const { return hypotheses.front(); }
+};
+
+class PoseEstimator {
+ public:
+  // kpn_weights / cullnet_weights: files written by train-kpn / train-cull (cullnet_weights
+  // may be empty when options.use_cullnet is false). Throws (naming the file) when a file
+  // is missing or holds another network.
+  PoseEstimator(const std::string& kpn_weights, const std::string& cullnet_weights,
+                const std::string& mesh_path, const PoseEstimatorOptions& options = {});
+  ~PoseEstimator();
+  PoseEstimator(PoseEstimator&&) noexcept;
+  PoseEstimator& operator=(PoseEstimator&&) noexcept;
+
+  // image: RGB (H, W, 3). Throws std::invalid_argument for an empty or non-RGB image or
+  // non-finite / non-positive intrinsics.
+  PoseEstimate estimate(const render::Image& image, const pose::Intrinsics& K);
+
+  // The two halves of estimate(), for training CullNet and for evaluation:
+  // steps 1-2 for the top `k` proposals (ranked by KPN confidence), no bias correction;
+  std::vector<PoseHypothesis> propose(const render::Image& image, const pose::Intrinsics& K, int k,
+                                      EstimateTimings* timings = nullptr);
+  // step 3 alone: the (k, 4, S_c, S_c) patches of the hypotheses (sets mask_empty; an
+  // invalid or empty-mask hypothesis gets an all-zero patch). Owned by the estimator,
+  // overwritten by the next call. Used by train-cull, whose CullNet is in training.
+  const nn::Tensor& make_patches(const render::Image& image, const pose::Intrinsics& K,
+                                 std::vector<PoseHypothesis>& hypotheses,
+                                 EstimateTimings* timings = nullptr);
+  // steps 3-4 on any poses: fills cullnet_confidence and mask_empty (needs CullNet).
+  void score(const render::Image& image, const pose::Intrinsics& K,
+             std::vector<PoseHypothesis>& hypotheses, EstimateTimings* timings = nullptr);
+
+  const PoseEstimatorOptions& options() const;
+  double bias_offset() const;                       // metres added to t.z (0 without a bias file)
+  double object_diameter() const;                   // metres, of the mesh
+  const Eigen::Matrix3Xd& model_keypoints() const;  // (3, 9)
+  const pose::Mesh& mesh() const;                   // metres
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// "fx,fy,cx,cy" -> Intrinsics; throws std::invalid_argument quoting the string unless it
+// is four finite numbers with fx, fy > 0.
+pose::Intrinsics parse_intrinsics(const std::string& text);
+
+}  // namespace cullnet::pipeline
