@@ -1,5 +1,9 @@
 #include "nn/kernels/conv_im2col.h"
 
+// GCC 12 at -O1 (the sanitizer build) reports a false -Wuninitialized inside its own
+// avx512fintrin.h (`__m512 __Y = __Y`) when inlining Eigen's GEMM packing.
+#pragma GCC diagnostic ignored "-Wuninitialized"
+
 #include <omp.h>
 
 #include <Eigen/Core>

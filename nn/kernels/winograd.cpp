@@ -1,5 +1,9 @@
 #include "nn/kernels/winograd.h"
 
+// GCC 12 at -O1 (the sanitizer build) reports a false -Wuninitialized inside its own
+// avx512fintrin.h (`__m512 __Y = __Y`) when inlining Eigen's GEMM packing.
+#pragma GCC diagnostic ignored "-Wuninitialized"
+
 #include <omp.h>
 
 #include <Eigen/Core>
@@ -172,17 +176,65 @@ void winograd_transform_weights(const float* w, int64_t Cout, int64_t Cin, bool 
     }
 }
 
+namespace {
+
+// One chunk of tile rows [tr0, tr0 + rows) of image n, all three stages on this thread.
+void forward_chunk(const ConvGeometry& g, const Tiling& t, const float* x, const float* u,
+                   const ConvEpilogue& epilogue, float* y, int64_t n, int64_t tr0, int64_t rows,
+                   float* V, float* M, float* scratch) {
+  const int64_t T = rows * t.tw;
+  for (int64_t c = 0; c < g.Cin; ++c)
+    for (int64_t r = 0; r < rows; ++r)
+      input_transform_row(g, t, x + (n * g.Cin + c) * g.H * g.W, tr0 + r, V + c * T + r * t.tw,
+                          g.Cin * T, scratch);
+  for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
+    MatrixMap(M + xi * g.Cout * T, g.Cout, T).noalias() =
+        ConstMatrixMap(u + xi * g.Cout * g.Cin, g.Cout, g.Cin) *
+        ConstMatrixMap(V + xi * g.Cin * T, g.Cin, T);
+  for (int64_t co = 0; co < g.Cout; ++co)
+    for (int64_t r = 0; r < rows; ++r)
+      output_transform_row(g, t, M + co * T + r * t.tw, g.Cout * T, tr0 + r, co, epilogue,
+                           y + (n * g.Cout + co) * g.P(), scratch);
+}
+
+}  // namespace
+
 void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u,
                            const ConvEpilogue& epilogue, float* y) {
-  const Tiling t = make_tiling(g);
   const int threads = omp_get_max_threads();
-  const int64_t T_max = t.chunk_rows * t.tw;
+  Tiling t = make_tiling(g);
   Workspace& ws = Workspace::for_this_thread();
-  float* V = ws.get(Workspace::kWinogradInput, kWinogradPositions * g.Cin * T_max);
-  float* M = ws.get(Workspace::kWinogradOutput, kWinogradPositions * g.Cout * T_max);
   const int64_t scratch_floats = 64 * t.lane;
   float* scratch = ws.reserve_private(Workspace::kPartial, scratch_floats, threads);
+  const int64_t per_row = kWinogradPositions * (g.Cin + g.Cout) * t.tw;
 
+  if (t.th >= 4 * threads) {
+    // Large images: each thread runs whole chunks with private V and M (no barriers);
+    // chunks of about 1 MiB of V + M each, at least two per thread.
+    const int64_t rows = std::clamp<int64_t>((int64_t{1} << 18) / per_row, 1,
+                                             (t.th + 2 * threads - 1) / (2 * threads));
+    const int64_t chunks = (t.th + rows - 1) / rows;
+    const int64_t v_floats = kWinogradPositions * g.Cin * rows * t.tw;
+    const int64_t m_floats = kWinogradPositions * g.Cout * rows * t.tw;
+    float* V = ws.reserve_private(Workspace::kWinogradInput, v_floats, threads);
+    float* M = ws.reserve_private(Workspace::kWinogradOutput, m_floats, threads);
+#pragma omp parallel for schedule(dynamic, 1)
+    for (int64_t task = 0; task < g.N * chunks; ++task) {
+      const int me = omp_get_thread_num();
+      const int64_t n = task / chunks, tr0 = (task % chunks) * rows;
+      forward_chunk(g, t, x, u, epilogue, y, n, tr0, std::min(rows, t.th - tr0),
+                    V + Workspace::slice_stride(v_floats) * me,
+                    M + Workspace::slice_stride(m_floats) * me,
+                    scratch + Workspace::slice_stride(scratch_floats) * me);
+    }
+    return;
+  }
+
+  // Small images: few tiles, large U. All threads share each chunk so that U is streamed
+  // once per chunk: the transforms split (channel, tile row) pairs, the GEMMs split xi.
+  const int64_t T_max = t.chunk_rows * t.tw;
+  float* V = ws.get(Workspace::kWinogradInput, kWinogradPositions * g.Cin * T_max);
+  float* M = ws.get(Workspace::kWinogradOutput, kWinogradPositions * g.Cout * T_max);
 #pragma omp parallel
   {
     float* mine = scratch + Workspace::slice_stride(scratch_floats) * omp_get_thread_num();
