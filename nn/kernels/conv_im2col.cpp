@@ -28,6 +28,8 @@ constexpr int64_t kPrivateBandFloats = int64_t{1} << 18;  // 1 MiB
 constexpr int64_t kSharedBandFloats = int64_t{1} << 20;  // 4 MiB
 // Backward-weights rewrites its dW block once per band: at least this many columns.
 constexpr int64_t kMinWeightBandColumns = 512;
+// Backward-weights keeps a private dW per thread up to this size (4 MiB).
+constexpr int64_t kPrivateWeightFloats = int64_t{1} << 20;
 
 // Output rows per band so that a band holds about `max_floats` column-matrix floats.
 int64_t band_rows(const ConvGeometry& g, int64_t rows_per_column, int64_t max_floats) {
@@ -164,6 +166,48 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
         for (int64_t p = 0; p < P; ++p) s += row[p];
         db[co] += static_cast<float>(s);
       }
+  }
+
+  if (g.Cout * K <= kPrivateWeightFloats) {
+    // Small dW: each thread accumulates whole bands into its own dW copy (no barriers
+    // inside the loop), then the copies are summed.
+    const int threads = omp_get_max_threads();
+    const int64_t dw_floats = g.Cout * K;
+    const int64_t rows = band_rows(g, K, kPrivateBandFloats);
+    const int64_t bands = (g.Ho + rows - 1) / rows, band_floats = K * rows * g.Wo;
+    float* partial = ws.reserve_private(Workspace::kPartial, dw_floats, threads);
+    float* cols =
+        g.is_pointwise() ? nullptr : ws.reserve_private(Workspace::kColumns, band_floats, threads);
+#pragma omp parallel
+    {
+      const int me = omp_get_thread_num();
+      float* mine = partial + Workspace::slice_stride(dw_floats) * me;
+      std::memset(mine, 0, sizeof(float) * dw_floats);
+      MatrixMap dW_mine = map(mine, g.Cout, K, K);
+#pragma omp for schedule(dynamic, 1)
+      for (int64_t task = 0; task < g.N * bands; ++task) {
+        const int64_t n = task / bands, oh0 = (task % bands) * rows;
+        const int64_t oh1 = std::min(g.Ho, oh0 + rows), width = (oh1 - oh0) * g.Wo;
+        const float* band = x + n * g.Cin * HW + oh0 * g.Wo;
+        int64_t ld = P;
+        if (!g.is_pointwise()) {
+          float* col = cols + Workspace::slice_stride(band_floats) * me;
+          im2col_rows(g, x + n * g.Cin * HW, oh0, oh1, 0, g.Cin, col);
+          band = col;
+          ld = width;
+        }
+        dW_mine.noalias() += cmap(dy + n * g.Cout * P + oh0 * g.Wo, g.Cout, width, P) *
+                             cmap(band, K, width, ld).transpose();
+      }
+      const int nt = omp_get_num_threads();
+#pragma omp for schedule(static)
+      for (int64_t i = 0; i < dw_floats; ++i) {
+        float sum = 0;
+        for (int t = 0; t < nt; ++t) sum += partial[Workspace::slice_stride(dw_floats) * t + i];
+        dw[i] += sum;
+      }
+    }
+    return;
   }
 
   const int64_t rows = g.is_pointwise()
