@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <cstdio>
+#include <memory>
 
 #include "model_test_util.h"
 #include "nn/io/tensor_file.h"
@@ -200,10 +201,10 @@ TEST(NetworkInfo, DescribesBothNetworks) {
   std::snprintf(expected, sizeof expected, "%.3f MFLOP", kpn.flops(1) * 1e-6);
   EXPECT_TRUE(contains(da, expected)) << da;
 
-  CullNetResNet cn(CullNetConfig{});
-  save_network(path, cn);
-  LoadedNetwork b = load_network(path);
   std::remove(path.c_str());
+  LoadedNetwork b;  // full width: described without a 94 MB file round trip
+  b.cullnet = std::make_unique<CullNetResNet>(CullNetConfig{});
+  b.metadata = b.cullnet->metadata();
   const std::string db = describe_network(b);
   EXPECT_TRUE(contains(db, "parameters: 23,513,217")) << db;
   EXPECT_TRUE(contains(db, "2.171 GFLOP")) << db;
