@@ -1,0 +1,55 @@
+// `cullnet train-cull`: trains CullNet on the KPN's proposals (pipeline/train_cull.h).
+#include <cstdio>
+#include <memory>
+
+#include "commands.h"
+#include "pipeline/train_cull.h"
+
+namespace cullnet::app {
+
+void add_train_cull_command(CLI::App& app) {
+  auto o = std::make_shared<pipeline::CullTrainOptions>();
+  CLI::App* cmd = app.add_subcommand(
+      "train-cull", "Train CullNet to score the KPN's pose proposals (calibrated confidence)");
+  cmd->add_option("--data", o->dataset, "BOP dataset root folder")->required();
+  cmd->add_option("--split", o->split, "Split to train on")->capture_default_str();
+  cmd->add_option("--kpn", o->kpn_weights, "Trained KPN weights (train-kpn's kpn.cnt)")->required();
+  cmd->add_option("--out", o->out_dir, "Output folder (checkpoint, weights, log)")->required();
+  cmd->add_option("--object", o->object_id, "BOP obj_id (0: the first object)");
+  cmd->add_option("--width", o->width, "CullNet width multiplier (1.0 = ResNet-50)")
+      ->capture_default_str();
+  cmd->add_option("--patch-size", o->patch_size, "Patch side in pixels")->capture_default_str();
+  cmd->add_option("--k", o->k, "KPN proposals per image (plus as many perturbed)")
+      ->capture_default_str();
+  cmd->add_option("--rotation-noise", o->rotation_noise_deg, "Perturbation sigma, degrees")
+      ->capture_default_str();
+  cmd->add_option("--translation-noise", o->translation_noise,
+                  "Perturbation sigma, fraction of the distance")
+      ->capture_default_str();
+  cmd->add_option("--epochs", o->epochs, "Epochs")->capture_default_str();
+  cmd->add_option("--lr-step", o->lr_step, "Epoch from which lr is divided by 10")
+      ->capture_default_str();
+  cmd->add_option("--batch", o->batch_size, "Patches per batch")->capture_default_str();
+  cmd->add_option("--lr", o->lr, "Learning rate")->capture_default_str();
+  cmd->add_option("--momentum", o->momentum, "SGD momentum")->capture_default_str();
+  cmd->add_option("--weight-decay", o->weight_decay, "SGD weight decay")->capture_default_str();
+  cmd->add_option("--seed", o->seed, "Random seed")->capture_default_str();
+  cmd->add_option("--checkpoint-every", o->checkpoint_every, "Iterations between checkpoints")
+      ->capture_default_str();
+  cmd->add_option("--log-every", o->log_every, "Iterations between log lines")
+      ->capture_default_str();
+  cmd->add_flag("--resume", o->resume, "Continue from <out>/cullnet_checkpoint.cnt");
+  cmd->add_option("--max-iterations", o->max_iterations,
+                  "Stop after this many iterations without writing (testing)");
+  cmd->add_option("--max-seconds", o->max_seconds,
+                  "Time budget: checkpoint, save and stop after this many seconds");
+  cmd->add_flag("!--no-progress", o->progress, "No progress bar");
+  cmd->callback([o]() {
+    const auto r = pipeline::train_cull(*o);
+    std::printf("train-cull: %lld iterations on %d images%s; weights %s\n",
+                static_cast<long long>(r.iterations), r.images, r.finished ? " (finished)" : "",
+                r.weights_path.empty() ? "(not written)" : r.weights_path.c_str());
+  });
+}
+
+}  // namespace cullnet::app

@@ -1,0 +1,281 @@
+#include "pipeline/train_cull.h"
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "data/bop.h"
+#include "data/random.h"
+#include "nn/io/tensor_file.h"
+#include "nn/loss/sigmoid_mse.h"
+#include "nn/models/cullnet_resnet.h"
+#include "nn/models/network_file.h"
+#include "nn/optim/sgd.h"
+#include "pipeline/checkpoint.h"
+#include "pipeline/pose_estimator.h"
+#include "pipeline/progress.h"
+#include "pipeline/train_kpn.h"
+#include "pose/confidence.h"
+#include "pose/rotation.h"
+
+namespace cullnet::pipeline {
+namespace fs = std::filesystem;
+
+namespace {
+
+struct TrainImage {
+  int sample = 0;
+  pose::Pose truth;
+  std::vector<pose::Pose> proposals;  // valid EPnP poses of the top-k
+};
+
+// A random rotation of angle |N(0, sigma)| about a uniform axis, and a translation of
+// N(0, (frac * t_z)^2) per axis.
+pose::Pose perturb(const pose::Pose& p, double sigma_rad, double frac, data::Rng& rng) {
+  Eigen::Vector3d axis(rng.normal(), rng.normal(), rng.normal());
+  if (axis.norm() < 1e-12) axis = Eigen::Vector3d::UnitZ();
+  axis.normalize();
+  const double angle = std::abs(rng.normal()) * sigma_rad;
+  pose::Pose q;
+  q.R = pose::so3_exp(axis * angle) * p.R;
+  const double s = frac * std::abs(p.t.z());
+  q.t = p.t + Eigen::Vector3d(rng.normal() * s, rng.normal() * s, rng.normal() * s);
+  return q;
+}
+
+void truncate_log(const std::string& path, int64_t last) {
+  std::ifstream in(path);
+  if (!in) return;
+  std::ostringstream kept;
+  std::string line;
+  while (std::getline(in, line)) {
+    try {
+      if (nlohmann::json::parse(line).at("iteration").get<int64_t>() <= last) kept << line << "\n";
+    } catch (const std::exception&) {
+    }
+  }
+  in.close();
+  std::ofstream(path, std::ios::trunc) << kept.str();
+}
+
+}  // namespace
+
+CullTrainResult train_cull(const CullTrainOptions& o) {
+  if (o.dataset.empty() || o.kpn_weights.empty() || o.out_dir.empty())
+    throw std::invalid_argument("train-cull: dataset, KPN weights and output folder are required");
+  if (o.k < 1 || o.batch_size < 1 || o.epochs < 1 || o.checkpoint_every < 1 || o.log_every < 1)
+    throw std::invalid_argument("train-cull: k, batch size, epochs and intervals must be >= 1");
+  fs::create_directories(o.out_dir);
+  const std::string ckpt = (fs::path(o.out_dir) / "cullnet_checkpoint.cnt").string();
+  const std::string weights = (fs::path(o.out_dir) / "cullnet.cnt").string();
+  const std::string log_path = (fs::path(o.out_dir) / "cullnet_log.jsonl").string();
+
+  const data::Dataset ds = data::read_bop(o.dataset, o.split);
+  if (ds.objects.empty())
+    throw std::invalid_argument("train-cull: '" + o.dataset + "' has no objects");
+  const int obj = o.object_id > 0 ? o.object_id : ds.objects.begin()->first;
+  auto oit = ds.objects.find(obj);
+  if (oit == ds.objects.end() || oit->second.model_path.empty())
+    throw std::invalid_argument("train-cull: object " + std::to_string(obj) + " has no mesh in '" +
+                                o.dataset + "'");
+
+  PoseEstimatorOptions eo;
+  eo.k = o.k;
+  eo.use_cullnet = false;
+  eo.mesh_scale = oit->second.model_scale;
+  eo.patch_size = static_cast<int>(o.patch_size);
+  eo.class_id = static_cast<int>(std::distance(ds.objects.begin(), oit));
+  PoseEstimator estimator(o.kpn_weights, "", oit->second.model_path, eo);
+  const Eigen::Matrix3Xd& vertices = estimator.mesh().vertices;
+
+  // The KPN's proposals of every training image, once.
+  std::vector<TrainImage> images;
+  for (size_t s = 0; s < ds.samples.size(); ++s) {
+    const data::Sample& sample = ds.samples[s];
+    const data::Instance* inst = nullptr;
+    for (const auto& i : sample.instances)
+      if (i.obj_id == obj) inst = &i;
+    if (inst == nullptr) continue;
+    const render::Image img = render::load_image(sample.image_path);
+    TrainImage ti;
+    ti.sample = static_cast<int>(s);
+    ti.truth = inst->pose;
+    for (const auto& h : estimator.propose(img, sample.K, o.k))
+      if (h.valid) ti.proposals.push_back(h.pose);
+    if (!ti.proposals.empty()) images.push_back(std::move(ti));
+  }
+  if (images.empty())
+    throw std::runtime_error("train-cull: the KPN gave no valid pose on any image of '" +
+                             o.dataset + "/" + o.split + "'");
+
+  nn::models::CullNetConfig cfg;
+  cfg.input_size = o.patch_size;
+  cfg.width = o.width;
+  cfg.validate();
+  nn::models::CullNetResNet net(cfg);
+  net.init(o.seed);
+  net.set_training(true);
+  std::vector<nn::NamedTensor> tensors = net.collect();
+  nn::SgdOptions so;
+  so.momentum = o.momentum;
+  so.weight_decay = o.weight_decay;
+  so.schedule.lr0 = o.lr;
+  so.schedule.milestones = {o.lr_step};
+  nn::Sgd sgd(tensors, so);
+
+  TrainCounters counters;
+  counters.kind = "cullnet";
+  counters.seed = o.seed;
+  if (o.resume) {
+    const nn::TensorFile file = nn::load_tensor_file(ckpt);
+    counters = read_counters(file, ckpt, "cullnet");
+    if (counters.seed != o.seed)
+      throw std::invalid_argument(ckpt + ": checkpoint seed differs from --seed");
+    nn::apply_weights(file, ckpt, tensors);
+    sgd.load_state(file, ckpt);
+    truncate_log(log_path, counters.iteration);
+  }
+  auto save_checkpoint = [&]() {
+    nn::TensorFile file;
+    file.metadata = net.metadata();
+    nn::add_weights(file, tensors);
+    sgd.save_state(file);
+    write_counters(file, counters);
+    nn::save_tensor_file(ckpt, file);
+  };
+
+  // Patches per epoch: each image gives its proposals and as many perturbed copies.
+  int64_t per_epoch_patches = 0;
+  for (const auto& ti : images) per_epoch_patches += 2 * static_cast<int64_t>(ti.proposals.size());
+  const int64_t per_epoch = (per_epoch_patches + o.batch_size - 1) / o.batch_size;
+  ProgressBar bar("train-cull", o.epochs * per_epoch, counters.iteration,
+                  o.progress ? stderr : nullptr);
+  JsonlLog log(log_path, o.resume);
+  const auto start = std::chrono::steady_clock::now();
+  CullTrainResult result;
+  result.images = static_cast<int>(images.size());
+
+  const int64_t S = o.patch_size, patch_floats = 4 * S * S;
+  nn::Tensor batch, target, dlogits;
+  std::vector<PoseHypothesis> hyps;
+  while (counters.epoch < o.epochs) {
+    sgd.set_epoch(counters.epoch);
+    // The epoch's image order: a seeded shuffle (Fisher-Yates).
+    std::vector<int> order(images.size());
+    for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
+    data::Rng shuffle(data::mix_seed(o.seed, static_cast<uint64_t>(counters.epoch), 0x5eedULL));
+    for (size_t i = order.size(); i > 1; --i) std::swap(order[i - 1], order[shuffle.below(i)]);
+
+    // Skip the patches of the batches already done (resume), then fill batches.
+    int64_t skip = counters.batch * o.batch_size;
+    int64_t fill = 0;
+    batch.resize(nn::Shape{o.batch_size, 4, S, S});
+    target.resize(nn::Shape{o.batch_size, 1});
+    auto run_batch = [&](int64_t n) -> bool {  // false: stop now
+      nn::Tensor* x = &batch;
+      nn::Tensor xb, tb;
+      if (n < o.batch_size) {  // the epoch's last, partial batch
+        xb.resize(nn::Shape{n, 4, S, S});
+        tb.resize(nn::Shape{n, 1});
+        std::copy(batch.data(), batch.data() + n * patch_floats, xb.data());
+        std::copy(target.data(), target.data() + n, tb.data());
+        x = &xb;
+      }
+      const nn::Tensor& t = n < o.batch_size ? tb : target;
+      net.forward(*x);
+      const double loss = nn::sigmoid_mse_loss(
+          net.logits(), t, nullptr, nn::Normaliser::count(static_cast<double>(n)), dlogits);
+      const int64_t it = counters.iteration + 1;
+      if (!std::isfinite(loss))
+        throw TrainingDiverged("non-finite CullNet loss at iteration " + std::to_string(it) +
+                               ". Last good checkpoint: " + ckpt);
+      nn::zero_grad(tensors);
+      net.backward_logits(dlogits);
+      check_gradients_finite(tensors, it, ckpt);
+      if (o.gradient_hook) o.gradient_hook(tensors);
+      sgd.step();
+      ++counters.iteration;
+      ++counters.batch;
+      result.losses.push_back(loss);
+      const Terms shown = {{"loss", loss}, {"lr", sgd.lr()}};
+      bar.update(counters.iteration, n, shown);
+      if (counters.iteration % o.log_every == 0)
+        log.write(counters.iteration, counters.epoch, shown);
+      if (o.max_iterations >= 0 && counters.iteration >= o.max_iterations) return false;
+      if (counters.iteration % o.checkpoint_every == 0) save_checkpoint();
+      if (o.max_seconds >= 0 &&
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() >=
+              o.max_seconds) {
+        save_checkpoint();
+        nn::models::save_network(weights, net);
+        result.weights_path = weights;
+        std::fprintf(stderr, "\ntrain-cull: time budget of %.0f s reached at iteration %lld\n",
+                     o.max_seconds, static_cast<long long>(counters.iteration));
+        return false;
+      }
+      return true;
+    };
+
+    for (int idx : order) {
+      const TrainImage& ti = images[static_cast<size_t>(idx)];
+      const int64_t count = 2 * static_cast<int64_t>(ti.proposals.size());
+      if (skip >= count) {
+        skip -= count;
+        continue;
+      }
+      const data::Sample& sample = ds.samples[static_cast<size_t>(ti.sample)];
+      data::Rng rng(data::mix_seed(o.seed, static_cast<uint64_t>(counters.epoch),
+                                   static_cast<uint64_t>(ti.sample) + 1));
+      hyps.clear();
+      for (const auto& p : ti.proposals) {
+        PoseHypothesis h;
+        h.valid = true;
+        h.pose = p;
+        hyps.push_back(h);
+      }
+      for (const auto& p : ti.proposals) {
+        PoseHypothesis h;
+        h.valid = true;
+        h.pose = perturb(p, o.rotation_noise_deg * M_PI / 180, o.translation_noise, rng);
+        hyps.push_back(h);
+      }
+      const render::Image img = render::load_image(sample.image_path);
+      const nn::Tensor& patches = estimator.make_patches(img, sample.K, hyps);
+      for (int64_t i = skip; i < count; ++i) {
+        std::copy(patches.data() + i * patch_floats, patches.data() + (i + 1) * patch_floats,
+                  batch.data() + fill * patch_floats);
+        // Eq. 2-3: the target is the calibrated confidence of the pose.
+        target[fill] = static_cast<float>(pose::calibrated_confidence(
+            sample.K, vertices, hyps[static_cast<size_t>(i)].pose, ti.truth));
+        if (++fill == o.batch_size) {
+          fill = 0;
+          if (!run_batch(o.batch_size)) {
+            bar.finish();
+            result.iterations = counters.iteration;
+            return result;
+          }
+        }
+      }
+      skip = 0;
+    }
+    if (fill > 0 && !run_batch(fill)) {
+      bar.finish();
+      result.iterations = counters.iteration;
+      return result;
+    }
+    ++counters.epoch;
+    counters.batch = 0;
+    save_checkpoint();
+  }
+  bar.finish();
+  nn::models::save_network(weights, net);
+  result.iterations = counters.iteration;
+  result.weights_path = weights;
+  result.finished = true;
+  return result;
+}
+
+}  // namespace cullnet::pipeline

@@ -1,0 +1,121 @@
+#include "pipeline/train_cull.h"
+
+#include <gtest/gtest.h>
+
+#include <filesystem>
+
+#include "nn/io/tensor_file.h"
+#include "nn/models/network_file.h"
+#include "pipeline/checkpoint.h"
+#include "pipeline/train_kpn.h"
+#include "pose/model_info.h"
+#include "pose/rotation.h"
+#include "tiny_dataset.h"
+
+namespace cullnet::pipeline {
+namespace {
+
+namespace fs = std::filesystem;
+
+class TrainCull : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    root_ = test::scratch_dir("train_cull");
+    const test::TinyDataset d = test::make_tiny_dataset(root_ + "/data", {{"train", 4}}, 64, 64, 9);
+    // A KPN whose every cell proposes the box as seen at 0.4 m, shifted to the cell (its
+    // keypoint channels have zero weights and biases that encode that shape): random
+    // weights alone propose degenerate keypoints that EPnP rejects.
+    nn::models::KpnConfig kc;
+    kc.input_size = 64, kc.width = 1.0 / 32, kc.classes = 1;
+    nn::models::KeypointProposalNet kpn(kc);
+    kpn.init(3);
+    pose::Pose p;
+    p.t = Eigen::Vector3d(0, 0, 0.4);
+    p.R = pose::so3_exp(Eigen::Vector3d(0.4, 0.3, 0.1));
+    const Eigen::Matrix2Xd uv = pose::project(d.K, p, pose::compute_model_info(d.mesh).keypoints);
+    for (auto& t : kpn.collect()) {
+      for (int layer : {81, 93, 105}) {
+        const std::string prefix = "layers." + std::to_string(layer) + ".conv.";
+        if (t.name != prefix + "weight" && t.name != prefix + "bias") continue;
+        const int64_t G = 64 / (layer == 81 ? 32 : layer == 93 ? 16 : 8);
+        const double cell = 64.0 / static_cast<double>(G);
+        const int64_t per_channel = t.value->numel() / t.value->dim(0);
+        for (int64_t c = 0; c < 18; ++c) {
+          if (t.name == prefix + "weight") {
+            for (int64_t i = 0; i < per_channel; ++i) (*t.value)[c * per_channel + i] = 0;
+          } else {
+            const int64_t k = c / 2, axis = c % 2;
+            (*t.value)[c] = k == 0 ? 0.f  // sigmoid(0) = 0.5: the cell's centre
+                                   : static_cast<float>((uv(axis, k) - uv(axis, 0)) / cell + 0.5);
+          }
+        }
+      }
+    }
+    nn::models::save_network(root_ + "/kpn.cnt", kpn);
+  }
+  static void TearDownTestSuite() { fs::remove_all(root_); }
+  static CullTrainOptions base(const std::string& out) {
+    CullTrainOptions o;
+    o.dataset = root_ + "/data";
+    o.kpn_weights = root_ + "/kpn.cnt";
+    o.out_dir = root_ + "/" + out;
+    o.width = 1.0 / 32;
+    o.patch_size = 32;
+    o.k = 3;
+    o.batch_size = 4;
+    o.epochs = 2;
+    o.lr_step = 1;
+    o.checkpoint_every = 5;
+    o.progress = false;
+    return o;
+  }
+  static std::string root_;
+};
+std::string TrainCull::root_;
+
+TEST_F(TrainCull, LossFallsAndWeightsLoad) {
+  CullTrainOptions o = base("falls");
+  o.epochs = 3;
+  o.lr = 0.05;
+  const CullTrainResult r = train_cull(o);
+  ASSERT_TRUE(r.finished);
+  ASSERT_GE(r.losses.size(), 6u);
+  const size_t n = r.losses.size();
+  const double first = (r.losses[0] + r.losses[1]) / 2,
+               last = (r.losses[n - 1] + r.losses[n - 2]) / 2;
+  EXPECT_LT(last, first);
+  const auto net = nn::models::load_network(r.weights_path);
+  EXPECT_TRUE(net.cullnet != nullptr);
+  EXPECT_TRUE(fs::exists(o.out_dir + "/cullnet_log.jsonl"));
+}
+
+TEST_F(TrainCull, ResumeIsExact) {
+  const CullTrainResult full = train_cull(base("full"));
+  ASSERT_TRUE(full.finished);
+  const size_t per_epoch = full.losses.size() / 2;
+  CullTrainOptions o = base("resumed");
+  o.max_iterations = static_cast<int64_t>(per_epoch) + 1;  // "killed" one step into epoch 1
+  train_cull(o);
+  EXPECT_EQ(
+      read_counters(nn::load_tensor_file(o.out_dir + "/cullnet_checkpoint.cnt"), "ck", "cullnet")
+          .iteration,
+      static_cast<int64_t>(per_epoch));
+  o.max_iterations = -1;
+  o.resume = true;
+  const CullTrainResult rest = train_cull(o);
+  ASSERT_EQ(rest.losses.size(), full.losses.size() - per_epoch);
+  for (size_t i = 0; i < rest.losses.size(); ++i)
+    EXPECT_EQ(rest.losses[i], full.losses[per_epoch + i]) << "step " << per_epoch + i + 1;
+}
+
+TEST_F(TrainCull, BadInput) {
+  CullTrainOptions o = base("bad");
+  o.kpn_weights = root_ + "/missing.cnt";
+  EXPECT_ANY_THROW(train_cull(o));
+  o = base("bad");
+  o.object_id = 7;
+  EXPECT_THROW(train_cull(o), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace cullnet::pipeline
