@@ -32,6 +32,8 @@ const ConvCase kNetworkCases[] = {
     {"darknet_res_1x1", 1, 16, 26, 26, 8, 1, 1, 0, false},
     {"darknet_res_3x3", 1, 8, 26, 26, 16, 3, 1, 1, false},
     {"darknet_3x3_at_13", 1, 64, 13, 13, 128, 3, 1, 1, false},
+    // Full width (dW of 1.2M floats: backward-weights' shared-band path), tiny image.
+    {"darknet_3x3_full_width_dW", 1, 512, 3, 3, 256, 3, 1, 1, false},
     {"yolo_head_1x1_bias", 1, 128, 13, 13, 27, 1, 1, 0, true},
     {"resnet_stem_7x7_s2", 2, 4, 28, 28, 8, 7, 2, 3, false},
     {"resnet_1x1_s2_downsample", 2, 32, 14, 14, 64, 1, 2, 0, false},
