@@ -20,7 +20,7 @@ using ConstArrayMap = Eigen::Map<const Eigen::ArrayXf>;
 
 void require_forward_done(const Tensor& saved, const Tensor& dy, const char* what) {
   if (saved.rank() == 0) throw std::logic_error(std::string(what) + ": called before forward");
-  require_same_shape(dy, saved, what);
+  if (dy.shape() != saved.shape()) require_same_shape(dy, saved, what);
 }
 
 }  // namespace
@@ -68,7 +68,7 @@ const Tensor& LeakyReLU::forward(const Tensor& x) {
 
 const Tensor& LeakyReLU::backward(const Tensor& dy) {
   if (!x_) throw std::logic_error("LeakyReLU::backward: called before forward");
-  require_same_shape(dy, *x_, "LeakyReLU::backward dy");
+  if (dy.shape() != x_->shape()) require_same_shape(dy, *x_, "LeakyReLU::backward dy");
   dx_.resize(dy.shape());
   if (use_reference_) {
     reference::leaky_relu_backward(x_->data(), dy.data(), dy.numel(), slope_, dx_.data());

@@ -47,14 +47,14 @@ void BatchNorm2d::collect(const std::string& prefix, std::vector<NamedTensor>& o
 }
 
 const Tensor& BatchNorm2d::forward(const Tensor& x) {
-  const std::string what = "BatchNorm2d(" + std::to_string(channels_) + ") input";
-  require_rank(x, 4, what);
-  if (x.c() != channels_)
-    throw ShapeError(what + ": expected (N, " + std::to_string(channels_) + ", H, W), got " +
+  // Messages are built only on failure: forward allocates nothing once shapes are stable.
+  auto what = [&] { return "BatchNorm2d(" + std::to_string(channels_) + ") input"; };
+  if (x.rank() != 4 || x.c() != channels_)
+    throw ShapeError(what() + ": expected (N, " + std::to_string(channels_) + ", H, W), got " +
                      x.shape().str());
   const int64_t N = x.n(), C = channels_, HW = x.h() * x.w(), M = N * HW;
   if (training_ && M < 2)
-    throw ShapeError(what + ": training needs more than one value per channel, got " +
+    throw ShapeError(what() + ": training needs more than one value per channel, got " +
                      x.shape().str());
   x_ = &x;
   batch_stats_ = training_;
@@ -122,7 +122,8 @@ void BatchNorm2d::forward_fast(const Tensor& x) {
 
 const Tensor& BatchNorm2d::backward(const Tensor& dy) {
   if (!x_) throw std::logic_error("BatchNorm2d::backward: called before forward");
-  require_same_shape(dy, *x_, "BatchNorm2d(" + std::to_string(channels_) + ")::backward dy");
+  if (dy.shape() != x_->shape())
+    require_same_shape(dy, *x_, "BatchNorm2d(" + std::to_string(channels_) + ")::backward dy");
   dx_.resize(dy.shape());
   if (use_reference_) {
     const int64_t HW = dy.h() * dy.w();

@@ -49,11 +49,9 @@ void GroupNorm::collect(const std::string& prefix, std::vector<NamedTensor>& out
 }
 
 const Tensor& GroupNorm::forward(const Tensor& x) {
-  const std::string what =
-      "GroupNorm(" + std::to_string(groups_) + ", " + std::to_string(channels_) + ") input";
-  require_rank(x, 4, what);
-  if (x.c() != channels_)
-    throw ShapeError(what + ": expected (N, " + std::to_string(channels_) + ", H, W), got " +
+  if (x.rank() != 4 || x.c() != channels_)  // message built only on failure: no allocation
+    throw ShapeError("GroupNorm(" + std::to_string(groups_) + ", " + std::to_string(channels_) +
+                     ") input" + ": expected (N, " + std::to_string(channels_) + ", H, W), got " +
                      x.shape().str());
   x_ = &x;
   y_.resize(x.shape());
@@ -94,9 +92,10 @@ void GroupNorm::forward_fast(const Tensor& x) {
 
 const Tensor& GroupNorm::backward(const Tensor& dy) {
   if (!x_) throw std::logic_error("GroupNorm::backward: called before forward");
-  require_same_shape(
-      dy, *x_,
-      "GroupNorm(" + std::to_string(groups_) + ", " + std::to_string(channels_) + ")::backward dy");
+  if (dy.shape() != x_->shape())
+    require_same_shape(dy, *x_,
+                       "GroupNorm(" + std::to_string(groups_) + ", " + std::to_string(channels_) +
+                           ")::backward dy");
   dx_.resize(dy.shape());
   if (use_reference_)
     reference::groupnorm_backward(x_->data(), dy.data(), dy.n(), channels_, dy.h() * dy.w(),

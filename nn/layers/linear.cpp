@@ -61,8 +61,9 @@ const Tensor& Linear::forward(const Tensor& x) {
 const Tensor& Linear::backward(const Tensor& dy) {
   if (!x_) throw std::logic_error("Linear::backward: called before forward");
   const int64_t N = x_->dim(0);
-  require_shape(dy, {N, out_},
-                "Linear(" + std::to_string(in_) + ", " + std::to_string(out_) + ")::backward dy");
+  if (dy.shape() != Shape{N, out_})
+    require_shape(dy, {N, out_},
+                  "Linear(" + std::to_string(in_) + ", " + std::to_string(out_) + ")::backward dy");
   dx_.resize(x_->shape());
   float* db = has_bias_ ? bias.grad.data() : nullptr;
   if (use_reference_) {

@@ -16,7 +16,7 @@
 namespace cullnet::nn {
 
 const Tensor& Add::forward(const Tensor& a, const Tensor& b) {
-  require_same_shape(a, b, "Add inputs");
+  if (a.shape() != b.shape()) require_same_shape(a, b, "Add inputs");
   y_.resize(a.shape());
   if (use_reference_) {
     reference::add_forward(a.data(), b.data(), a.numel(), y_.data());
@@ -31,8 +31,8 @@ const Tensor& Add::forward(const Tensor& a, const Tensor& b) {
 }
 
 const Tensor& Concat::forward(const Tensor& a, const Tensor& b) {
-  require_rank(a, 4, "Concat input a");
-  require_rank(b, 4, "Concat input b");
+  if (a.rank() != 4) require_rank(a, 4, "Concat input a");
+  if (b.rank() != 4) require_rank(b, 4, "Concat input b");
   if (a.n() != b.n() || a.h() != b.h() || a.w() != b.w())
     throw ShapeError("Concat inputs: N, H, W must match, got " + a.shape().str() + " and " +
                      b.shape().str());
@@ -56,7 +56,7 @@ const Tensor& Concat::forward(const Tensor& a, const Tensor& b) {
 
 void Concat::backward(const Tensor& dy, Tensor& da, Tensor& db) const {
   if (y_.rank() == 0) throw std::logic_error("Concat::backward: called before forward");
-  require_shape(dy, y_.shape(), "Concat::backward dy");
+  if (dy.shape() != y_.shape()) require_shape(dy, y_.shape(), "Concat::backward dy");
   const int64_t N = dy.n(), HW = dy.h() * dy.w();
   da.resize({N, ca_, dy.h(), dy.w()});
   db.resize({N, cb_, dy.h(), dy.w()});

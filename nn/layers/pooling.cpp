@@ -34,11 +34,12 @@ MaxPool2d::MaxPool2d(int64_t kernel, int64_t stride, int64_t padding)
 }
 
 Shape MaxPool2d::output_shape(const Shape& input) const {
-  const std::string what = maxpool_name(kernel_, stride_, padding_) + " input";
+  // Messages are built only on failure: forward allocates nothing once shapes are stable.
+  auto what = [&] { return maxpool_name(kernel_, stride_, padding_) + " input"; };
   if (input.rank() != 4)
-    throw ShapeError(what + ": expected rank 4 (N, C, H, W), got " + input.str());
+    throw ShapeError(what() + ": expected rank 4 (N, C, H, W), got " + input.str());
   if (input[2] + 2 * padding_ < kernel_ || input[3] + 2 * padding_ < kernel_)
-    throw ShapeError(what + ": spatial size smaller than the kernel, got " + input.str());
+    throw ShapeError(what() + ": spatial size smaller than the kernel, got " + input.str());
   return {input[0], input[1], (input[2] + 2 * padding_ - kernel_) / stride_ + 1,
           (input[3] + 2 * padding_ - kernel_) / stride_ + 1};
 }
@@ -86,9 +87,9 @@ void MaxPool2d::forward_fast(const Tensor& x) {
 }
 
 const Tensor& MaxPool2d::backward(const Tensor& dy) {
-  const std::string what = maxpool_name(kernel_, stride_, padding_) + "::backward dy";
-  if (x_shape_.rank() == 0) throw std::logic_error(what + ": called before forward");
-  require_shape(dy, y_.shape(), what);
+  auto what = [&] { return maxpool_name(kernel_, stride_, padding_) + "::backward dy"; };
+  if (x_shape_.rank() == 0) throw std::logic_error(what() + ": called before forward");
+  if (dy.shape() != y_.shape()) require_shape(dy, y_.shape(), what());
   dx_.resize(x_shape_);
   if (use_reference_) {
     reference::maxpool2d_backward(dy.data(), argmax_.data(), dx_.numel(), dy.numel(), dx_.data());
@@ -108,7 +109,7 @@ const Tensor& MaxPool2d::backward(const Tensor& dy) {
 }
 
 const Tensor& GlobalAvgPool::forward(const Tensor& x) {
-  require_rank(x, 4, "GlobalAvgPool input");
+  if (x.rank() != 4) require_rank(x, 4, "GlobalAvgPool input");
   x_shape_ = x.shape();
   y_.resize({x.n(), x.c(), 1, 1});
   const int64_t NC = x.n() * x.c(), HW = x.h() * x.w();
@@ -127,7 +128,7 @@ const Tensor& GlobalAvgPool::forward(const Tensor& x) {
 const Tensor& GlobalAvgPool::backward(const Tensor& dy) {
   if (x_shape_.rank() == 0)
     throw std::logic_error("GlobalAvgPool::backward: called before forward");
-  require_shape(dy, y_.shape(), "GlobalAvgPool::backward dy");
+  if (dy.shape() != y_.shape()) require_shape(dy, y_.shape(), "GlobalAvgPool::backward dy");
   dx_.resize(x_shape_);
   const int64_t NC = x_shape_[0] * x_shape_[1], HW = x_shape_[2] * x_shape_[3];
   if (use_reference_) {

@@ -11,7 +11,7 @@ namespace cullnet::nn {
 using detail::kParallelMinElements;
 
 const Tensor& Upsample2x::forward(const Tensor& x) {
-  require_rank(x, 4, "Upsample2x input");
+  if (x.rank() != 4) require_rank(x, 4, "Upsample2x input");
   x_shape_ = x.shape();
   const int64_t NC = x.n() * x.c(), H = x.h(), W = x.w();
   y_.resize({x.n(), x.c(), 2 * H, 2 * W});
@@ -32,7 +32,7 @@ const Tensor& Upsample2x::forward(const Tensor& x) {
 
 const Tensor& Upsample2x::backward(const Tensor& dy) {
   if (x_shape_.rank() == 0) throw std::logic_error("Upsample2x::backward: called before forward");
-  require_shape(dy, y_.shape(), "Upsample2x::backward dy");
+  if (dy.shape() != y_.shape()) require_shape(dy, y_.shape(), "Upsample2x::backward dy");
   dx_.resize(x_shape_);
   const int64_t NC = x_shape_[0] * x_shape_[1], H = x_shape_[2], W = x_shape_[3];
   if (use_reference_) {
