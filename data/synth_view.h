@@ -32,8 +32,10 @@ struct SynthOptions {
   double min_fill = 0.25, max_fill = 0.6;  // projected sphere size / min(W, H)
   double ambient_min = 0.2, ambient_max = 0.5;
   double diffuse_min = 0.5, diffuse_max = 1.0;
+  // Albedo of meshes without vertex colours (the glmark2 meshes have none).
+  Eigen::Vector3f color{0.8f, 0.55f, 0.3f};
   bool jpeg = false;  // rgb/ as .jpg (quality of OpenCV's default) instead of .png
-  // Called after each image with (done, total); e.g. progress on stderr.
+  // Called now and then with (done, total) from one thread, and once at the end.
   std::function<void(int, int)> progress;
 };
 

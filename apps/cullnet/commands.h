@@ -13,6 +13,7 @@ void add_infer_command(CLI::App& app);  // cmd_infer.cpp
 void add_info_command(CLI::App& app);
 void add_forward_command(CLI::App& app);
 void add_convert_darknet_command(CLI::App& app);
+void add_synth_command(CLI::App& app);  // cmd_synth.cpp
 
 
 }  // namespace cullnet::app

@@ -13,6 +13,7 @@ int main(int argc, char** argv) {
   cullnet::app::add_info_command(app);
   cullnet::app::add_forward_command(app);
   cullnet::app::add_convert_darknet_command(app);
+  cullnet::app::add_synth_command(app);
 
 
   try {
