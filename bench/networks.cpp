@@ -9,6 +9,8 @@
 // peak_rss_MiB (VmHWM of /proc/self/status: the process's high-water mark so far, so run
 // one benchmark alone, --benchmark_filter=..., to see its own peak).
 // Every layer's kernel switch applies: CULLNET_CONV_ALGO=reference|im2col|winograd|auto.
+// CPU is the process's CPU time (all threads): on a loaded machine compare it at
+// OMP_NUM_THREADS=1 with bench/torch_networks.py --threads 1.
 #include <benchmark/benchmark.h>
 
 #include <fstream>
@@ -50,6 +52,7 @@ void kpn_forward(benchmark::State& state) {
   net.set_training(false);
   Tensor x({1, 3, 416, 416});
   fill(x, 2);
+  net.forward(x);  // warm-up: first touch of every buffer
   for (auto _ : state) benchmark::DoNotOptimize(net.forward(x)[2]->data());
   report(state, net.flops(1));
 }
@@ -66,6 +69,7 @@ void kpn_train_step(benchmark::State& state) {
     fill(r[k], 10 + k);
   }
   const auto tensors = net.collect();
+  net.backward(r[0], r[1], r[2]);  // warm-up: first touch of every buffer
   for (auto _ : state) {
     zero_grad(tensors);
     net.forward(x);
@@ -81,6 +85,7 @@ void cullnet_forward(benchmark::State& state) {
   const int64_t batch = state.range(0);
   Tensor x({batch, 4, 112, 112});
   fill(x, 3);
+  net.forward(x);  // warm-up: first touch of every buffer
   for (auto _ : state) benchmark::DoNotOptimize(net.forward(x).data());
   report(state, net.flops(batch));
 }
@@ -93,6 +98,8 @@ void cullnet_train_step(benchmark::State& state) {
   Tensor r({8, 1});
   fill(r, 4);
   const auto tensors = net.collect();
+  net.forward(x);
+  net.backward(r);  // warm-up: first touch of every buffer
   for (auto _ : state) {
     zero_grad(tensors);
     net.forward(x);
@@ -101,10 +108,18 @@ void cullnet_train_step(benchmark::State& state) {
   report(state, 3 * net.flops(8));
 }
 
-BENCHMARK(kpn_forward)->Unit(benchmark::kMillisecond)->UseRealTime();
-BENCHMARK(cullnet_forward)->Arg(1)->Arg(6)->Unit(benchmark::kMillisecond)->UseRealTime();
-BENCHMARK(kpn_train_step)->Unit(benchmark::kMillisecond)->UseRealTime();
-BENCHMARK(cullnet_train_step)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(kpn_forward)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
+BENCHMARK(cullnet_forward)
+    ->Arg(1)
+    ->Arg(6)
+    ->Unit(benchmark::kMillisecond)
+    ->MeasureProcessCPUTime()
+    ->UseRealTime();
+BENCHMARK(kpn_train_step)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
+BENCHMARK(cullnet_train_step)
+    ->Unit(benchmark::kMillisecond)
+    ->MeasureProcessCPUTime()
+    ->UseRealTime();
 
 }  // namespace
 

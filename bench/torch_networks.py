@@ -9,7 +9,8 @@ kpn_forward (1, 3, 416, 416), cullnet_forward (1 and 6, 4, 112, 112), kpn_train_
 forward in eval mode under no_grad, a train step = train-mode forward + backward of
 sum(r * y) (no optimiser update), as in the C++ benchmark. The networks are the ones
 tests/models/make_golden.py checks our implementation against. Prints the median wall
-time of R runs after one warm-up, and the peak RSS (ru_maxrss) so far.
+time and process CPU time (all threads) of R runs after one warm-up, and the peak RSS
+(ru_maxrss) so far. On a loaded machine compare CPU times at --threads 1.
 """
 import argparse
 import os
@@ -26,13 +27,15 @@ from make_golden import CullNetTorch, DarknetFromCfg, yolov3_sections  # noqa: E
 
 
 def timed(fn, repeat):
+    """Median wall time and median process CPU time (all threads) of `repeat` runs."""
     fn()  # warm-up: allocations, first touch of pages
-    times = []
+    wall, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def main():
@@ -74,9 +77,10 @@ def main():
              ("cullnet_train_step", train_step(cullnet, (8, 4, 112, 112)))]
     print("torch %s, %d threads" % (torch.__version__, args.threads))
     for name, fn in cases:
-        t = timed(fn, args.repeat)
+        t, c = timed(fn, args.repeat)
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        print("%-20s %10.1f ms   peak_rss %.0f MiB" % (name, t * 1e3, rss))
+        print("%-20s %10.1f ms wall %10.1f ms cpu   peak_rss %.0f MiB" %
+              (name, t * 1e3, c * 1e3, rss))
 
 
 if __name__ == "__main__":
