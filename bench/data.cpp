@@ -12,7 +12,10 @@
 #include "data/bop_writer.h"
 #include "data/loader.h"
 #include "data/resample.h"
+#include "data/synth.h"
+#include "pose/mesh.h"
 #include "render/image.h"
+#include "render/primitives.h"
 
 namespace {
 
@@ -105,6 +108,55 @@ BENCHMARK(BM_LoaderAugment416)
     ->Args({2, 0})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
+
+// The parts of one loader image: PNG decode, augmentation (warp + background + HSV).
+void BM_DecodePng640x480(benchmark::State& state) {
+  const std::string path = bench_dataset() + "/train/000001/rgb/000000.png";
+  for (auto _ : state) benchmark::DoNotOptimize(render::load_image(path).data.data());
+  state.counters["images/s"] = benchmark::Counter(1, benchmark::Counter::kIsIterationInvariantRate);
+}
+BENCHMARK(BM_DecodePng640x480)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+void BM_Augment640To416(benchmark::State& state) {
+  data::Rng rng(2);
+  const render::Image im = data::procedural_background(640, 480, data::ProceduralKind::kNoise, rng);
+  render::Image mask(640, 480, 1);
+  for (int y = 180; y < 300; ++y)
+    for (int x = 260; x < 380; ++x) mask.pixel(x, y)[0] = 255;
+  data::AugmentOptions opt;
+  opt.background_probability = state.range(0) ? 1.0 : 0.0;
+  const data::BackgroundSource bg;
+  render::Image out, out_mask;
+  for (auto _ : state) {
+    const data::AugmentParams p = data::sample_augment(640, 480, opt, rng);
+    data::augment(im, mask, 416, 416, p, opt, &bg, rng, out, out_mask);
+    benchmark::DoNotOptimize(out.data.data());
+  }
+  state.counters["images/s"] = benchmark::Counter(1, benchmark::Counter::kIsIterationInvariantRate);
+}
+BENCHMARK(BM_Augment640To416)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+// `cullnet synth` throughput: 640x480 PNG images of glmark2's horse (7k triangles) or,
+// without glmark2-data, a 5k-triangle icosphere; all cores (OpenMP over images).
+void BM_Synth640x480(benchmark::State& state) {
+  const std::string horse = "/usr/share/glmark2/models/horse.3ds";
+  const pose::Mesh mesh =
+      fs::exists(horse) ? pose::load_mesh(horse, 0.08) : render::make_icosphere(0.07, 4);
+  const fs::path out =
+      fs::temp_directory_path() / ("cullnet_bench_synth_" + std::to_string(::getpid()));
+  data::SynthOptions opt;
+  opt.count = 8;
+  int64_t images = 0;
+  for (auto _ : state) {
+    opt.seed = static_cast<uint64_t>(images);
+    data::synthesize(mesh, out.string(), opt);
+    images += opt.count;
+  }
+  fs::remove_all(out);
+  state.counters["images/s"] =
+      benchmark::Counter(static_cast<double>(images), benchmark::Counter::kIsRate);
+}
+BENCHMARK(BM_Synth640x480)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 }  // namespace
 
