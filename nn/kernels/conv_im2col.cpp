@@ -184,7 +184,7 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
       float* mine = partial + Workspace::slice_stride(dw_floats) * me;
       std::memset(mine, 0, sizeof(float) * dw_floats);
       MatrixMap dW_mine = map(mine, g.Cout, K, K);
-#pragma omp for schedule(dynamic, 1)
+#pragma omp for schedule(static)  // fixed band -> thread map: dW sums in the same order every run
       for (int64_t task = 0; task < g.N * bands; ++task) {
         const int64_t n = task / bands, oh0 = (task % bands) * rows;
         const int64_t oh1 = std::min(g.Ho, oh0 + rows), width = (oh1 - oh0) * g.Wo;
