@@ -11,6 +11,8 @@
 #include "data/bop.h"
 #include "data/bop_writer.h"
 #include "data/dataset.h"
+#include "nn/models/kpn.h"
+#include "nn/models/network_file.h"
 #include "pose/model_info.h"
 #include "pose/rotation.h"
 #include "render/image.h"
@@ -104,6 +106,40 @@ inline TinyDataset make_tiny_dataset(const std::string& root,
     data::write_bop_scene(scene.string(), frames);
   }
   return d;
+}
+
+// Writes a KPN (input 64, width 1/32) whose every cell proposes the dataset's box as seen
+// at 0.4 m, shifted to the cell: its keypoint channels have zero weights and biases that
+// encode that shape. Random weights alone propose degenerate keypoints that EPnP rejects,
+// and a KPN trained for a test's few seconds is no better.
+inline void write_box_kpn(const std::string& path, const TinyDataset& d) {
+  nn::models::KpnConfig kc;
+  kc.input_size = 64, kc.width = 1.0 / 32, kc.classes = 1;
+  nn::models::KeypointProposalNet kpn(kc);
+  kpn.init(3);
+  pose::Pose p;
+  p.t = Eigen::Vector3d(0, 0, 0.4);
+  p.R = pose::so3_exp(Eigen::Vector3d(0.4, 0.3, 0.1));
+  const Eigen::Matrix2Xd uv = pose::project(d.K, p, pose::compute_model_info(d.mesh).keypoints);
+  for (auto& t : kpn.collect()) {
+    for (int layer : {81, 93, 105}) {
+      const std::string prefix = "layers." + std::to_string(layer) + ".conv.";
+      if (t.name != prefix + "weight" && t.name != prefix + "bias") continue;
+      const int64_t G = 64 / (layer == 81 ? 32 : layer == 93 ? 16 : 8);
+      const double cell = 64.0 / static_cast<double>(G);
+      const int64_t per_channel = t.value->numel() / t.value->dim(0);
+      for (int64_t c = 0; c < 18; ++c) {
+        if (t.name == prefix + "weight") {
+          for (int64_t i = 0; i < per_channel; ++i) (*t.value)[c * per_channel + i] = 0;
+        } else {
+          const int64_t k = c / 2, axis = c % 2;
+          (*t.value)[c] = k == 0 ? 0.f  // sigmoid(0) = 0.5: the cell's centre
+                                 : static_cast<float>((uv(axis, k) - uv(axis, 0)) / cell + 0.5);
+        }
+      }
+    }
+  }
+  nn::models::save_network(path, kpn);
 }
 
 }  // namespace cullnet::test

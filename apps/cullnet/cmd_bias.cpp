@@ -1,0 +1,28 @@
+// `cullnet bias`: the z bias-correction offset from the training split (pipeline/evaluate.h).
+#include <cstdio>
+#include <memory>
+
+#include "commands.h"
+#include "pipeline/evaluate.h"
+
+namespace cullnet::app {
+
+void add_bias_command(CLI::App& app) {
+  auto o = std::make_shared<pipeline::BiasOptions>();
+  CLI::App* cmd = app.add_subcommand("bias", "Compute the z bias correction on a training split");
+  cmd->add_option("--data", o->dataset, "BOP dataset root folder")->required();
+  cmd->add_option("--split", o->split, "Split to fit on")->capture_default_str();
+  cmd->add_option("--kpn", o->kpn, "KPN weights")->required();
+  cmd->add_option("--cull", o->cullnet, "CullNet weights (omit: KPN argmax poses)");
+  cmd->add_option("--object", o->object_id, "BOP obj_id (0: the first object)");
+  cmd->add_option("--k", o->k, "Proposals per image")->capture_default_str();
+  cmd->add_option("--bins", o->bins, "Histogram bins")->capture_default_str();
+  cmd->add_option("--max-images", o->max_images, "Use at most this many images");
+  cmd->add_option("--out", o->out, "Bias file to write (JSON)")->required();
+  cmd->callback([o]() {
+    const double z = pipeline::compute_bias(*o);
+    std::printf("bias: z offset %.6f m written to %s\n", z, o->out.c_str());
+  });
+}
+
+}  // namespace cullnet::app

@@ -1,0 +1,350 @@
+#include "pipeline/evaluate.h"
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <limits>
+#include <map>
+
+#include "data/bop.h"
+#include "pipeline/correlation.h"
+#include "pipeline/infer.h"
+#include "pipeline/pose_estimator.h"
+#include "pipeline/progress.h"
+#include "pipeline/svg_plot.h"
+#include "pose/bias_correction.h"
+#include "pose/confidence.h"
+#include "pose/metrics.h"
+
+namespace cullnet::pipeline {
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+struct Target {
+  const data::Dataset* ds = nullptr;
+  int obj = 0;
+  const data::ObjectInfo* info = nullptr;
+  int class_index = 0;
+};
+
+Target find_object(const data::Dataset& ds, int object_id, const std::string& root) {
+  if (ds.objects.empty()) throw std::invalid_argument("'" + root + "' has no objects");
+  Target t;
+  t.ds = &ds;
+  t.obj = object_id > 0 ? object_id : ds.objects.begin()->first;
+  auto it = ds.objects.find(t.obj);
+  if (it == ds.objects.end() || it->second.model_path.empty())
+    throw std::invalid_argument("object " + std::to_string(t.obj) + " has no mesh in '" + root +
+                                "'");
+  t.info = &it->second;
+  t.class_index = static_cast<int>(std::distance(ds.objects.begin(), it));
+  return t;
+}
+
+const data::Instance* instance_of(const data::Sample& s, int obj) {
+  for (const auto& i : s.instances)
+    if (i.obj_id == obj) return &i;
+  return nullptr;
+}
+
+// Errors of one selection method over the split, without and with the bias correction.
+struct Errors {
+  std::vector<double> e2d, add, cm5deg;  // cm5deg: 1 correct, 0 not
+  void add_pose(bool ok, const pose::Pose& est, const pose::Pose& truth, const pose::Intrinsics& K,
+                const Eigen::Matrix3Xd& V, bool symmetric, const pose::AdiMetric& adi) {
+    if (!ok) {
+      e2d.push_back(kInf), add.push_back(kInf), cm5deg.push_back(0);
+      return;
+    }
+    e2d.push_back(pose::reprojection_error_2d(K, V, est, truth));
+    add.push_back(symmetric ? adi(est, truth) : pose::add_error(V, est, truth));
+    cm5deg.push_back(pose::within_5cm_5deg(est, truth) ? 1 : 0);
+  }
+};
+
+struct Row {
+  std::string method;
+  int k = 0;
+  bool bias = false;
+  Errors errors;
+};
+
+double mean(const std::vector<double>& v) {
+  double s = 0;
+  for (double x : v) s += x;
+  return v.empty() ? 0 : s / static_cast<double>(v.size());
+}
+
+
+}  // namespace
+
+nlohmann::ordered_json evaluate(const EvalOptions& o) {
+  if (o.dataset.empty() || o.kpn.empty() || o.out_dir.empty())
+    throw std::invalid_argument("eval: dataset, KPN weights and output folder are required");
+  if (o.ks.empty()) throw std::invalid_argument("eval: empty list of k");
+  for (int k : o.ks)
+    if (k < 1) throw std::invalid_argument("eval: k must be >= 1, got " + std::to_string(k));
+  const data::Dataset ds = data::read_bop(o.dataset, o.split);
+  const Target tg = find_object(ds, o.object_id, o.dataset);
+  const bool with_cull = !o.cullnet.empty();
+  PoseEstimatorOptions eo;
+  eo.use_cullnet = with_cull;
+  eo.mesh_scale = tg.info->model_scale;
+  eo.class_id = tg.class_index;
+  PoseEstimator est(o.kpn, o.cullnet, tg.info->model_path, eo);
+  const Eigen::Matrix3Xd& V = est.mesh().vertices;
+  const pose::AdiMetric adi(V);
+  const double diameter = tg.info->diameter > 0 ? tg.info->diameter : est.object_diameter();
+  double bias = 0;
+  const bool with_bias = !o.bias_file.empty();
+  if (with_bias) bias = pose::load_bias(o.bias_file).z_offset;
+  const int kmax = *std::max_element(o.ks.begin(), o.ks.end());
+
+  std::vector<Row> rows;
+  auto add_row = [&](const std::string& m, int k) {
+    for (bool b : {false, true}) {
+      if (b && !with_bias) continue;
+      rows.push_back({m, k, b, {}});
+    }
+  };
+  add_row("kpn-argmax", 1);
+  for (int k : o.ks) {
+    if (with_cull) add_row("cullnet", k);
+    add_row("ransac", k);
+  }
+  auto row = [&](const std::string& m, int k, bool b) -> Errors& {
+    for (auto& r : rows)
+      if (r.method == m && r.k == k && r.bias == b) return r.errors;
+    throw std::logic_error("eval: no row " + m);
+  };
+
+  std::vector<double> true_conf, kpn_conf, cull_conf;
+  std::vector<double> timing_total;
+  if (o.overlays > 0) fs::create_directories(fs::path(o.out_dir) / "overlays");
+  fs::create_directories(o.out_dir);
+  std::vector<int> samples;
+  for (size_t s = 0; s < ds.samples.size(); ++s)
+    if (instance_of(ds.samples[s], tg.obj)) samples.push_back(static_cast<int>(s));
+  if (o.max_images >= 0 && static_cast<int>(samples.size()) > o.max_images)
+    samples.resize(static_cast<size_t>(o.max_images));
+  if (samples.empty())
+    throw std::invalid_argument("eval: no image of object " + std::to_string(tg.obj) + " in '" +
+                                o.dataset + "/" + o.split + "'");
+  ProgressBar bar("eval", static_cast<int64_t>(samples.size()), 0, o.progress ? stderr : nullptr);
+  int done = 0;
+  for (int s : samples) {
+    const data::Sample& sample = ds.samples[static_cast<size_t>(s)];
+    const pose::Pose& truth = instance_of(sample, tg.obj)->pose;
+    const render::Image img = render::load_image(sample.image_path);
+    EstimateTimings tm;
+    std::vector<PoseHypothesis> hyps = est.propose(img, sample.K, kmax, &tm);
+    if (with_cull) est.score(img, sample.K, hyps, &tm);
+    for (const auto& h : hyps) {
+      if (!h.valid) continue;
+      true_conf.push_back(pose::calibrated_confidence(sample.K, V, h.pose, truth));
+      kpn_conf.push_back(h.kpn_confidence);
+      cull_conf.push_back(with_cull ? h.cullnet_confidence : std::nan(""));
+    }
+    auto record = [&](const std::string& m, int k, bool ok, const pose::Pose& p) {
+      row(m, k, false).add_pose(ok, p, truth, sample.K, V, tg.info->symmetric, adi);
+      if (with_bias) {
+        pose::Pose q = p;
+        q.t.z() += bias;
+        row(m, k, true).add_pose(ok, q, truth, sample.K, V, tg.info->symmetric, adi);
+      }
+    };
+    const bool any = !hyps.empty() && hyps[0].valid;
+    record("kpn-argmax", 1, any, any ? hyps[0].pose : pose::Pose{});
+    for (int k : o.ks) {
+      const size_t n = std::min(hyps.size(), static_cast<size_t>(k));
+      if (with_cull) {
+        int best = -1;
+        for (size_t i = 0; i < n; ++i)
+          if (hyps[i].valid && (best < 0 || hyps[i].cullnet_confidence >
+                                                hyps[static_cast<size_t>(best)].cullnet_confidence))
+            best = static_cast<int>(i);
+        record("cullnet", k, best >= 0,
+               best >= 0 ? hyps[static_cast<size_t>(best)].pose : pose::Pose{});
+      }
+      std::vector<Eigen::Matrix2Xd> kps;
+      for (size_t i = 0; i < n; ++i) kps.push_back(hyps[i].keypoints);
+      Eigen::Matrix3Xd Xw;
+      Eigen::Matrix2Xd u;
+      pool_correspondences(est.model_keypoints(), kps, Xw, u);
+      const RansacResult rr = ransac_pnp(sample.K, Xw, u, o.ransac);
+      record("ransac", k, rr.pnp.ok, rr.pnp.pose);
+    }
+    if (done < o.overlays) {
+      PoseEstimate e;
+      e.hypotheses = hyps;
+      if (with_cull)
+        std::stable_sort(e.hypotheses.begin(), e.hypotheses.end(),
+                         [](const PoseHypothesis& a, const PoseHypothesis& b) {
+                           if (a.valid != b.valid) return a.valid;
+                           return a.cullnet_confidence > b.cullnet_confidence;
+                         });
+      for (auto& h : e.hypotheses) h.pose.t.z() += bias;
+      render::save_image((fs::path(o.out_dir) / "overlays" /
+                          (fs::path(sample.image_path).stem().string() + ".png"))
+                             .string(),
+                         draw_estimate(img, sample.K, est.model_keypoints(), e, with_cull, &truth));
+    }
+    timing_total.push_back(tm.resize + tm.kpn + tm.decode + tm.epnp + tm.masks + tm.patches +
+                           tm.cullnet);
+    bar.update(++done, 1, {});
+  }
+  bar.finish();
+
+  // Results.
+  nlohmann::ordered_json out;
+  out["dataset"] = o.dataset;
+  out["split"] = o.split;
+  out["object"] = tg.obj;
+  out["images"] = samples.size();
+  out["diameter_m"] = diameter;
+  out["symmetric"] = tg.info->symmetric;
+  out["bias_z_offset_m"] = bias;
+  out["mean_latency_ms"] = mean(timing_total);
+  nlohmann::ordered_json jr = nlohmann::ordered_json::array();
+  std::string md =
+      "| method | k | bias corr. | 2D < 5 px | ADD(-S) < 10% d | 5 cm 5 deg |\n"
+      "| --- | --- | --- | --- | --- | --- |\n";
+  for (const Row& r : rows) {
+    const double a2d = pose::accuracy_at(r.errors.e2d, 5.0);
+    const double aadd = pose::accuracy_at(r.errors.add, 0.1 * diameter);
+    const double a5 = mean(r.errors.cm5deg);
+    nlohmann::ordered_json j;
+    j["method"] = r.method;
+    j["k"] = r.k;
+    j["bias_correction"] = r.bias;
+    j["acc_2d_5px"] = a2d;
+    j["acc_add_10"] = aadd;
+    j["acc_5cm5deg"] = a5;
+    const auto c2 = pose::accuracy_curve_2d(r.errors.e2d);
+    const auto ca = pose::accuracy_curve_add(r.errors.add, diameter);
+    j["curve_2d"] = {{"thresholds_px", c2.thresholds}, {"accuracy", c2.accuracy}};
+    j["curve_add"] = {{"thresholds_m", ca.thresholds}, {"accuracy", ca.accuracy}};
+    jr.push_back(j);
+    char line[256];
+    std::snprintf(line, sizeof line, "| %s | %d | %s | %.1f %% | %.1f %% | %.1f %% |\n",
+                  r.method.c_str(), r.k, r.bias ? "yes" : "no", 100 * a2d, 100 * aadd, 100 * a5);
+    md += line;
+  }
+  out["results"] = jr;
+
+  // Figure 1: confidences vs the true calibrated confidence.
+  nlohmann::ordered_json fig;
+  fig["proposals"] = true_conf.size();
+  fig["kpn"] = {{"pearson", pearson(true_conf, kpn_conf)},
+                {"spearman", spearman(true_conf, kpn_conf)}};
+  if (with_cull)
+    fig["cullnet"] = {{"pearson", pearson(true_conf, cull_conf)},
+                      {"spearman", spearman(true_conf, cull_conf)}};
+  auto finite_or_null = [](nlohmann::ordered_json& j) {
+    for (auto& [key, v] : j.items())
+      if (v.is_number_float() && !std::isfinite(v.get<double>())) v = nullptr;
+  };
+  finite_or_null(fig["kpn"]);
+  if (with_cull) finite_or_null(fig["cullnet"]);
+  out["confidence_correlation"] = fig;
+  char corr[256];
+  std::snprintf(corr, sizeof corr,
+                "\nConfidence vs true calibrated confidence over %zu top-%d proposals: KPN "
+                "Pearson %.3f, Spearman %.3f",
+                true_conf.size(), kmax, pearson(true_conf, kpn_conf),
+                spearman(true_conf, kpn_conf));
+  md += corr;
+  if (with_cull) {
+    std::snprintf(corr, sizeof corr, "; CullNet Pearson %.3f, Spearman %.3f",
+                  pearson(true_conf, cull_conf), spearman(true_conf, cull_conf));
+    md += corr;
+  }
+  md += ".\n";
+  std::snprintf(corr, sizeof corr, "\n%zu test images; mean latency %.1f ms per image.\n",
+                samples.size(), mean(timing_total));
+  md += corr;
+
+  // Plots.
+  std::vector<PlotSeries> s2d, sadd;
+  for (size_t i = 0; i < rows.size(); ++i) {
+    const Row& r = rows[i];
+    const std::string name = r.method +
+                             (r.method == "kpn-argmax" ? "" : " k=" + std::to_string(r.k)) +
+                             (r.bias ? " +bias" : "");
+    const auto c2 = pose::accuracy_curve_2d(r.errors.e2d);
+    const auto ca = pose::accuracy_curve_add(r.errors.add, diameter);
+    std::vector<double> xa;
+    for (double t : ca.thresholds) xa.push_back(100 * t / diameter);
+    s2d.push_back({name, c2.thresholds, c2.accuracy, ""});
+    sadd.push_back({name, xa, ca.accuracy, ""});
+  }
+  write_text_file(
+      (fs::path(o.out_dir) / "curve_2d.svg").string(),
+      svg_line_plot(s2d, {"2D reprojection", "threshold (px)", "accuracy", 640, 420, 0, 40, 0, 1}));
+  write_text_file((fs::path(o.out_dir) / "curve_add.svg").string(),
+                  svg_line_plot(sadd, {"ADD(-S)", "threshold (% of diameter)", "accuracy", 640, 420,
+                                       0, 50, 0, 1}));
+  std::vector<PlotSeries> sc = {{"KPN confidence", true_conf, kpn_conf, ""}};
+  if (with_cull) sc.push_back({"CullNet confidence", true_conf, cull_conf, ""});
+  write_text_file(
+      (fs::path(o.out_dir) / "confidence_scatter.svg").string(),
+      svg_scatter_plot(sc, {"Predicted vs true calibrated confidence (Fig. 1)",
+                            "true calibrated confidence", "predicted", 640, 420, 0, 1, 0, 1}));
+  if (!o.learning_curves.empty()) {
+    std::vector<PlotSeries> lc;
+    for (const auto& path : o.learning_curves) {
+      std::ifstream in(path);
+      if (!in) throw std::invalid_argument("eval: learning-curve log '" + path + "' not found");
+      PlotSeries s{fs::path(path).stem().string(), {}, {}, ""};
+      std::string line;
+      while (std::getline(in, line)) {
+        const auto j = nlohmann::json::parse(line, nullptr, false);
+        if (j.is_discarded() || !j.contains("loss") || !j["loss"].is_number()) continue;
+        s.x.push_back(j["iteration"].get<double>());
+        s.y.push_back(std::log10(std::max(1e-12, j["loss"].get<double>())));
+      }
+      lc.push_back(s);
+    }
+    write_text_file((fs::path(o.out_dir) / "learning_curves.svg").string(),
+                    svg_line_plot(lc, {"Training loss", "iteration", "log10 loss"}));
+  }
+  write_text_file((fs::path(o.out_dir) / "metrics.md").string(), md);
+  write_text_file((fs::path(o.out_dir) / "metrics.json").string(), out.dump(2) + "\n");
+  return out;
+}
+
+double compute_bias(const BiasOptions& o) {
+  if (o.dataset.empty() || o.kpn.empty() || o.out.empty())
+    throw std::invalid_argument("bias: dataset, KPN weights and output file are required");
+  const data::Dataset ds = data::read_bop(o.dataset, o.split);
+  const Target tg = find_object(ds, o.object_id, o.dataset);
+  PoseEstimatorOptions eo;
+  eo.k = o.k;
+  eo.use_cullnet = !o.cullnet.empty();
+  eo.mesh_scale = tg.info->model_scale;
+  eo.class_id = tg.class_index;
+  PoseEstimator est(o.kpn, o.cullnet, tg.info->model_path, eo);
+  std::vector<double> ez;
+  int n = 0;
+  for (const auto& sample : ds.samples) {
+    const data::Instance* inst = instance_of(sample, tg.obj);
+    if (inst == nullptr) continue;
+    if (o.max_images >= 0 && n >= o.max_images) break;
+    ++n;
+    const PoseEstimate e = est.estimate(render::load_image(sample.image_path), sample.K);
+    if (e.found()) ez.push_back(inst->pose.t.z() - e.best().pose.t.z());  // e_z = t_z gt - t_z est
+  }
+  if (ez.empty())
+    throw std::runtime_error("bias: no pose estimated on any image of '" + o.dataset + "/" +
+                             o.split + "'");
+  const pose::BiasCorrection b =
+      pose::fit_z_bias(fs::path(tg.info->model_path).stem().string(), ez, o.bins);
+  pose::save_bias(o.out, b);
+  return b.z_offset;
+}
+
+}  // namespace cullnet::pipeline

@@ -1,0 +1,55 @@
+// `cullnet eval` and `cullnet bias`: accuracy of the three selection methods of the paper's
+// ablation on a BOP split, and the bias-correction offset from the training split.
+//
+// Methods, for each k in a list (paper: up to 64):
+//   argmax    the KPN's most confident proposal (k plays no role),
+//   cullnet   the top-k proposal with the highest CullNet score,
+//   ransac    RANSAC PnP over the keypoints of the top-k proposals (pipeline/ransac_pnp.h),
+// each with and without the bias correction of t_z. Metrics (pose/metrics.h): 2D
+// reprojection error < 5 px, ADD (ADD-S for symmetric objects) < 10 % of the diameter,
+// 5 cm 5 deg; accuracy-vs-threshold curves. Also the paper's Figure 1: KPN and CullNet
+// confidence of every top-k proposal against its true calibrated confidence (eq. 2-3), with
+// Pearson and Spearman correlations.
+//
+// Files written to out_dir: metrics.json, metrics.md (the table), curve_2d.svg,
+// curve_add.svg, confidence_scatter.svg, learning_curves.svg (when logs are given) and
+// overlays/ (the first `overlays` test images: estimate green, ground truth blue).
+#pragma once
+
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "pipeline/ransac_pnp.h"
+
+namespace cullnet::pipeline {
+
+struct EvalOptions {
+  std::string dataset, split = "test", kpn, cullnet;  // cullnet may be empty: no CullNet rows
+  int object_id = 0;                                  // 0: the first object
+  std::string bias_file;                              // empty: no bias-corrected rows
+  std::vector<int> ks = {1, 6};
+  std::string out_dir;
+  RansacOptions ransac;
+  std::vector<std::string> learning_curves;  // JSONL logs of train-kpn / train-cull
+  int max_images = -1;                       // < 0: all
+  int overlays = 4;
+  bool progress = true;
+};
+
+// Runs the evaluation, writes the files and returns metrics.json's content.
+nlohmann::ordered_json evaluate(const EvalOptions& options);
+
+struct BiasOptions {
+  std::string dataset, split = "train", kpn, cullnet;  // cullnet empty: KPN argmax poses
+  int object_id = 0;
+  int k = 6;
+  int bins = 400;
+  std::string out;  // the bias JSON file (pose/bias_correction.h)
+  int max_images = -1;
+};
+
+// Fits the z offset on the split's images and writes it; returns the offset in metres.
+double compute_bias(const BiasOptions& options);
+
+}  // namespace cullnet::pipeline

@@ -1,0 +1,85 @@
+// A short version of the whole pipeline on tiny data: train CullNet on a KPN's proposals,
+// fit the bias correction, evaluate every selection method and check that the report's
+// files are written and its metrics computed (no accuracy thresholds: that is the demo's job).
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+
+#include "pipeline/evaluate.h"
+#include "pipeline/train_cull.h"
+#include "pose/bias_correction.h"
+#include "tiny_dataset.h"
+
+namespace cullnet::pipeline {
+namespace {
+
+namespace fs = std::filesystem;
+
+TEST(ShortPipeline, TrainCullBiasEvalWriteTheReport) {
+  const std::string root = test::scratch_dir("short");
+  const auto d = test::make_tiny_dataset(root + "/data", {{"train", 3}, {"test", 3}}, 64, 64, 11);
+  test::write_box_kpn(root + "/kpn.cnt", d);
+
+  CullTrainOptions co;
+  co.dataset = root + "/data";
+  co.kpn_weights = root + "/kpn.cnt";
+  co.out_dir = root + "/cull";
+  co.width = 1.0 / 32, co.patch_size = 32, co.k = 2, co.batch_size = 4, co.epochs = 1;
+  co.progress = false;
+  const CullTrainResult cr = train_cull(co);
+  ASSERT_TRUE(cr.finished);
+
+  BiasOptions bo;
+  bo.dataset = root + "/data";
+  bo.kpn = co.kpn_weights;
+  bo.cullnet = cr.weights_path;
+  bo.k = 2;
+  bo.out = root + "/bias.json";
+  const double z = compute_bias(bo);
+  EXPECT_TRUE(std::isfinite(z));
+  EXPECT_DOUBLE_EQ(pose::load_bias(bo.out).z_offset, z);
+
+  EvalOptions eo;
+  eo.dataset = root + "/data";
+  eo.kpn = co.kpn_weights;
+  eo.cullnet = cr.weights_path;
+  eo.bias_file = bo.out;
+  eo.ks = {1, 3};
+  eo.out_dir = root + "/report";
+  eo.learning_curves = {co.out_dir + "/cullnet_log.jsonl"};
+  eo.ransac.iterations = 10;
+  eo.overlays = 2;
+  eo.progress = false;
+  const auto m = evaluate(eo);
+  EXPECT_EQ(m["images"], 3);
+  // argmax, cullnet x 2 k, ransac x 2 k; each with and without bias correction.
+  ASSERT_EQ(m["results"].size(), 10u);
+  for (const auto& r : m["results"]) {
+    for (const char* key : {"acc_2d_5px", "acc_add_10", "acc_5cm5deg"}) {
+      EXPECT_GE(r[key].get<double>(), 0) << r["method"];
+      EXPECT_LE(r[key].get<double>(), 1) << r["method"];
+    }
+    EXPECT_EQ(r["curve_2d"]["accuracy"].size(), 41u);
+  }
+  EXPECT_GT(m["confidence_correlation"]["proposals"].get<int>(), 0);
+  for (const char* f : {"metrics.md", "metrics.json", "curve_2d.svg", "curve_add.svg",
+                        "confidence_scatter.svg", "learning_curves.svg"})
+    EXPECT_TRUE(fs::exists(eo.out_dir + "/" + f)) << f;
+  EXPECT_EQ(
+      std::distance(fs::directory_iterator(eo.out_dir + "/overlays"), fs::directory_iterator()), 2);
+  std::ifstream md(eo.out_dir + "/metrics.md");
+  std::string header;
+  std::getline(md, header);
+  EXPECT_NE(header.find("ADD(-S)"), std::string::npos);
+
+  eo.ks = {0};
+  EXPECT_THROW(evaluate(eo), std::invalid_argument);
+  eo.ks = {1};
+  eo.split = "no-such-split";
+  EXPECT_ANY_THROW(evaluate(eo));
+  fs::remove_all(root);
+}
+
+}  // namespace
+}  // namespace cullnet::pipeline
