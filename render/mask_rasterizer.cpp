@@ -113,7 +113,7 @@ MaskRasterizer::MaskRasterizer(double z_near, RasterMethod method)
 
 void MaskRasterizer::transform(const pose::Mesh& mesh, const pose::Intrinsics& K,
                                const pose::Pose& pose) {
-  if (!std::isfinite(K.fx) || !std::isfinite(K.fy) || K.fx == 0 || K.fy == 0 ||
+  if (!std::isfinite(K.fx) || !std::isfinite(K.fy) || !(K.fx > 0) || !(K.fy > 0) ||
       !std::isfinite(K.cx) || !std::isfinite(K.cy))
     throw std::invalid_argument("MaskRasterizer: bad intrinsics fx=" + std::to_string(K.fx) +
                                 " fy=" + std::to_string(K.fy));

@@ -40,7 +40,7 @@ class MaskRasterizer {
 
   // Renders into out over `window` (image coordinates; at most 65536 pixels a side) and
   // sets out.bbox. Throws std::invalid_argument for bad triangle indices, non-finite
-  // vertices or focal lengths.
+  // vertices or pose, or focal lengths that are not positive and finite.
   void rasterize(const pose::Mesh& mesh, const pose::Intrinsics& K, const pose::Pose& pose,
                  const PixelBox& window, Mask& out);
 

@@ -79,25 +79,24 @@ inline bool is_back_facing(int64_t area2) {
 // with cull_back_faces, one that faces away from the camera.
 inline bool setup_triangle(const FixedPoint in[3], int width, int height, bool cull_back_faces,
                            TriangleSetup& s) {
-  FixedPoint v[3] = {in[0], in[1], in[2]};
-  s.order[0] = 0, s.order[1] = 1, s.order[2] = 2;
-  int64_t area2 = edge_function(v[1], v[2], v[0].x, v[0].y);
-  if (area2 == 0 || (cull_back_faces && is_back_facing(area2))) return false;
-  if (area2 < 0) {
-    std::swap(v[1], v[2]);
-    std::swap(s.order[1], s.order[2]);
-    area2 = -area2;
-  }
-  s.area2 = area2;
-  const int64_t minx = std::min({v[0].x, v[1].x, v[2].x}),
-                maxx = std::max({v[0].x, v[1].x, v[2].x});
-  const int64_t miny = std::min({v[0].y, v[1].y, v[2].y}),
-                maxy = std::max({v[0].y, v[1].y, v[2].y});
+  // Bounds first: most triangles of a finely tessellated mesh contain no pixel centre
+  // and leave here, before any orientation work.
+  const int64_t minx = std::min({in[0].x, in[1].x, in[2].x}),
+                maxx = std::max({in[0].x, in[1].x, in[2].x});
+  const int64_t miny = std::min({in[0].y, in[1].y, in[2].y}),
+                maxy = std::max({in[0].y, in[1].y, in[2].y});
   s.xmin = static_cast<int>(std::max<int64_t>(0, ceil_pixel(minx)));
   s.xmax = static_cast<int>(std::min<int64_t>(width - 1, floor_pixel(maxx)));
   s.ymin = static_cast<int>(std::max<int64_t>(0, ceil_pixel(miny)));
   s.ymax = static_cast<int>(std::min<int64_t>(height - 1, floor_pixel(maxy)));
   if (s.xmin > s.xmax || s.ymin > s.ymax) return false;
+  const int64_t area2 = edge_function(in[1], in[2], in[0].x, in[0].y);
+  if (area2 == 0 || (cull_back_faces && is_back_facing(area2))) return false;
+  // Orient to positive area by exchanging vertices 1 and 2 (selects, not a branch).
+  const bool flip = area2 < 0;
+  const FixedPoint v[3] = {in[0], flip ? in[2] : in[1], flip ? in[1] : in[2]};
+  s.order[0] = 0, s.order[1] = flip ? 2 : 1, s.order[2] = flip ? 1 : 2;
+  s.area2 = flip ? -area2 : area2;
   for (int i = 0; i < 3; ++i) {
     const FixedPoint a = v[(i + 1) % 3], b = v[(i + 2) % 3];
     const int64_t dx = b.x - a.x, dy = b.y - a.y;

@@ -27,7 +27,7 @@ void Renderer::render(const Image& background, const pose::Intrinsics& K,
                                 std::to_string(background.channels));
   if (!(light.direction.norm() > 0) || !light.direction.allFinite())
     throw std::invalid_argument("Renderer: light direction must be non-zero and finite");
-  if (!std::isfinite(K.fx) || !std::isfinite(K.fy) || K.fx == 0 || K.fy == 0)
+  if (!std::isfinite(K.fx) || !std::isfinite(K.fy) || !(K.fx > 0) || !(K.fy > 0))
     throw std::invalid_argument("Renderer: bad intrinsics fx=" + std::to_string(K.fx));
   const int W = background.width, H = background.height;
   const size_t N = static_cast<size_t>(W) * H;
