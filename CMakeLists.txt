@@ -8,6 +8,7 @@ option(CULLNET_SANITIZE "Build with AddressSanitizer + UndefinedBehaviorSanitize
 option(CULLNET_BUILD_TESTS "Build the GoogleTest suites" ON)
 option(CULLNET_BUILD_BENCH "Build the Google Benchmark programs" ON)
 option(CULLNET_WERROR "Treat warnings in the project's own code as errors" ON)
+option(CULLNET_MPI "Data-parallel training over MPI when MPI is found" ON)
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
@@ -52,6 +53,9 @@ if(CULLNET_SANITIZE)
   target_compile_options(cullnet_flags INTERFACE -fsanitize=address,undefined -fno-omit-frame-pointer
                                                  -fno-sanitize-recover=undefined)
   target_link_options(cullnet_flags INTERFACE -fsanitize=address,undefined)
+  # At -O1 GCC 12 reports false -Wuninitialized inside its own avx512fintrin.h when Eigen's
+  # AVX-512 GEMM is inlined; the Release build keeps the warning as an error.
+  target_compile_options(cullnet_flags INTERFACE $<$<CXX_COMPILER_ID:GNU>:-Wno-uninitialized>)
 endif()
 # Eigen: no assertion overhead in Release, and never let Eigen spawn its own threads
 # (we partition work over OpenMP ourselves and call single-threaded GEMMs).
@@ -64,6 +68,11 @@ add_subdirectory(pose)      # cullnet_pose: geometry, EPnP, proposals, metrics
 add_subdirectory(render)    # cullnet_render: rasteriser, patches, renderer, overlays
 add_subdirectory(data)      # cullnet_data: dataset readers, synthesis, augmentation, loader
 add_subdirectory(pipeline)  # cullnet_pipeline: training, inference (PoseEstimator), evaluation
+# Data-parallel training over MPI (pipeline/distributed.h): on when MPI is found.
+if(CULLNET_MPI AND MPI_CXX_FOUND AND TARGET cullnet_pipeline)
+  target_link_libraries(cullnet_pipeline PRIVATE MPI::MPI_CXX)
+  target_compile_definitions(cullnet_pipeline PUBLIC CULLNET_HAVE_MPI)
+endif()
 
 # Everything, for the programs, tests and benchmarks.
 add_library(cullnet_all INTERFACE)
@@ -83,3 +92,6 @@ if(CULLNET_BUILD_BENCH)
   find_package(benchmark REQUIRED)
   add_subdirectory(bench)
 endif()
+
+# Installation and the find_package(cullnet) package config (cmake/install.cmake).
+include(cmake/install.cmake)
