@@ -93,6 +93,7 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
 
   // The KPN's proposals of every training image, once.
   std::vector<TrainImage> images;
+  int fallback_images = 0;
   for (size_t s = 0; s < ds.samples.size(); ++s) {
     const data::Sample& sample = ds.samples[s];
     const data::Instance* inst = nullptr;
@@ -105,6 +106,15 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
     ti.truth = inst->pose;
     for (const auto& h : estimator.propose(img, sample.K, o.k))
       if (h.valid) ti.proposals.push_back(h.pose);
+    if (ti.proposals.empty() && o.truth_fallback) {
+      // No usable proposal (an early, poor KPN): k poses around the ground truth instead,
+      // with the noise doubled, so CullNet still sees good and bad poses of this image.
+      data::Rng rng(data::mix_seed(o.seed, 0xfa11bacULL, static_cast<uint64_t>(s)));
+      for (int i = 0; i < o.k; ++i)
+        ti.proposals.push_back(
+            perturb(ti.truth, 2 * o.rotation_noise_deg * M_PI / 180, 2 * o.translation_noise, rng));
+      ++fallback_images;
+    }
     if (!ti.proposals.empty()) images.push_back(std::move(ti));
   }
   if (images.empty())
@@ -157,6 +167,12 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
   const auto start = std::chrono::steady_clock::now();
   CullTrainResult result;
   result.images = static_cast<int>(images.size());
+  result.truth_fallback_images = fallback_images;
+  if (fallback_images > 0 && o.progress)
+    std::fprintf(stderr,
+                 "train-cull: %d of %zu images had no valid KPN pose; used poses around "
+                 "the ground truth\n",
+                 fallback_images, images.size());
 
   const int64_t S = o.patch_size, patch_floats = 4 * S * S;
   nn::Tensor batch, target, dlogits;

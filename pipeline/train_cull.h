@@ -31,6 +31,9 @@ struct CullTrainOptions {
   int k = 6;  // KPN proposals per image (and as many perturbed)
   double rotation_noise_deg = 10;
   double translation_noise = 0.03;  // fraction of the object's distance
+  // Images where EPnP fails on every proposal get k poses perturbed around the ground
+  // truth (twice the noise) instead of being dropped (our addition for early KPNs).
+  bool truth_fallback = true;
   int epochs = 15;
   int lr_step = 10;     // lr / 10 from this epoch on
   int batch_size = 32;  // patches (paper: 128)
@@ -50,7 +53,8 @@ struct CullTrainResult {
   std::vector<double> losses;  // per step of this call
   std::string weights_path;
   bool finished = false;
-  int images = 0;  // training images with at least one valid proposal
+  int images = 0;                 // training images used
+  int truth_fallback_images = 0;  // of which with poses around the ground truth
 };
 
 CullTrainResult train_cull(const CullTrainOptions& options);

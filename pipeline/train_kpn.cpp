@@ -176,12 +176,21 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   data::Batch batch;
   std::vector<std::vector<KpnInstance>> instances;
   while (counters.epoch < epochs) {
-    const int stage = counters.epoch < o.epochs_stage1 ? 1 : 2;
+    int stage = counters.epoch < o.epochs_stage1 ? 1 : 2;
     loss.set_stage(stage);
     sgd.set_epoch(counters.epoch);
     loader.start_epoch(static_cast<int>(counters.epoch), static_cast<int>(counters.batch));
     auto step_start = std::chrono::steady_clock::now();
     while (loader.next(batch)) {
+      // With a time budget, stage 2 starts at the latest when half of it is spent, so a run
+      // cut short still trains the confidence (a time-dependent switch: such runs resume
+      // exactly only from checkpoints written after it).
+      if (stage == 1 && o.max_seconds > 0 &&
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() >
+              0.5 * o.max_seconds) {
+        stage = 2;
+        loss.set_stage(2);
+      }
       instances.assign(static_cast<size_t>(batch.size()), {});
       for (int n = 0; n < batch.size(); ++n)
         for (const auto& t : batch.targets[static_cast<size_t>(n)])

@@ -55,7 +55,8 @@ struct KpnTrainOptions {
   int log_every = 1;           // iterations between log lines
   bool resume = false;
   int64_t max_iterations = -1;  // stop after this many iterations in total (<0: no limit)
-  double max_seconds = -1;      // stop (with a checkpoint) after this wall time (<0: none)
+  double max_seconds = -1;      // stop (with a checkpoint) after this wall time (<0: none);
+                                // stage 2 then starts at the latest at half of it
   int workers = 2;              // loader threads
   bool augment = true;
   KpnLossOptions loss;   // keypoints and stage are set by the trainer

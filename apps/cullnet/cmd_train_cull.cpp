@@ -26,6 +26,8 @@ void add_train_cull_command(CLI::App& app) {
   cmd->add_option("--translation-noise", o->translation_noise,
                   "Perturbation sigma, fraction of the distance")
       ->capture_default_str();
+  cmd->add_flag("!--no-truth-fallback", o->truth_fallback,
+                "Drop images without a valid KPN pose (default: poses around the truth)");
   cmd->add_option("--epochs", o->epochs, "Epochs")->capture_default_str();
   cmd->add_option("--lr-step", o->lr_step, "Epoch from which lr is divided by 10")
       ->capture_default_str();

@@ -9,6 +9,7 @@ namespace cullnet::app {
 
 void add_train_kpn_command(CLI::App& app);  // cmd_train_kpn.cpp
 void add_bias_command(CLI::App& app);  // cmd_bias.cpp
+void add_eval_command(CLI::App& app);  // cmd_eval.cpp
 void add_train_cull_command(CLI::App& app);  // cmd_train_cull.cpp
 void add_infer_command(CLI::App& app);  // cmd_infer.cpp
 void add_info_command(CLI::App& app);

@@ -9,6 +9,7 @@ int main(int argc, char** argv) {
   app.set_version_flag("--version", "cullnet 0.1.0");
   cullnet::app::add_train_kpn_command(app);
   cullnet::app::add_bias_command(app);
+  cullnet::app::add_eval_command(app);
   cullnet::app::add_train_cull_command(app);
   cullnet::app::add_infer_command(app);
   cullnet::app::add_info_command(app);

@@ -79,6 +79,27 @@ TEST_F(TrainCull, ResumeIsExact) {
     EXPECT_EQ(rest.losses[i], full.losses[per_epoch + i]) << "step " << per_epoch + i + 1;
 }
 
+// A random KPN proposes degenerate keypoints that EPnP rejects: training then falls back
+// to poses around the ground truth, or refuses with a clear message when told not to.
+TEST_F(TrainCull, FallsBackToPosesAroundTheTruth) {
+  nn::models::KpnConfig kc;
+  kc.input_size = 64, kc.width = 1.0 / 32, kc.classes = 1;
+  nn::models::KeypointProposalNet kpn(kc);
+  kpn.init(11);
+  nn::models::save_network(root_ + "/random_kpn.cnt", kpn);
+  CullTrainOptions o = base("fallback");
+  o.kpn_weights = root_ + "/random_kpn.cnt";
+  o.epochs = 1;
+  const CullTrainResult r = train_cull(o);
+  EXPECT_TRUE(r.finished);
+  EXPECT_EQ(r.images, 4);
+  EXPECT_GT(r.truth_fallback_images, 0);
+  o.truth_fallback = false;
+  if (r.truth_fallback_images == 4) {
+    EXPECT_THROW(train_cull(o), std::runtime_error);
+  }
+}
+
 TEST_F(TrainCull, BadInput) {
   CullTrainOptions o = base("bad");
   o.kpn_weights = root_ + "/missing.cnt";
