@@ -13,3 +13,8 @@ foreach(suite ${CULLNET_TEST_SUITES})
     gtest_discover_tests(test_${suite} DISCOVERY_TIMEOUT 60 PROPERTIES LABELS ${suite})
   endif()
 endforeach()
+
+# Data-parallel training over MPI (pipeline/distributed.h): runs under mpirun.
+if(MPI_CXX_FOUND AND CULLNET_MPI)
+  add_subdirectory(mpi)
+endif()

@@ -1,0 +1,35 @@
+# MPI tests (tests/CMakeLists.txt includes this folder only when MPI is found): small
+# programs run under `mpirun -np 2` on one machine.
+if(NOT TARGET cullnet_pipeline)
+  return()
+endif()
+
+set(CULLNET_MPIRUN ${MPIEXEC_EXECUTABLE} ${MPIEXEC_NUMPROC_FLAG} 2)
+execute_process(COMMAND ${MPIEXEC_EXECUTABLE} --version OUTPUT_VARIABLE CULLNET_MPIEXEC_VERSION
+                ERROR_QUIET TIMEOUT 20)
+if(CULLNET_MPIEXEC_VERSION MATCHES "Open MPI|OpenRTE")
+  # CI runs as root; two ranks may share fewer cores.
+  list(APPEND CULLNET_MPIRUN --oversubscribe --allow-run-as-root)
+endif()
+# Open MPI keeps some of its allocations until exit: no leak report from them.
+set(CULLNET_MPI_TEST_ENV OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
+                         ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 OMP_NUM_THREADS=1)
+
+add_executable(test_mpi_collectives collectives_test.cpp)
+target_link_libraries(test_mpi_collectives PRIVATE cullnet_pipeline GTest::gtest cullnet_flags)
+add_test(NAME mpi.collectives COMMAND ${CULLNET_MPIRUN} $<TARGET_FILE:test_mpi_collectives>)
+
+add_executable(mpi_watchdog watchdog.cpp)
+target_link_libraries(mpi_watchdog PRIVATE cullnet_pipeline cullnet_flags)
+# Must fail (non-zero exit; hang: with the watchdog's message), well before ctest's timeout.
+set(CULLNET_EXPECT_FAILURE sh ${CMAKE_CURRENT_SOURCE_DIR}/expect_failure.sh)
+add_test(NAME mpi.watchdog_hang
+         COMMAND ${CULLNET_EXPECT_FAILURE}
+                 "MPI_Iallreduce (gradients: 4000 bytes in 1 bucket) did not complete within 2 s on rank 0 of 2"
+                 ${CULLNET_MPIRUN} $<TARGET_FILE:mpi_watchdog> hang)
+add_test(NAME mpi.watchdog_rank_dies
+         COMMAND ${CULLNET_EXPECT_FAILURE} "mpi_watchdog: rank 1 exits at step 2"
+                 ${CULLNET_MPIRUN} $<TARGET_FILE:mpi_watchdog> die)
+
+set_tests_properties(mpi.collectives mpi.watchdog_hang mpi.watchdog_rank_dies PROPERTIES
+  ENVIRONMENT "${CULLNET_MPI_TEST_ENV}" LABELS mpi TIMEOUT 120 PROCESSORS 2 RUN_SERIAL ON)
