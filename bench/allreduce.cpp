@@ -76,6 +76,31 @@ BENCHMARK(BM_AverageGradients)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 
+// Bucket size sweep (MiB) on the full-width KPN, watchdog polling.
+void BM_BucketSize(benchmark::State& state) {
+  const auto tensors = g_nets.tensors(0, 1);
+  for (const auto& t : tensors)
+    if (t.param) t.param->grad.fill(1e-3f);
+  CommunicatorOptions o;
+  o.bucket_bytes = state.range(0) << 20;
+  g_comm->set_options(o);
+  g_comm->barrier();
+  for (auto _ : state) g_comm->average_gradients(tensors);
+  const auto& r = g_comm->last_reduce();
+  state.counters["messages"] = static_cast<double>(r.messages);
+  state.counters["GB/s"] = benchmark::Counter(static_cast<double>(r.bytes) * 1e-9,
+                                              benchmark::Counter::kIsIterationInvariantRate);
+}
+BENCHMARK(BM_BucketSize)
+    ->Arg(1)
+    ->Arg(4)
+    ->Arg(16)
+    ->Arg(64)
+    ->Arg(256)
+    ->Iterations(5)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+
 // Prints nothing (ranks other than 0).
 class QuietReporter : public benchmark::BenchmarkReporter {
  public:

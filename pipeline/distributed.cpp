@@ -102,8 +102,10 @@ struct Communicator::Mpi {
   MPI_Comm comm = MPI_COMM_WORLD;
   int rank = 0, size = 1;
   double timeout_s = 300;
-  bool broken = false;      // a call failed or timed out: no more calls, no finalize
-  std::vector<float> flat;  // packed gradients / broadcast values, reused
+  bool broken = false;  // a call failed or timed out: no more calls, no finalize
+  // Packed gradients / broadcast values, reused. A Tensor for its huge-page backing: the
+  // shared-memory transport copies large messages page by page.
+  nn::Tensor flat;
   std::vector<MPI_Request> requests;
 
   // Throws DistributedError naming `call` unless rc is MPI_SUCCESS.
@@ -125,35 +127,35 @@ struct Communicator::Mpi {
                              ": the communicator is unusable after an earlier MPI failure");
   }
 
-  // Waits for `requests` (watchdog: polls MPI_Testall until the deadline).
-  void wait_all(const std::string& call) {
-    if (requests.empty()) return;
-    const int n = static_cast<int>(requests.size());
+  // Waits until at most `keep` of `requests` are outstanding, completing the oldest
+  // first (watchdog: polls MPI_Testall until the deadline).
+  void wait_all(const std::string& call, size_t keep = 0) {
+    if (requests.size() <= keep) return;
+    const int n = static_cast<int>(requests.size() - keep);
     if (timeout_s <= 0) {
       check(MPI_Waitall(n, requests.data(), MPI_STATUSES_IGNORE), "MPI_Waitall after " + call);
-      requests.clear();
-      return;
-    }
-    const auto t0 = Clock::now();
-    for (int64_t polls = 0;; ++polls) {
-      int done = 0;
-      check(MPI_Testall(n, requests.data(), &done, MPI_STATUSES_IGNORE),
-            "MPI_Testall after " + call);
-      if (done) break;
-      if (seconds_since(t0) > timeout_s) {
-        broken = true;
-        std::ostringstream msg;
-        msg << call << " did not complete within " << timeout_s << " s on rank " << rank << " of "
-            << size
-            << ": another rank died, hangs, or stopped calling the same collectives "
-               "(watchdog timeout, --mpi-timeout)";
-        throw DistributedError(msg.str());
+    } else {
+      const auto t0 = Clock::now();
+      for (int64_t polls = 0;; ++polls) {
+        int done = 0;
+        check(MPI_Testall(n, requests.data(), &done, MPI_STATUSES_IGNORE),
+              "MPI_Testall after " + call);
+        if (done) break;
+        if (seconds_since(t0) > timeout_s) {
+          broken = true;
+          std::ostringstream msg;
+          msg << call << " did not complete within " << timeout_s << " s on rank " << rank << " of "
+              << size
+              << ": another rank died, hangs, or stopped calling the same collectives "
+                 "(watchdog timeout, --mpi-timeout)";
+          throw DistributedError(msg.str());
+        }
+        // Spin briefly (fast collectives), then poll gently so that a rank waiting for a
+        // slower one leaves the cores to it on an oversubscribed node.
+        if (polls > 2000) std::this_thread::sleep_for(std::chrono::microseconds(50));
       }
-      // Spin briefly (fast collectives), then poll gently so that a rank waiting for a
-      // slower one leaves the cores to it on an oversubscribed node.
-      if (polls > 2000) std::this_thread::sleep_for(std::chrono::microseconds(50));
     }
-    requests.clear();
+    requests.erase(requests.begin(), requests.begin() + n);
   }
 
   static int count_of(int64_t n, const std::string& call) {
@@ -167,6 +169,11 @@ struct Communicator::Mpi {
     check(MPI_Ibcast(data, count_of(count, call), type, 0, comm, &requests.back()), call);
   }
   void allreduce(void* data, int64_t count, MPI_Datatype type, MPI_Op op, const std::string& call) {
+    if (timeout_s <= 0) {  // no watchdog: the blocking call (MPI's tuned algorithms)
+      check(MPI_Allreduce(MPI_IN_PLACE, data, count_of(count, call), type, op, comm),
+            "MPI_Allreduce" + call.substr(call.find(' ')));
+      return;
+    }
     requests.emplace_back();
     check(
         MPI_Iallreduce(MPI_IN_PLACE, data, count_of(count, call), type, op, comm, &requests.back()),
@@ -233,7 +240,7 @@ void Communicator::broadcast(const std::vector<nn::NamedTensor>& tensors) {
   // 3. Values in buckets.
   int64_t total = 0;
   for (const auto& t : tensors) total += t.value->numel();
-  m.flat.resize(static_cast<size_t>(total));
+  m.flat.resize(nn::Shape{total});
   if (is_root()) {
     float* p = m.flat.data();
     for (const auto& t : tensors) p = std::copy_n(t.value->data(), t.value->numel(), p);
@@ -260,42 +267,57 @@ void Communicator::average_gradients(const std::vector<nn::NamedTensor>& tensors
     Mpi& m = *impl_;
     m.usable("average_gradients");
     if (options_.bucketed) {
-      // Pack in order; a bucket is sent as soon as it is full, so packing the rest
-      // overlaps with its reduction.
-      int64_t total = 0;
-      for (const auto& t : tensors)
-        if (t.param) total += t.param->grad.numel();
-      m.flat.resize(static_cast<size_t>(total));
+      // Tensors of at least half a bucket are reduced in place, alone; the smaller ones
+      // (biases, norms, thin convs) are packed in order into buckets of up to `bucket`
+      // floats, one message each. So small tensors do not cost a message each and the
+      // large ones are not copied (copying is what a single node pays most for).
       const int64_t bucket = std::max<int64_t>(1, options_.bucket_bytes / 4);
-      const int64_t buckets = (total + bucket - 1) / bucket;
-      int64_t packed = 0, sent = 0;
-      auto send_full = [&](bool last) {
-        while (sent < total && (packed - sent >= bucket || (last && packed > sent))) {
-          const int64_t n = std::min(bucket, packed - sent);
-          m.allreduce(m.flat.data() + sent, n, MPI_FLOAT, MPI_SUM,
-                      "MPI_Iallreduce (gradient bucket " + std::to_string(sent / bucket + 1) +
-                          " of " + std::to_string(buckets) + ")");
-          sent += n;
-          ++last_reduce_.messages;
-          last_reduce_.bytes += n * 4;
-        }
+      auto alone = [&](const nn::Tensor& g) { return g.numel() * 2 >= bucket; };
+      int64_t packed_total = 0;
+      for (const auto& t : tensors)
+        if (t.param && !alone(t.param->grad)) packed_total += t.param->grad.numel();
+      m.flat.resize(nn::Shape{std::max<int64_t>(packed_total, 1)});
+      std::vector<int64_t> offset;  // per parameter: in flat, or -1 (reduced in place)
+      int64_t begin = 0, end = 0;   // the bucket being filled: flat[begin, end)
+      auto post = [&](float* data, int64_t n) {
+        const std::string what = "MPI_Iallreduce (gradient message " +
+                                 std::to_string(last_reduce_.messages + 1) + ": " +
+                                 std::to_string(n * 4) + " bytes)";
+        m.allreduce(data, n, MPI_FLOAT, MPI_SUM, what);
+        ++last_reduce_.messages;
+        last_reduce_.bytes += n * 4;
+        // One message in flight: concurrent reductions compete for the same memory
+        // bandwidth (bench_allreduce, full KPN on 2 ranks of one node: 0.31 s with one in
+        // flight, 0.57 s with two).
+        m.wait_all(what);
       };
       for (const auto& t : tensors) {
         if (!t.param) continue;
-        const nn::Tensor& g = t.param->grad;
-        std::copy_n(g.data(), g.numel(), m.flat.data() + packed);
-        packed += g.numel();
-        send_full(false);
+        nn::Tensor& g = t.param->grad;
+        if (alone(g)) {
+          offset.push_back(-1);
+          post(g.data(), g.numel());
+          continue;
+        }
+        if (end + g.numel() - begin > bucket) {  // full: send it, start the next
+          post(m.flat.data() + begin, end - begin);
+          begin = end;
+        }
+        offset.push_back(end);
+        std::copy_n(g.data(), g.numel(), m.flat.data() + end);
+        end += g.numel();
       }
-      send_full(true);
-      m.wait_all("MPI_Iallreduce (gradients: " + std::to_string(total * 4) + " bytes in " +
-                 std::to_string(buckets) + (buckets == 1 ? " bucket)" : " buckets)"));
-      const float* p = m.flat.data();
+      if (end > begin) post(m.flat.data() + begin, end - begin);
+      m.wait_all("MPI_Iallreduce (gradients: " + std::to_string(last_reduce_.bytes) + " bytes in " +
+                 std::to_string(last_reduce_.messages) +
+                 (last_reduce_.messages == 1 ? " message)" : " messages)"));
+      size_t k = 0;
       for (const auto& t : tensors) {
         if (!t.param) continue;
         nn::Tensor& g = t.param->grad;
-        for (int64_t i = 0; i < g.numel(); ++i) g[i] = p[i] * scale;
-        p += g.numel();
+        const float* src = offset[k] < 0 ? g.data() : m.flat.data() + offset[k];
+        ++k;
+        for (int64_t i = 0; i < g.numel(); ++i) g[i] = src[i] * scale;
       }
     } else {
       // Reference: one in-place allreduce per parameter tensor.

@@ -54,8 +54,10 @@ struct CommunicatorOptions {
   // Watchdog: a collective that has not completed after this many seconds throws.
   // <= 0: blocking MPI calls without a deadline.
   double timeout_s = 300;
-  // Gradients are packed into float buckets of about this size, one allreduce each.
-  int64_t bucket_bytes = int64_t{8} << 20;
+  // Gradients smaller than half of this are packed into float buckets of up to this
+  // size, one allreduce each; larger ones are reduced in place, one allreduce each.
+  // (bench_allreduce: on one node, messages of a few MiB beat larger ones.)
+  int64_t bucket_bytes = int64_t{4} << 20;
   // false: the reference path, one allreduce per parameter tensor (no packing).
   bool bucketed = true;
 };

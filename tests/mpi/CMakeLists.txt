@@ -25,7 +25,7 @@ target_link_libraries(mpi_watchdog PRIVATE cullnet_pipeline cullnet_flags)
 set(CULLNET_EXPECT_FAILURE sh ${CMAKE_CURRENT_SOURCE_DIR}/expect_failure.sh)
 add_test(NAME mpi.watchdog_hang
          COMMAND ${CULLNET_EXPECT_FAILURE}
-                 "MPI_Iallreduce (gradients: 4000 bytes in 1 bucket) did not complete within 2 s on rank 0 of 2"
+                 "MPI_Iallreduce (gradient message 1: 4000 bytes) did not complete within 2 s on rank 0 of 2"
                  ${CULLNET_MPIRUN} $<TARGET_FILE:mpi_watchdog> hang)
 add_test(NAME mpi.watchdog_rank_dies
          COMMAND ${CULLNET_EXPECT_FAILURE} "mpi_watchdog: rank 1 exits at step 2"

@@ -20,8 +20,8 @@ struct Toy {
   std::vector<std::unique_ptr<nn::Tensor>> buffers;
   std::vector<nn::NamedTensor> tensors;
   explicit Toy(int extra_elements = 0) {
-    const int64_t sizes[] = {5, 1, 37, 16, 3 + extra_elements};
-    for (int k = 0; k < 5; ++k) {
+    const int64_t sizes[] = {5, 1, 37, 16, 3 + extra_elements, 6};
+    for (int k = 0; k < 6; ++k) {
       params.push_back(std::make_unique<nn::Parameter>());
       params.back()->init(nn::Shape{sizes[k]}, k % 2 == 0);
       tensors.push_back({"p" + std::to_string(k), &params.back()->value, params.back().get()});
@@ -104,15 +104,24 @@ void expect_mean(const Toy& t, float scale) {
 
 TEST(Mpi, AverageGradientsBucketedAndReferenceAgreeExactly) {
   const CommunicatorOptions saved = g_comm->options();
-  const int64_t total = 5 + 1 + 37 + 16 + 3;
+  const int64_t total = 5 + 1 + 37 + 16 + 3 + 6;
   struct Case {
     bool bucketed;
     int64_t bucket_bytes;
     int64_t messages;
   };
-  // Buckets smaller than a tensor, spanning tensor boundaries, one exact fit, all in one.
+  // Tensors of 5, 1, 37, 16, 3, 6 floats; one of at least half a bucket goes alone, in
+  // place, the others are packed in order into buckets.
   const Case cases[] = {
-      {true, 4, total}, {true, 28, 9}, {true, 4 * total, 1}, {true, 1 << 20, 1}, {false, 4, 5}};
+      {true, 4, 6},       // 1 float: every tensor alone
+      {true, 28, 5},      // 7 floats: 5, 37, 16, 6 alone, {1, 3} packed
+      {true, 64, 3},      // 16 floats: 37, 16 alone, {5, 1, 3, 6} packed
+      {true, 52, 4},      // 13 floats: 37, 16 alone, {5, 1, 3} and {6} packed
+      {true, 4 * 62, 2},  // 62 floats: 37 alone, {5, 1, 16, 3, 6} packed
+      {true, 4 * 75, 1},  // every tensor below half a bucket: one message
+      {true, 1 << 20, 1},
+      {false, 4, 6},  // reference: one message per tensor
+  };
   for (const Case& c : cases) {
     CommunicatorOptions o = saved;
     o.bucketed = c.bucketed;
