@@ -27,6 +27,9 @@ Loader::Loader(const Dataset& dataset, const LoaderOptions& options)
         "Loader: width, height, batch_size and prefetch must be > 0 and "
         "workers >= 0");
   if (dataset_.samples.empty()) throw std::invalid_argument("Loader: the dataset has no samples");
+  if (opt_.shard_count < 1 || opt_.shard_index < 0 || opt_.shard_index >= opt_.shard_count)
+    throw std::invalid_argument("Loader: shard " + std::to_string(opt_.shard_index) + " of " +
+                                std::to_string(opt_.shard_count) + " does not exist");
   int k = 0;
   for (const auto& [id, info] : dataset_.objects) class_index_[id] = k++;
   ring_.resize(opt_.prefetch);
@@ -49,7 +52,13 @@ std::vector<int> Loader::order_for(int epoch) const {
 
 int Loader::batches_per_epoch() const {
   const int n = static_cast<int>(dataset_.samples.size());
+  if (opt_.shard_count > 1) return n / (opt_.batch_size * opt_.shard_count);
   return opt_.drop_last ? n / opt_.batch_size : (n + opt_.batch_size - 1) / opt_.batch_size;
+}
+
+int Loader::global_position(int k) const {
+  const int b = k / opt_.batch_size;
+  return (b * opt_.shard_count + opt_.shard_index) * opt_.batch_size + k % opt_.batch_size;
 }
 
 int Loader::batch_count(int b) const {
@@ -138,8 +147,8 @@ void Loader::start_epoch(int epoch, int first_batch) {
     throw std::invalid_argument("Loader::start_epoch: first_batch out of range");
   epoch_ = epoch;
   order_ = order_for(epoch);
-  num_positions_ =
-      opt_.drop_last ? batches_per_epoch() * opt_.batch_size : static_cast<int>(order_.size());
+  num_positions_ = opt_.drop_last || opt_.shard_count > 1 ? batches_per_epoch() * opt_.batch_size
+                                                          : static_cast<int>(order_.size());
   next_batch_ = first_batch;
   next_position_ = first_batch * opt_.batch_size;
   for (Slot& s : ring_) {
@@ -169,9 +178,9 @@ void Loader::worker() {
       slot.done = 0;
       slot.error = nullptr;
     }
-    const int sample = order_[k];
-    const uint64_t seed =
-        mix_seed(opt_.seed, static_cast<uint64_t>(epoch_), static_cast<uint64_t>(k));
+    const int sample = order_[global_position(k)];
+    const uint64_t seed = mix_seed(opt_.seed, static_cast<uint64_t>(epoch_),
+                                   static_cast<uint64_t>(global_position(k)));
     lock.unlock();
     std::exception_ptr error;
     try {
@@ -193,7 +202,7 @@ bool Loader::next(Batch& out) {
   if (opt_.workers == 0) {
     prepare(slot.batch, b);
     for (int n = 0; n < batch_count(b); ++n) {
-      const int k = b * opt_.batch_size + n;
+      const int k = global_position(b * opt_.batch_size + n);
       load_into(order_[k],
                 mix_seed(opt_.seed, static_cast<uint64_t>(epoch_), static_cast<uint64_t>(k)), n,
                 slot.batch);

@@ -45,6 +45,12 @@ struct LoaderOptions {
   std::string backgrounds;   // folder for background replacement; empty = procedural
   bool visible_mask = true;  // use mask_visib/ (else mask/) for the target mask
   uint64_t seed = 0;
+  // Data-parallel shards (pipeline/distributed.h): the epoch's order is cut into global
+  // batches of batch_size * shard_count positions and this loader serves part
+  // shard_index of each (batch_size consecutive positions). A position keeps its global
+  // index, so its image and augmentation do not depend on which shard loads it. With
+  // shard_count > 1 a final partial global batch is always dropped.
+  int shard_index = 0, shard_count = 1;
 };
 
 // The ground truth of one object instance, in the network input's pixels.
@@ -98,7 +104,8 @@ class Loader {
   // Decodes and augments dataset sample `sample` (augmentation seeded by `seed`) into
   // image n of a prepared batch: what the workers run.
   void load_into(int sample, uint64_t seed, int n, Batch& batch) const;
-  int batch_count(int b) const;  // images in batch b
+  int batch_count(int b) const;      // images in batch b
+  int global_position(int k) const;  // position in the epoch's order of local position k
   void prepare(Batch& batch, int b) const;
   void worker();
   void stop();

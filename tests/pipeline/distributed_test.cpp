@@ -5,8 +5,13 @@
 #include <gtest/gtest.h>
 
 #include <cstring>
+#include <filesystem>
 #include <numeric>
 #include <set>
+
+#include "data/bop.h"
+#include "data/loader.h"
+#include "tiny_dataset.h"
 
 namespace cullnet::pipeline {
 namespace {
@@ -230,6 +235,57 @@ TEST(GradientAccumulator, ErrorsOnMisuse) {
   acc.add(t.tensors);
   t.b.grad.resize(nn::Shape{8});
   EXPECT_THROW(acc.add(t.tensors), nn::ShapeError);
+}
+
+// A rank's loader (data/loader.h shard options) serves exactly its block of each global
+// batch: same samples, same augmented pixels as the unsharded loader's global batch.
+TEST(ShardedLoader, ServesEachRanksBlockOfTheGlobalBatch) {
+  const std::string root = test::scratch_dir("distributed_loader");
+  test::make_tiny_dataset(root, {{"train", 10}}, 48, 48, 5);
+  const data::Dataset ds = data::read_bop(root, "train");
+  const BatchPlan plan = make_batch_plan(4, 2);
+  data::LoaderOptions lo;
+  lo.width = lo.height = 32;
+  lo.workers = 1;
+  lo.seed = 9;
+  lo.batch_size = static_cast<int>(plan.global);
+  lo.drop_last = true;
+  data::Loader whole(ds, lo);
+  ASSERT_EQ(whole.batches_per_epoch(), plan.batches_per_epoch(10));
+  std::vector<std::unique_ptr<data::Loader>> shards;
+  for (int r = 0; r < plan.ranks; ++r) {
+    data::LoaderOptions so = lo;
+    so.batch_size = static_cast<int>(plan.per_rank);
+    so.drop_last = false;  // implied by sharding
+    so.shard_index = r;
+    so.shard_count = plan.ranks;
+    shards.push_back(std::make_unique<data::Loader>(ds, so));
+    EXPECT_EQ(shards.back()->batches_per_epoch(), 2);
+  }
+  for (int epoch = 0; epoch < 2; ++epoch) {
+    whole.start_epoch(epoch);
+    const std::vector<int> order = whole.order_for(epoch);
+    for (auto& s : shards) s->start_epoch(epoch);
+    data::Batch g, b;
+    for (int64_t batch = 0; whole.next(g); ++batch) {
+      for (int r = 0; r < plan.ranks; ++r) {
+        ASSERT_TRUE(shards[static_cast<size_t>(r)]->next(b));
+        EXPECT_EQ(b.samples, shard_of_batch(order, plan, batch, r));
+        const int64_t floats = b.images.numel();
+        ASSERT_EQ(floats * plan.ranks, g.images.numel());
+        EXPECT_EQ(std::memcmp(b.images.data(), g.images.data() + r * floats,
+                              static_cast<size_t>(floats) * sizeof(float)),
+                  0)
+            << "epoch " << epoch << " batch " << batch << " rank " << r;
+      }
+    }
+    for (auto& s : shards) EXPECT_FALSE(s->next(b));
+  }
+  data::LoaderOptions bad = lo;
+  bad.shard_index = 2;
+  bad.shard_count = 2;
+  EXPECT_THROW(data::Loader(ds, bad), std::invalid_argument);
+  std::filesystem::remove_all(root);
 }
 
 }  // namespace
