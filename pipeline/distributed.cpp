@@ -11,6 +11,9 @@
 #include <thread>
 
 #ifdef CULLNET_HAVE_MPI
+// The C API only: MPI's deprecated C++ bindings are not needed (and not warning-clean).
+#define OMPI_SKIP_MPICXX 1
+#define MPICH_SKIP_MPICXX 1
 #include <mpi.h>
 #endif
 
