@@ -6,3 +6,8 @@ target_include_directories(cullnet_nn PUBLIC $<BUILD_INTERFACE:${PROJECT_SOURCE_
                                              $<INSTALL_INTERFACE:include/cullnet>)
 target_link_libraries(cullnet_nn PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX
                                  PRIVATE $<BUILD_INTERFACE:cullnet_flags>)
+# Eigen's object layout (alignment of fixed-size types) depends on the SIMD level, so a
+# program using the installed library must compile for the same CPU features.
+if(CULLNET_NATIVE)
+  target_compile_options(cullnet_nn INTERFACE $<INSTALL_INTERFACE:-march=native>)
+endif()
