@@ -427,6 +427,10 @@ std::string Communicator::description() const {
          std::to_string(rank_) + ")";
 }
 
+bool any_rank(Communicator& comm, bool local) {
+  return comm.size() == 1 ? local : comm.max(local ? 1 : 0) > 0;
+}
+
 // ---------------------------------------------------------------------------------------
 // Micro-batch accumulation.
 

@@ -124,6 +124,11 @@ class Communicator {
   ReduceStats last_reduce_;
 };
 
+// True on every rank when `local` is true on at least one (a collective: every rank must
+// call it at the same point). For decisions that depend on each rank's clock, such as a
+// time budget, so that all ranks stop (or switch) at the same step.
+bool any_rank(Communicator& comm, bool local);
+
 // The mean factor of average_gradients(): float(1 / n), computed once so the
 // distributed and the accumulating single-process paths scale identically.
 float mean_scale(int64_t n);

@@ -153,6 +153,13 @@ TEST(Mpi, AverageAndMaxOfSmallValues) {
   EXPECT_EQ(g_comm->max(g_comm->rank()), 1);
 }
 
+TEST(Mpi, AnyRankIsTrueEverywhereWhenTrueSomewhere) {
+  EXPECT_TRUE(any_rank(*g_comm, g_comm->rank() == 1));
+  EXPECT_TRUE(any_rank(*g_comm, g_comm->rank() == 0));
+  EXPECT_FALSE(any_rank(*g_comm, false));
+  EXPECT_TRUE(any_rank(*g_comm, true));
+}
+
 }  // namespace
 }  // namespace cullnet::pipeline
 

@@ -167,6 +167,8 @@ TEST(Communicator, SingleProcessIsRankZeroOfOneAndCollectivesAreIdentities) {
   comm.average(v);
   EXPECT_EQ(v, (std::vector<double>{1.5, -2.0}));
   EXPECT_EQ(comm.max(-7), -7);
+  EXPECT_TRUE(any_rank(comm, true));
+  EXPECT_FALSE(any_rank(comm, false));
   comm.barrier();
 }
 
