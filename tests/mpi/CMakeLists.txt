@@ -33,3 +33,7 @@ add_test(NAME mpi.watchdog_rank_dies
 
 set_tests_properties(mpi.collectives mpi.watchdog_hang mpi.watchdog_rank_dies PROPERTIES
   ENVIRONMENT "${CULLNET_MPI_TEST_ENV}" LABELS mpi TIMEOUT 120 PROCESSORS 2 RUN_SERIAL ON)
+
+# Compares two tensor files (weights after 1-process and 2-rank training).
+add_executable(mpi_compare_weights compare_weights.cpp)
+target_link_libraries(mpi_compare_weights PRIVATE cullnet_nn cullnet_flags)
