@@ -521,14 +521,15 @@ std::vector<int> shard_of_batch(const std::vector<int>& order, const BatchPlan& 
   return std::vector<int>(order.begin() + begin, order.begin() + begin + plan.per_rank);
 }
 
-std::string batch_report(const std::string& tool, const BatchPlan& plan, double lr) {
+std::string batch_report(const std::string& tool, const BatchPlan& plan, double lr,
+                         bool batch_norm) {
   std::ostringstream s;
   s << tool << ": global batch " << plan.global << " = " << plan.ranks
     << (plan.ranks == 1 ? " rank x " : " ranks x ") << plan.per_rank;
   if (plan.steps > 1)
     s << " (micro-batch " << plan.micro << ", " << plan.steps << " accumulation steps)";
-  s << "; lr " << lr << " for the global batch (BatchNorm statistics per micro-batch of "
-    << plan.micro << ")";
+  s << "; lr " << lr << " for the global batch";
+  if (batch_norm) s << " (BatchNorm statistics per micro-batch of " << plan.micro << ")";
   return s.str();
 }
 

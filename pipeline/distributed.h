@@ -179,7 +179,8 @@ std::vector<int> shard_of_batch(const std::vector<int>& order, const BatchPlan& 
 
 // One line for the user, e.g. "train-kpn: global batch 16 = 2 ranks x 8 (micro-batch 4,
 // 2 accumulation steps); lr 0.001 for the global batch (BatchNorm statistics per
-// micro-batch of 4)".
-std::string batch_report(const std::string& tool, const BatchPlan& plan, double lr);
+// micro-batch of 4)". `batch_norm` false (a network without BatchNorm): no such note.
+std::string batch_report(const std::string& tool, const BatchPlan& plan, double lr,
+                         bool batch_norm = true);
 
 }  // namespace cullnet::pipeline

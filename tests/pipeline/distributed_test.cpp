@@ -116,9 +116,8 @@ TEST(BatchReport, NamesGlobalBatchRanksMicroBatchAndLr) {
   EXPECT_EQ(batch_report("train-kpn", make_batch_plan(16, 2, 4), 0.001),
             "train-kpn: global batch 16 = 2 ranks x 8 (micro-batch 4, 2 accumulation steps); "
             "lr 0.001 for the global batch (BatchNorm statistics per micro-batch of 4)");
-  EXPECT_EQ(batch_report("train-cull", make_batch_plan(6, 1), 0.01),
-            "train-cull: global batch 6 = 1 rank x 6; lr 0.01 for the global batch "
-            "(BatchNorm statistics per micro-batch of 6)");
+  EXPECT_EQ(batch_report("train-cull", make_batch_plan(6, 1), 0.01, false),
+            "train-cull: global batch 6 = 1 rank x 6; lr 0.01 for the global batch");
 }
 
 // Two parameters and a buffer, filled with `base + i * step`.
