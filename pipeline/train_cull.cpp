@@ -68,6 +68,10 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
     throw std::invalid_argument("train-cull: dataset, KPN weights and output folder are required");
   if (o.k < 1 || o.batch_size < 1 || o.epochs < 1 || o.checkpoint_every < 1 || o.log_every < 1)
     throw std::invalid_argument("train-cull: k, batch size, epochs and intervals must be >= 1");
+  Communicator single_process(Communicator::Launch::kSingleProcess);
+  Communicator& comm = o.comm != nullptr ? *o.comm : single_process;
+  const BatchPlan plan = make_batch_plan(o.batch_size, comm.size(), o.micro_batch);
+  const bool root = comm.is_root();
   fs::create_directories(o.out_dir);
   const std::string ckpt = (fs::path(o.out_dir) / "cullnet_checkpoint.cnt").string();
   const std::string weights = (fs::path(o.out_dir) / "cullnet.cnt").string();
@@ -144,13 +148,22 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
     counters = read_counters(file, ckpt, "cullnet");
     if (counters.seed != o.seed)
       throw std::invalid_argument(ckpt + ": checkpoint seed differs from --seed");
+    auto gb = file.metadata.find("train/global_batch");
+    if (gb != file.metadata.end() && gb->second != std::to_string(plan.global))
+      throw std::invalid_argument(ckpt + ": checkpoint of a run with global batch " + gb->second +
+                                  ", --batch is " + std::to_string(plan.global) +
+                                  " (the rank count may change, the global batch may not)");
     nn::apply_weights(file, ckpt, tensors);
     sgd.load_state(file, ckpt);
-    truncate_log(log_path, counters.iteration);
+    if (root) truncate_log(log_path, counters.iteration);
   }
+  // Every rank starts from rank 0's weights (and checks that all hold the same network).
+  comm.broadcast(tensors);
   auto save_checkpoint = [&]() {
+    if (!root) return;
     nn::TensorFile file;
     file.metadata = net.metadata();
+    file.metadata["train/global_batch"] = std::to_string(plan.global);
     nn::add_weights(file, tensors);
     sgd.save_state(file);
     write_counters(file, counters);
@@ -160,15 +173,24 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
   // Patches per epoch: each image gives its proposals and as many perturbed copies.
   int64_t per_epoch_patches = 0;
   for (const auto& ti : images) per_epoch_patches += 2 * static_cast<int64_t>(ti.proposals.size());
-  const int64_t per_epoch = (per_epoch_patches + o.batch_size - 1) / o.batch_size;
+  const int64_t per_epoch = comm.size() > 1 ? plan.batches_per_epoch(per_epoch_patches)
+                                            : (per_epoch_patches + o.batch_size - 1) / o.batch_size;
+  if (per_epoch == 0)
+    throw std::invalid_argument("train-cull: " + std::to_string(per_epoch_patches) +
+                                " patches per epoch are fewer than the global batch " +
+                                std::to_string(plan.global) + " of " + std::to_string(comm.size()) +
+                                " ranks");
   ProgressBar bar("train-cull", o.epochs * per_epoch, counters.iteration,
-                  o.progress ? stderr : nullptr);
-  JsonlLog log(log_path, o.resume);
+                  root && o.progress ? stderr : nullptr);
+  JsonlLog log(root ? log_path : std::string(), o.resume);
+  if (root && (o.progress || comm.size() > 1))
+    std::fprintf(stderr, "%s; %s\n", batch_report("train-cull", plan, o.lr, false).c_str(),
+                 comm.description().c_str());
   const auto start = std::chrono::steady_clock::now();
   CullTrainResult result;
   result.images = static_cast<int>(images.size());
   result.truth_fallback_images = fallback_images;
-  if (fallback_images > 0 && o.progress)
+  if (fallback_images > 0 && o.progress && root)
     std::fprintf(stderr,
                  "train-cull: %d of %zu images had no valid KPN pose; used poses around "
                  "the ground truth\n",
@@ -176,6 +198,7 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
 
   const int64_t S = o.patch_size, patch_floats = 4 * S * S;
   nn::Tensor batch, target, dlogits;
+  GradientAccumulator accumulator;
   std::vector<PoseHypothesis> hyps;
   while (counters.epoch < o.epochs) {
     sgd.set_epoch(counters.epoch);
@@ -191,25 +214,45 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
     batch.resize(nn::Shape{o.batch_size, 4, S, S});
     target.resize(nn::Shape{o.batch_size, 1});
     auto run_batch = [&](int64_t n) -> bool {  // false: stop now
-      nn::Tensor* x = &batch;
+      // With several ranks, rank r takes rows [r b, (r+1) b) of each full global batch
+      // (a partial one is dropped); each part in micro-batches of m rows.
+      if (comm.size() > 1 && n < o.batch_size) return true;
+      const int64_t row0 = comm.size() > 1 ? comm.rank() * plan.per_rank : 0;
+      const int64_t rows = comm.size() > 1 ? plan.per_rank : n;
+      const int64_t micro_count = (rows + plan.micro - 1) / plan.micro;
+      double loss = 0;
       nn::Tensor xb, tb;
-      if (n < o.batch_size) {  // the epoch's last, partial batch
-        xb.resize(nn::Shape{n, 4, S, S});
-        tb.resize(nn::Shape{n, 1});
-        std::copy(batch.data(), batch.data() + n * patch_floats, xb.data());
-        std::copy(target.data(), target.data() + n, tb.data());
-        x = &xb;
+      for (int64_t mb = 0; mb < micro_count; ++mb) {
+        const int64_t first = row0 + mb * plan.micro;
+        const int64_t count = std::min(plan.micro, row0 + rows - first);
+        const nn::Tensor* x = &batch;
+        const nn::Tensor* t = &target;
+        if (count < o.batch_size) {  // a part of the batch (or the epoch's last, partial one)
+          xb.resize(nn::Shape{count, 4, S, S});
+          tb.resize(nn::Shape{count, 1});
+          std::copy(batch.data() + first * patch_floats,
+                    batch.data() + (first + count) * patch_floats, xb.data());
+          std::copy(target.data() + first, target.data() + first + count, tb.data());
+          x = &xb;
+          t = &tb;
+        }
+        net.forward(*x);
+        loss += nn::sigmoid_mse_loss(net.logits(), *t, nullptr,
+                                     nn::Normaliser::count(static_cast<double>(count)), dlogits);
+        nn::zero_grad(tensors);
+        net.backward_logits(dlogits);
+        if (micro_count > 1) accumulator.add(tensors);
       }
-      const nn::Tensor& t = n < o.batch_size ? tb : target;
-      net.forward(*x);
-      const double loss = nn::sigmoid_mse_loss(
-          net.logits(), t, nullptr, nn::Normaliser::count(static_cast<double>(n)), dlogits);
+      if (micro_count > 1) accumulator.finish(tensors);
+      // The mean over all micro-batches of all ranks (the same value on every rank).
+      std::vector<double> mean = {loss / static_cast<double>(micro_count)};
+      comm.average(mean);
+      loss = mean[0];
       const int64_t it = counters.iteration + 1;
       if (!std::isfinite(loss))
         throw TrainingDiverged("non-finite CullNet loss at iteration " + std::to_string(it) +
                                ". Last good checkpoint: " + ckpt);
-      nn::zero_grad(tensors);
-      net.backward_logits(dlogits);
+      comm.average_gradients(tensors, static_cast<int>(micro_count));
       check_gradients_finite(tensors, it, ckpt);
       if (o.gradient_hook) o.gradient_hook(tensors);
       sgd.step();
@@ -223,13 +266,14 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
       if (o.max_iterations >= 0 && counters.iteration >= o.max_iterations) return false;
       if (counters.iteration % o.checkpoint_every == 0) save_checkpoint();
       if (o.max_seconds >= 0 &&
-          std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() >=
-              o.max_seconds) {
+          any_rank(comm, std::chrono::duration<double>(std::chrono::steady_clock::now() - start)
+                                 .count() >= o.max_seconds)) {
         save_checkpoint();
-        nn::models::save_network(weights, net);
+        if (root) nn::models::save_network(weights, net);
         result.weights_path = weights;
-        std::fprintf(stderr, "\ntrain-cull: time budget of %.0f s reached at iteration %lld\n",
-                     o.max_seconds, static_cast<long long>(counters.iteration));
+        if (root)
+          std::fprintf(stderr, "\ntrain-cull: time budget of %.0f s reached at iteration %lld\n",
+                       o.max_seconds, static_cast<long long>(counters.iteration));
         return false;
       }
       return true;
@@ -287,7 +331,7 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
     save_checkpoint();
   }
   bar.finish();
-  nn::models::save_network(weights, net);
+  if (root) nn::models::save_network(weights, net);
   result.iterations = counters.iteration;
   result.weights_path = weights;
   result.finished = true;

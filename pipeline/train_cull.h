@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "nn/layer.h"
+#include "pipeline/distributed.h"
 
 namespace cullnet::pipeline {
 
@@ -46,6 +47,15 @@ struct CullTrainOptions {
   double max_seconds = -1;      // time budget: checkpoint, save weights, stop
   bool progress = true;
   std::function<void(std::vector<nn::NamedTensor>&)> gradient_hook;
+  // Data parallelism (pipeline/distributed.h), as in train-kpn: batch_size is the global
+  // batch; rank r of `comm` (null: one process) trains on patches [r b, (r+1) b) of every
+  // global batch, b = batch_size / ranks, in micro-batches of `micro_batch` (0: b), the
+  // gradients averaged over all of them. CullNet has GroupNorm only, so the result does
+  // not depend on the split beyond rounding. Every rank computes the KPN proposals and
+  // patches of every image (the KPN pass is not split); with several ranks a final
+  // partial global batch of an epoch is dropped. Only rank 0 writes files.
+  int64_t micro_batch = 0;
+  Communicator* comm = nullptr;
 };
 
 struct CullTrainResult {

@@ -1,5 +1,6 @@
 #include "pipeline/train_kpn.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <filesystem>
@@ -91,6 +92,10 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   if (o.batch_size < 1) throw std::invalid_argument("train-kpn: batch size must be >= 1");
   if (o.checkpoint_every < 1 || o.log_every < 1)
     throw std::invalid_argument("train-kpn: checkpoint and log intervals must be >= 1");
+  Communicator single_process(Communicator::Launch::kSingleProcess);
+  Communicator& comm = o.comm != nullptr ? *o.comm : single_process;
+  const BatchPlan plan = make_batch_plan(o.batch_size, comm.size(), o.micro_batch);
+  const bool root = comm.is_root();
   fs::create_directories(o.out_dir);
   const std::string ckpt = (fs::path(o.out_dir) / "kpn_checkpoint.cnt").string();
   const std::string weights = (fs::path(o.out_dir) / "kpn.cnt").string();
@@ -100,6 +105,11 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   if (dataset.samples.empty())
     throw std::invalid_argument("train-kpn: split '" + o.split + "' of '" + o.dataset +
                                 "' has no images");
+  if (comm.size() > 1 && static_cast<int64_t>(dataset.samples.size()) < plan.global)
+    throw std::invalid_argument(
+        "train-kpn: " + std::to_string(dataset.samples.size()) + " images are fewer than the " +
+        "global batch " + std::to_string(plan.global) + "; with " + std::to_string(comm.size()) +
+        " ranks every global batch must be full");
 
   nn::models::KpnConfig cfg;
   cfg.input_size = o.input_size;
@@ -137,14 +147,23 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
     if (counters.seed != o.seed)
       throw std::invalid_argument(ckpt + ": checkpoint seed " + std::to_string(counters.seed) +
                                   " differs from --seed " + std::to_string(o.seed));
+    auto gb = file.metadata.find("train/global_batch");
+    if (gb != file.metadata.end() && gb->second != std::to_string(plan.global))
+      throw std::invalid_argument(ckpt + ": checkpoint of a run with global batch " + gb->second +
+                                  ", --batch is " + std::to_string(plan.global) +
+                                  " (the rank count may change, the global batch may not)");
     nn::apply_weights(file, ckpt, tensors);
     sgd.load_state(file, ckpt);
-    truncate_log(log_path, counters.iteration);
+    if (root) truncate_log(log_path, counters.iteration);
   }
+  // Every rank starts from rank 0's weights (and checks that all hold the same network).
+  comm.broadcast(tensors);
 
   auto save_checkpoint = [&]() {
+    if (!root) return;
     nn::TensorFile file;
     file.metadata = net.metadata();
+    file.metadata["train/global_batch"] = std::to_string(plan.global);
     nn::add_weights(file, tensors);
     sgd.save_state(file);
     write_counters(file, counters);
@@ -153,7 +172,9 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
 
   data::LoaderOptions lo;
   lo.width = lo.height = static_cast<int>(o.input_size);
-  lo.batch_size = o.batch_size;
+  lo.batch_size = static_cast<int>(plan.per_rank);
+  lo.shard_index = comm.rank();
+  lo.shard_count = comm.size();
   lo.workers = o.workers;
   lo.shuffle = true;
   lo.drop_last = static_cast<int>(dataset.samples.size()) >= o.batch_size;
@@ -168,12 +189,17 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   const int epochs = o.epochs_stage1 + o.epochs_stage2;
   const int64_t per_epoch = loader.batches_per_epoch();
   ProgressBar bar("train-kpn", epochs * per_epoch, counters.iteration,
-                  o.progress ? stderr : nullptr);
-  JsonlLog log(log_path, o.resume);
+                  root && o.progress ? stderr : nullptr);
+  JsonlLog log(root ? log_path : std::string(), o.resume);
+  if (root && (o.progress || comm.size() > 1))
+    std::fprintf(stderr, "%s; %s\n", batch_report("train-kpn", plan, o.lr).c_str(),
+                 comm.description().c_str());
   const auto start = std::chrono::steady_clock::now();
   KpnTrainResult result;
 
   data::Batch batch;
+  nn::Tensor micro_images;  // (m, 3, S, S): one micro-batch of the rank's batch
+  GradientAccumulator accumulator;
   std::vector<std::vector<KpnInstance>> instances;
   while (counters.epoch < epochs) {
     int stage = counters.epoch < o.epochs_stage1 ? 1 : 2;
@@ -186,18 +212,51 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
       // cut short still trains the confidence (a time-dependent switch: such runs resume
       // exactly only from checkpoints written after it).
       if (stage == 1 && o.max_seconds > 0 &&
-          std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() >
-              0.5 * o.max_seconds) {
+          any_rank(comm,
+                   std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() >
+                       0.5 * o.max_seconds)) {
         stage = 2;
         loss.set_stage(2);
       }
-      instances.assign(static_cast<size_t>(batch.size()), {});
-      for (int n = 0; n < batch.size(); ++n)
-        for (const auto& t : batch.targets[static_cast<size_t>(n)])
-          instances[static_cast<size_t>(n)].push_back({t.keypoints, t.class_index});
-
-      const auto outputs = net.forward(batch.images);
-      const KpnLossTerms terms = loss.compute(outputs, instances, o.input_size);
+      // The rank's batch in micro-batches of m images (a final one may be smaller); each
+      // one's gradient lands in grad, summed over micro-batches by the accumulator.
+      const int64_t n_images = batch.size();
+      const int64_t micro_count = (n_images + plan.micro - 1) / plan.micro;
+      KpnLossTerms terms;
+      for (int64_t mb = 0; mb < micro_count; ++mb) {
+        const int64_t first = mb * plan.micro, count = std::min(plan.micro, n_images - first);
+        const nn::Tensor* images = &batch.images;
+        if (micro_count > 1) {
+          const int64_t floats = batch.images.numel() / n_images;
+          micro_images.resize(
+              nn::Shape{count, batch.images.c(), batch.images.h(), batch.images.w()});
+          std::copy_n(batch.images.data() + first * floats, count * floats, micro_images.data());
+          images = &micro_images;
+        }
+        instances.assign(static_cast<size_t>(count), {});
+        for (int64_t n = 0; n < count; ++n)
+          for (const auto& t : batch.targets[static_cast<size_t>(first + n)])
+            instances[static_cast<size_t>(n)].push_back({t.keypoints, t.class_index});
+        const auto outputs = net.forward(*images);
+        const KpnLossTerms t = loss.compute(outputs, instances, o.input_size);
+        terms.total += t.total;
+        terms.keypoints += t.keypoints;
+        terms.obj += t.obj;
+        terms.noobj += t.noobj;
+        terms.id += t.id;
+        terms.responsible += t.responsible;
+        nn::zero_grad(tensors);
+        net.backward(loss.gradients()[0], loss.gradients()[1], loss.gradients()[2]);
+        if (micro_count > 1) accumulator.add(tensors);
+      }
+      if (micro_count > 1) accumulator.finish(tensors);
+      // The mean loss over every micro-batch of every rank: all ranks see the same value,
+      // so a non-finite loss anywhere stops all of them at the same step.
+      std::vector<double> mean = {terms.total, terms.keypoints, terms.obj, terms.noobj, terms.id};
+      for (double& v : mean) v /= static_cast<double>(micro_count);
+      comm.average(mean);
+      terms.total = mean[0], terms.keypoints = mean[1], terms.obj = mean[2];
+      terms.noobj = mean[3], terms.id = mean[4];
       const int64_t it = counters.iteration + 1;
       if (!std::isfinite(terms.total))
         throw TrainingDiverged(
@@ -205,8 +264,8 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
             std::to_string(counters.epoch) + "): keypoints " + std::to_string(terms.keypoints) +
             ", obj " + std::to_string(terms.obj) + ", noobj " + std::to_string(terms.noobj) +
             ", id " + std::to_string(terms.id) + ". Last good checkpoint: " + ckpt);
-      nn::zero_grad(tensors);
-      net.backward(loss.gradients()[0], loss.gradients()[1], loss.gradients()[2]);
+      // g = mean over micro-batches and ranks (a NaN anywhere reaches every rank).
+      comm.average_gradients(tensors, static_cast<int>(micro_count));
       check_gradients_finite(tensors, it, ckpt);
       if (o.gradient_hook) o.gradient_hook(tensors);
       sgd.step();
@@ -218,11 +277,16 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
       const double step_s = std::chrono::duration<double>(now - step_start).count();
       step_start = now;
       const Terms shown = terms_of(terms, stage);
-      bar.update(counters.iteration, batch.size(), shown);
+      const int64_t global_images = batch.size() * comm.size();
+      bar.update(counters.iteration, global_images, shown);
       if (counters.iteration % o.log_every == 0) {
         Terms logged = shown;
         logged.push_back({"lr", sgd.lr()});
-        logged.push_back({"images_per_s", step_s > 0 ? batch.size() / step_s : 0});
+        logged.push_back({"images_per_s", step_s > 0 ? global_images / step_s : 0});
+        if (comm.size() > 1) {
+          logged.push_back({"step_s", step_s});
+          logged.push_back({"allreduce_s", comm.last_reduce().seconds});
+        }
         log.write(counters.iteration, counters.epoch, logged, {{"stage", std::to_string(stage)}});
       }
       if (o.max_iterations >= 0 && counters.iteration >= o.max_iterations) {
@@ -233,14 +297,15 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
       }
       if (counters.iteration % o.checkpoint_every == 0) save_checkpoint();
       if (o.max_seconds >= 0 &&
-          std::chrono::duration<double>(now - start).count() >= o.max_seconds) {
+          any_rank(comm, std::chrono::duration<double>(now - start).count() >= o.max_seconds)) {
         bar.finish();
         save_checkpoint();
-        nn::models::save_network(weights, net);
+        if (root) nn::models::save_network(weights, net);
         result.iterations = counters.iteration;
         result.weights_path = weights;
-        std::fprintf(stderr, "train-kpn: time budget of %.0f s reached at iteration %lld\n",
-                     o.max_seconds, static_cast<long long>(counters.iteration));
+        if (root)
+          std::fprintf(stderr, "train-kpn: time budget of %.0f s reached at iteration %lld\n",
+                       o.max_seconds, static_cast<long long>(counters.iteration));
         return result;
       }
     }
@@ -250,7 +315,7 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
     save_checkpoint();
   }
   bar.finish();
-  nn::models::save_network(weights, net);
+  if (root) nn::models::save_network(weights, net);
   result.iterations = counters.iteration;
   result.weights_path = weights;
   result.finished = true;

@@ -25,6 +25,7 @@
 #include <vector>
 
 #include "nn/models/kpn.h"
+#include "pipeline/distributed.h"
 #include "pipeline/kpn_loss.h"
 
 namespace cullnet::pipeline {
@@ -64,6 +65,16 @@ struct KpnTrainOptions {
   // Called with the network's tensors after backward, before the optimiser step (e.g. to
   // average gradients across processes).
   std::function<void(std::vector<nn::NamedTensor>&)> gradient_hook;
+  // Data parallelism (pipeline/distributed.h): batch_size is the GLOBAL batch over all
+  // ranks of `comm` (null: one process); rank r loads its block of batch_size / ranks
+  // images of every global batch. Each forward/backward sees `micro_batch` images (0: the
+  // whole per-rank batch); micro-batch gradients are summed, then averaged over all
+  // micro-batches of all ranks before every step. BatchNorm statistics are per
+  // micro-batch (never exchanged), so 1 process with micro_batch m reproduces P ranks of
+  // m images each. Every rank reads the dataset and, on resume, the checkpoint; only
+  // rank 0 writes checkpoints, weights, the log and the progress bar.
+  int64_t micro_batch = 0;
+  Communicator* comm = nullptr;
 };
 
 struct KpnTrainResult {

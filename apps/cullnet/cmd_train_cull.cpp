@@ -3,6 +3,7 @@
 #include <memory>
 
 #include "commands.h"
+#include "mpi_args.h"
 #include "pipeline/train_cull.h"
 
 namespace cullnet::app {
@@ -31,7 +32,14 @@ void add_train_cull_command(CLI::App& app) {
   cmd->add_option("--epochs", o->epochs, "Epochs")->capture_default_str();
   cmd->add_option("--lr-step", o->lr_step, "Epoch from which lr is divided by 10")
       ->capture_default_str();
-  cmd->add_option("--batch", o->batch_size, "Patches per batch")->capture_default_str();
+  cmd->add_option("--batch", o->batch_size, "Patches per batch (global: over all MPI ranks)")
+      ->capture_default_str();
+  cmd->add_option("--micro-batch", o->micro_batch,
+                  "Patches per forward/backward; gradients accumulated over the rank's batch "
+                  "(0: all of it)")
+      ->capture_default_str();
+  auto mpi = std::make_shared<MpiArgs>();
+  add_mpi_options(cmd, *mpi);
   cmd->add_option("--lr", o->lr, "Learning rate")->capture_default_str();
   cmd->add_option("--momentum", o->momentum, "SGD momentum")->capture_default_str();
   cmd->add_option("--weight-decay", o->weight_decay, "SGD weight decay")->capture_default_str();
@@ -46,8 +54,12 @@ void add_train_cull_command(CLI::App& app) {
   cmd->add_option("--max-seconds", o->max_seconds,
                   "Time budget: checkpoint, save and stop after this many seconds");
   cmd->add_flag("!--no-progress", o->progress, "No progress bar");
-  cmd->callback([o]() {
+  cmd->callback([o, mpi]() {
+    pipeline::Communicator comm(pipeline::Communicator::Launch::kFromEnvironment, mpi->options());
+    o->comm = &comm;
     const auto r = pipeline::train_cull(*o);
+    o->comm = nullptr;
+    if (!comm.is_root()) return;
     std::printf("train-cull: %lld iterations on %d images%s; weights %s\n",
                 static_cast<long long>(r.iterations), r.images, r.finished ? " (finished)" : "",
                 r.weights_path.empty() ? "(not written)" : r.weights_path.c_str());

@@ -3,6 +3,7 @@
 #include <memory>
 
 #include "commands.h"
+#include "mpi_args.h"
 #include "pipeline/train_kpn.h"
 
 namespace cullnet::app {
@@ -22,7 +23,14 @@ void add_train_kpn_command(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--epochs-stage2", o->epochs_stage2, "Epochs with every loss term")
       ->capture_default_str();
-  cmd->add_option("--batch", o->batch_size, "Images per batch")->capture_default_str();
+  cmd->add_option("--batch", o->batch_size, "Images per batch (global: over all MPI ranks)")
+      ->capture_default_str();
+  cmd->add_option("--micro-batch", o->micro_batch,
+                  "Images per forward/backward; gradients accumulated over the rank's batch "
+                  "(0: all of it)")
+      ->capture_default_str();
+  auto mpi = std::make_shared<MpiArgs>();
+  add_mpi_options(cmd, *mpi);
   cmd->add_option("--lr", o->lr, "Learning rate")->capture_default_str();
   cmd->add_option("--lr-steps", o->lr_steps, "Epochs at which lr is divided by 10 (a,b,..)")
       ->delimiter(',');
@@ -49,8 +57,12 @@ void add_train_kpn_command(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--lambda-id", o->loss.lambda_id, "Class loss weight")->capture_default_str();
   cmd->add_flag("!--no-progress", o->progress, "No progress bar");
-  cmd->callback([o]() {
+  cmd->callback([o, mpi]() {
+    pipeline::Communicator comm(pipeline::Communicator::Launch::kFromEnvironment, mpi->options());
+    o->comm = &comm;
     const auto r = pipeline::train_kpn(*o);
+    o->comm = nullptr;
+    if (!comm.is_root()) return;
     std::printf("train-kpn: %lld iterations%s; weights %s\n", static_cast<long long>(r.iterations),
                 r.finished ? " (finished)" : "",
                 r.weights_path.empty() ? "(not written)" : r.weights_path.c_str());

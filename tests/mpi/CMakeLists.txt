@@ -37,3 +37,14 @@ set_tests_properties(mpi.collectives mpi.watchdog_hang mpi.watchdog_rank_dies PR
 # Compares two tensor files (weights after 1-process and 2-rank training).
 add_executable(mpi_compare_weights compare_weights.cpp)
 target_link_libraries(mpi_compare_weights PRIVATE cullnet_nn cullnet_flags)
+
+# 2 ranks of train-kpn == 1 process with the same global batch and --micro-batch, and a
+# resumed 2-rank run continues the same trajectory.
+if(TARGET cullnet)
+  add_test(NAME mpi.train_kpn_equivalence
+           COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/train_kpn_equivalence.sh $<TARGET_FILE:cullnet>
+                   $<TARGET_FILE:mpi_compare_weights> ${CMAKE_CURRENT_BINARY_DIR}/train_kpn_equivalence
+                   ${CULLNET_MPIRUN})
+  set_tests_properties(mpi.train_kpn_equivalence PROPERTIES ENVIRONMENT "${CULLNET_MPI_TEST_ENV}"
+                       LABELS mpi TIMEOUT 300 PROCESSORS 2 RUN_SERIAL ON)
+endif()
