@@ -21,6 +21,20 @@ Eigen::Vector3d uniform_sphere(Rng& rng) {
   return {s * std::cos(phi), s * std::sin(phi), z};
 }
 
+// Uniform over the zone of the unit sphere with elevation in [lo, hi] degrees above the
+// plane normal to unit `up`: the height along `up` is uniform in [sin lo, sin hi]
+// (Archimedes), the azimuth uniform.
+Eigen::Vector3d uniform_zone(const Eigen::Vector3d& up, double lo, double hi, Rng& rng) {
+  const double deg = M_PI / 180;
+  const double h = rng.uniform(std::sin(lo * deg), std::sin(hi * deg));
+  const double phi = rng.uniform(0, 2 * M_PI);
+  const double s = std::sqrt(std::max(0.0, 1 - h * h));
+  const Eigen::Vector3d e1 = orthogonal(up), e2 = up.cross(e1);
+  return s * (std::cos(phi) * e1 + std::sin(phi) * e2) + h * up;
+}
+
+bool full_sphere(const SynthOptions& o) { return o.elevation_min <= -90 && o.elevation_max >= 90; }
+
 }  // namespace
 
 // Signed distances of camera-frame point c to the four side planes of the view frustum
@@ -43,6 +57,16 @@ SynthRange synth_range(const Eigen::Matrix3Xd& vertices, const SynthOptions& opt
     throw std::invalid_argument("synth: need 0 < min_fill < max_fill < 1");
   if (opt.width <= 0 || opt.height <= 0 || !(opt.K.fx > 0 && opt.K.fy > 0))
     throw std::invalid_argument("synth: image size and focal lengths must be positive");
+  if (!(opt.elevation_min >= -90 && opt.elevation_min < opt.elevation_max &&
+        opt.elevation_max <= 90))
+    throw std::invalid_argument("synth: need -90 <= elevation_min < elevation_max <= 90 degrees, "
+                                "got " + std::to_string(opt.elevation_min) + ", " +
+                                std::to_string(opt.elevation_max));
+  if (!(opt.inplane_max >= 0 && opt.inplane_max <= 180))
+    throw std::invalid_argument("synth: in-plane rotation limit must be in [0, 180] degrees, got " +
+                                std::to_string(opt.inplane_max));
+  if (!(opt.up.norm() > 0) || !opt.up.allFinite())
+    throw std::invalid_argument("synth: the up axis must be a non-zero vector");
   const Eigen::Vector3d lo = vertices.rowwise().minCoeff(), hi = vertices.rowwise().maxCoeff();
   const Eigen::Vector3d c = 0.5 * (lo + hi);
   SynthRange r;
@@ -69,17 +93,34 @@ SynthView sample_view(const Eigen::Vector3d& box_centre, const SynthRange& range
     placed = sphere_in_view(c, range.radius, opt);
   }
   if (!placed) c = Eigen::Vector3d(0, 0, z);  // on the optical axis: fits by choice of z_min
-  // Rotation: the model-frame direction -s (s uniform on the sphere: where the camera sits)
-  // maps to the viewing ray d through c; then a uniform twist about d.
-  const Eigen::Vector3d s = uniform_sphere(rng);
-  const double twist = rng.uniform(0, 2 * M_PI);
+  // Rotation: the model-frame direction -s (s: where the camera sits) maps to the viewing
+  // ray d through c; then a twist about d.
+  const Eigen::Vector3d up = opt.up.normalized();
+  const Eigen::Vector3d s =
+      full_sphere(opt) ? uniform_sphere(rng)
+                       : uniform_zone(up, opt.elevation_min, opt.elevation_max, rng);
   const Eigen::Vector3d d = c.normalized();
   Eigen::Matrix3d A, B;  // columns: orthonormal frames in model and camera coordinates
   A.col(2) = -s;
-  A.col(0) = orthogonal(A.col(2));
-  A.col(1) = A.col(2).cross(A.col(0));
   B.col(2) = d;
-  B.col(0) = Eigen::AngleAxisd(twist, d) * orthogonal(d);
+  if (opt.inplane_max >= 180) {
+    const double twist = rng.uniform(0, 2 * M_PI);
+    A.col(0) = orthogonal(A.col(2));
+    B.col(0) = Eigen::AngleAxisd(twist, d) * orthogonal(d);
+  } else {
+    // Upright view: model "down" (-up, made orthogonal to the view direction) maps to the
+    // camera's down (+y, made orthogonal to d), then a twist within +-inplane_max. When the
+    // camera looks along up, any frame will do.
+    const double twist = rng.uniform(-opt.inplane_max, opt.inplane_max) * M_PI / 180;
+    Eigen::Vector3d down = -(up - up.dot(A.col(2)) * A.col(2));
+    if (down.norm() < 1e-6) down = orthogonal(A.col(2));
+    const Eigen::Vector3d cam_down = Eigen::Vector3d::UnitY() - d.y() * d;
+    A.col(1) = down.normalized();
+    A.col(0) = A.col(1).cross(A.col(2));
+    B.col(1) = Eigen::AngleAxisd(twist, d) * cam_down.normalized();
+    B.col(0) = B.col(1).cross(B.col(2));
+  }
+  A.col(1) = A.col(2).cross(A.col(0));
   B.col(1) = B.col(2).cross(B.col(0));
   v.pose.R = B * A.transpose();
   v.pose.t = c - v.pose.R * box_centre;

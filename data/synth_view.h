@@ -1,7 +1,10 @@
 // Random views for synthetic data (data/synth.h): camera pose, light, distance range.
 //
-// Poses: the viewing direction is uniform over the sphere around the object, the in-plane
-// rotation uniform in [0, 2 pi), the distance uniform in a range derived from the object's
+// Poses: the camera sits in a direction uniform over the sphere around the object (or over
+// the zone of elevations [elevation_min, elevation_max] above the model's plane normal to
+// `up`, as LINEMOD's tabletop views), the in-plane rotation is uniform in [0, 2 pi) (or,
+// when inplane_max < 180 degrees, within +-inplane_max of the view that shows `up` as the
+// image's up), the distance uniform in a range derived from the object's
 // bounding-sphere radius r (about its box centre) and the camera: at distance z the
 // sphere's image has a radius of at most f r / (z - r) pixels; z_min makes that
 // max_fill * min(W, H) / 2 and z_max makes it min_fill * min(W, H) / 2. The box centre is
@@ -30,6 +33,11 @@ struct SynthOptions {
   int obj_id = 1;
   bool symmetric = false;                  // written to models_info.json
   double min_fill = 0.25, max_fill = 0.6;  // projected sphere size / min(W, H)
+  // View range. Defaults: the whole sphere and any in-plane rotation. Elevation is the
+  // angle (degrees) of the camera's direction above the model-frame plane normal to `up`.
+  Eigen::Vector3d up{0, 0, 1};  // the object's up axis, model frame (BOP/LINEMOD: +z)
+  double elevation_min = -90, elevation_max = 90;
+  double inplane_max = 180;  // degrees; < 180: image up within +-inplane_max of `up`
   double ambient_min = 0.2, ambient_max = 0.5;
   double diffuse_min = 0.5, diffuse_max = 1.0;
   // Albedo of meshes without vertex colours (the glmark2 meshes have none).
@@ -51,7 +59,7 @@ struct SynthRange {
 };
 
 // Distance range for a mesh (metres) and camera; throws std::invalid_argument when the
-// options cannot be met (e.g. min_fill >= max_fill).
+// options cannot be met (e.g. min_fill >= max_fill, an empty elevation range, a zero up).
 SynthRange synth_range(const Eigen::Matrix3Xd& vertices, const SynthOptions& opt);
 
 // True when the sphere of radius r about camera-frame point c lies inside the four side

@@ -1,5 +1,6 @@
 // `cullnet synth`: renders a synthetic training set of one mesh in the BOP layout
 // (data/synth.h).
+#include <Eigen/Core>
 #include <chrono>
 #include <cstdio>
 #include <memory>
@@ -15,10 +16,10 @@ namespace cullnet::app {
 namespace {
 
 struct SynthArgs {
-  std::string mesh, out, backgrounds, size = "640x480", camera;
+  std::string mesh, out, backgrounds, size = "640x480", camera, up = "z", elevation = "-90,90";
   int count = 0, obj_id = 1;
   uint64_t seed = 0;
-  double mesh_scale = 1.0, split_test = 0.2, min_fill = 0.25, max_fill = 0.6;
+  double mesh_scale = 1.0, split_test = 0.2, min_fill = 0.25, max_fill = 0.6, inplane = 180;
   bool symmetric = false, jpeg = false, quiet = false;
 };
 
@@ -38,6 +39,33 @@ pose::Intrinsics parse_camera(const std::string& s) {
     throw std::invalid_argument(
         "--camera: expected fx,fy,cx,cy with positive focal lengths, got \"" + s + "\"");
   return K;
+}
+
+// "x", "-y", ... or "ux,uy,uz".
+Eigen::Vector3d parse_up(const std::string& s) {
+  const std::string axes = "xyz";
+  const bool neg = !s.empty() && s[0] == '-';
+  if (s.size() == (neg ? 2u : 1u) && axes.find(s.back()) != std::string::npos) {
+    Eigen::Vector3d u = Eigen::Vector3d::Zero();
+    u[static_cast<int>(axes.find(s.back()))] = neg ? -1 : 1;
+    return u;
+  }
+  Eigen::Vector3d u;
+  char c1 = 0, c2 = 0;
+  std::istringstream in(s);
+  if (!(in >> u.x() >> c1 >> u.y() >> c2 >> u.z()) || c1 != ',' || c2 != ',' || !in.eof() ||
+      !(u.norm() > 0))
+    throw std::invalid_argument("--up: expected an axis (x, y, z, -x, -y, -z) or a non-zero "
+                                "vector ux,uy,uz, got \"" + s + "\"");
+  return u;
+}
+
+void parse_range(const std::string& s, double& lo, double& hi) {
+  char c = 0;
+  std::istringstream in(s);
+  if (!(in >> lo >> c >> hi) || c != ',' || !in.eof() || !(lo >= -90 && lo < hi && hi <= 90))
+    throw std::invalid_argument(
+        "--elevation: expected MIN,MAX degrees with -90 <= MIN < MAX <= 90, got \"" + s + "\"");
 }
 
 void run_synth(const SynthArgs& a) {
@@ -60,6 +88,9 @@ void run_synth(const SynthArgs& a) {
   opt.min_fill = a.min_fill;
   opt.max_fill = a.max_fill;
   opt.jpeg = a.jpeg;
+  opt.up = parse_up(a.up);
+  parse_range(a.elevation, opt.elevation_min, opt.elevation_max);
+  opt.inplane_max = a.inplane;
   const auto start = std::chrono::steady_clock::now();
   auto last = start;
   if (!a.quiet) {
@@ -85,7 +116,8 @@ void add_synth_command(CLI::App& app) {
   auto args = std::make_shared<SynthArgs>();
   CLI::App* cmd = app.add_subcommand(
       "synth",
-      "Render a synthetic dataset of one mesh (random views over the sphere, random light, "
+      "Render a synthetic dataset of one mesh (random views over the sphere or a range of "
+      "elevations, random light, "
       "random or procedural backgrounds) in the BOP layout: camera.json, models/, "
       "train/000001/ and test/000001/ with rgb/, mask/, mask_visib/ and scene_*.json");
   cmd->add_option("--mesh", args->mesh, "mesh file (PLY/OBJ/3DS/... via assimp)")->required();
@@ -117,6 +149,17 @@ void add_synth_command(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--max-fill", args->max_fill, "largest object size, same unit")
       ->capture_default_str();
+  cmd->add_option("--up", args->up,
+                  "the object's up axis in the mesh's frame: x, y, z, -x, -y, -z or ux,uy,uz")
+      ->capture_default_str();
+  cmd->add_option("--elevation", args->elevation,
+                  "camera elevation range MIN,MAX in degrees above the plane normal to --up "
+                  "(-90,90: the whole sphere; LINEMOD-like tabletop views: 0,80)")
+      ->capture_default_str();
+  cmd->add_option("--inplane", args->inplane,
+                  "largest in-plane rotation in degrees away from an upright view (180: any)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 180.0));
   cmd->add_flag("--symmetric", args->symmetric, "mark the object symmetric in models_info.json");
   cmd->add_flag("--jpeg", args->jpeg, "write rgb/ as JPEG instead of PNG");
   cmd->add_flag("--quiet", args->quiet, "no progress on stderr");

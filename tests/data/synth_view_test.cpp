@@ -3,6 +3,8 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/LU>
+#include <algorithm>
+#include <cmath>
 
 #include "pose/keypoints.h"
 
@@ -65,6 +67,50 @@ TEST(SynthView, ViewDirectionsUniformOverTheSphere) {
   }
   EXPECT_LT(mean.norm(), 0.05);
   EXPECT_LT((second - Eigen::Matrix3d::Identity() / 3).cwiseAbs().maxCoeff(), 0.03);
+}
+
+// LINEMOD-like views: the camera's elevation above the plane normal to `up` stays in its
+// range (and fills it, uniformly in sin(elevation)), and the object's up axis appears
+// within +-inplane_max of the image's up.
+TEST(SynthView, ElevationAndInPlaneRanges) {
+  SynthOptions opt;
+  opt.up = Eigen::Vector3d(0, 2, 0);  // not unit: normalised inside
+  opt.elevation_min = 20;
+  opt.elevation_max = 60;
+  opt.inplane_max = 10;
+  const SynthRange range =
+      synth_range(box_vertices({-0.05, -0.05, -0.05}, {0.05, 0.05, 0.05}), opt);
+  Rng rng(4);
+  const int n = 3000;
+  const double deg = 180 / M_PI;
+  double lo = 90, hi = -90, twist_max = 0, mean_sin = 0;
+  for (int i = 0; i < n; ++i) {
+    const SynthView v = sample_view(Eigen::Vector3d::Zero(), range, opt, rng);
+    const Eigen::Vector3d d = v.pose.t.normalized();  // viewing ray, camera frame
+    const Eigen::Vector3d s = v.pose.R.transpose() * (-d);  // camera direction, model frame
+    const double elevation = std::asin(s.y()) * deg;
+    lo = std::min(lo, elevation), hi = std::max(hi, elevation);
+    mean_sin += s.y() / n;
+    // The model's up and the camera's up (-y), both made orthogonal to the viewing ray.
+    Eigen::Vector3d up_img = v.pose.R.col(1) - v.pose.R.col(1).dot(d) * d;
+    Eigen::Vector3d cam_up = -Eigen::Vector3d::UnitY() + d.y() * d;
+    const double twist =
+        std::acos(std::clamp(up_img.normalized().dot(cam_up.normalized()), -1.0, 1.0)) * deg;
+    twist_max = std::max(twist_max, twist);
+  }
+  EXPECT_GE(lo, 20 - 1e-9);
+  EXPECT_LE(hi, 60 + 1e-9);
+  EXPECT_LT(lo, 21);
+  EXPECT_GT(hi, 59);
+  EXPECT_NEAR(mean_sin, 0.5 * (std::sin(20 / deg) + std::sin(60 / deg)), 0.01);
+  EXPECT_LE(twist_max, 10 + 1e-6);
+  EXPECT_GT(twist_max, 9);
+
+  opt.elevation_min = 70;  // empty range
+  EXPECT_THROW(synth_range(box_vertices({0, 0, 0}, {0.1, 0.1, 0.1}), opt), std::invalid_argument);
+  opt.elevation_min = 0;
+  opt.up = Eigen::Vector3d::Zero();
+  EXPECT_THROW(synth_range(box_vertices({0, 0, 0}, {0.1, 0.1, 0.1}), opt), std::invalid_argument);
 }
 
 TEST(SynthView, SphereInView) {
