@@ -2,6 +2,12 @@
 
 #include <cerrno>
 #include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <stdexcept>
+#include <utility>
 
 namespace cullnet::pipeline {
 namespace {
@@ -19,6 +25,15 @@ uint64_t parse_u64(const nn::TensorFile& f, const std::string& key, const std::s
   return v;
 }
 
+// "key 'width' is 0.03125 in the checkpoint, 0.0625 requested" or "" when they agree.
+std::string difference(const nn::TensorFile& file, const std::string& key,
+                       const std::string& wanted) {
+  auto it = file.metadata.find(key);
+  if (it == file.metadata.end()) return "'" + key + "' is missing from the checkpoint";
+  if (it->second == wanted) return "";
+  return "'" + key + "' is " + it->second + " in the checkpoint, " + wanted + " requested";
+}
+
 }  // namespace
 
 void write_counters(nn::TensorFile& file, const TrainCounters& c) {
@@ -27,6 +42,7 @@ void write_counters(nn::TensorFile& file, const TrainCounters& c) {
   file.metadata["train/batch"] = std::to_string(c.batch);
   file.metadata["train/iteration"] = std::to_string(c.iteration);
   file.metadata["train/seed"] = std::to_string(c.seed);
+  if (c.stage > 0) file.metadata["train/stage"] = std::to_string(c.stage);
 }
 
 TrainCounters read_counters(const nn::TensorFile& file, const std::string& source,
@@ -43,7 +59,85 @@ TrainCounters read_counters(const nn::TensorFile& file, const std::string& sourc
   c.batch = static_cast<int64_t>(parse_u64(file, "train/batch", source));
   c.iteration = static_cast<int64_t>(parse_u64(file, "train/iteration", source));
   c.seed = parse_u64(file, "train/seed", source);
+  if (file.metadata.count("train/stage"))
+    c.stage = static_cast<int>(parse_u64(file, "train/stage", source));
   return c;
+}
+
+Checkpointer::Checkpointer(std::string path, std::string log_path, TrainRun run, bool writer)
+    : path_(std::move(path)),
+      log_path_(std::move(log_path)),
+      run_(std::move(run)),
+      writer_(writer) {}
+
+TrainCounters Checkpointer::start(bool resume, const std::vector<nn::NamedTensor>& tensors,
+                                  nn::Sgd& sgd, Communicator& comm) const {
+  TrainCounters counters;
+  counters.kind = run_.kind;
+  counters.seed = run_.seed;
+  if (resume) {
+    if (!std::filesystem::exists(path_))
+      throw std::invalid_argument(path_ +
+                                  ": no checkpoint to resume from (run without --resume "
+                                  "to start afresh)");
+    const nn::TensorFile file = nn::load_tensor_file(path_);
+    counters = read_counters(file, path_, run_.kind);
+    if (counters.seed != run_.seed)
+      throw std::invalid_argument(path_ + ": checkpoint seed " + std::to_string(counters.seed) +
+                                  " differs from --seed " + std::to_string(run_.seed));
+    for (const auto& [key, value] : run_.network) {
+      const std::string d = difference(file, key, value);
+      if (!d.empty())
+        throw std::invalid_argument(path_ + ": checkpoint of another network: " + d +
+                                    " (resume with the options of the run that wrote it)");
+    }
+    // Checkpoints older than data-parallel training have no global batch: not checked.
+    auto gb = file.metadata.find("train/global_batch");
+    if (gb != file.metadata.end() && gb->second != std::to_string(run_.global_batch))
+      throw std::invalid_argument(path_ + ": checkpoint of a run with global batch " + gb->second +
+                                  ", --batch is " + std::to_string(run_.global_batch) +
+                                  " (the rank count may change, the global batch may not)");
+    nn::apply_weights(file, path_, tensors);
+    sgd.load_state(file, path_);
+    if (writer_ && !log_path_.empty()) truncate_log(log_path_, counters.iteration);
+  }
+  // Every rank starts from rank 0's weights (and checks that all hold the same network).
+  comm.broadcast(tensors);
+  // Only now that everything has been read and checked: bad input leaves no folder behind.
+  if (writer_) std::filesystem::create_directories(std::filesystem::path(path_).parent_path());
+  return counters;
+}
+
+void Checkpointer::save(const std::vector<nn::NamedTensor>& tensors, const nn::Sgd& sgd,
+                        const TrainCounters& counters) const {
+  if (!writer_) return;
+  nn::TensorFile file;
+  file.metadata = run_.network;
+  file.metadata["train/global_batch"] = std::to_string(run_.global_batch);
+  nn::add_weights(file, tensors);
+  sgd.save_state(file);
+  write_counters(file, counters);
+  nn::save_tensor_file(path_, file);
+}
+
+void truncate_log(const std::string& path, int64_t last) {
+  std::ifstream in(path);
+  if (!in) return;
+  std::ostringstream kept;
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.empty()) continue;
+    try {
+      if (nlohmann::json::parse(line).at("iteration").get<int64_t>() <= last) kept << line << "\n";
+    } catch (const std::exception&) {
+      // A line cut by a kill: dropped.
+    }
+  }
+  in.close();
+  std::ofstream out(path, std::ios::trunc);
+  out << kept.str();
+  out.close();
+  if (!out) throw std::runtime_error(path + ": cannot rewrite the training log");
 }
 
 }  // namespace cullnet::pipeline

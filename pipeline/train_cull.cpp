@@ -3,9 +3,6 @@
 #include <chrono>
 #include <cmath>
 #include <filesystem>
-#include <fstream>
-#include <nlohmann/json.hpp>
-#include <sstream>
 
 #include "data/bop.h"
 #include "data/random.h"
@@ -46,21 +43,6 @@ pose::Pose perturb(const pose::Pose& p, double sigma_rad, double frac, data::Rng
   return q;
 }
 
-void truncate_log(const std::string& path, int64_t last) {
-  std::ifstream in(path);
-  if (!in) return;
-  std::ostringstream kept;
-  std::string line;
-  while (std::getline(in, line)) {
-    try {
-      if (nlohmann::json::parse(line).at("iteration").get<int64_t>() <= last) kept << line << "\n";
-    } catch (const std::exception&) {
-    }
-  }
-  in.close();
-  std::ofstream(path, std::ios::trunc) << kept.str();
-}
-
 }  // namespace
 
 CullTrainResult train_cull(const CullTrainOptions& o) {
@@ -72,7 +54,6 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
   Communicator& comm = o.comm != nullptr ? *o.comm : single_process;
   const BatchPlan plan = make_batch_plan(o.batch_size, comm.size(), o.micro_batch);
   const bool root = comm.is_root();
-  fs::create_directories(o.out_dir);
   const std::string ckpt = (fs::path(o.out_dir) / "cullnet_checkpoint.cnt").string();
   const std::string weights = (fs::path(o.out_dir) / "cullnet.cnt").string();
   const std::string log_path = (fs::path(o.out_dir) / "cullnet_log.jsonl").string();
@@ -94,6 +75,27 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
   eo.class_id = static_cast<int>(std::distance(ds.objects.begin(), oit));
   PoseEstimator estimator(o.kpn_weights, "", oit->second.model_path, eo);
   const Eigen::Matrix3Xd& vertices = estimator.mesh().vertices;
+
+  nn::models::CullNetConfig cfg;
+  cfg.input_size = o.patch_size;
+  cfg.width = o.width;
+  cfg.validate();
+  nn::models::CullNetResNet net(cfg);
+  net.init(o.seed);
+  net.set_training(true);
+  std::vector<nn::NamedTensor> tensors = net.collect();
+  nn::SgdOptions so;
+  so.momentum = o.momentum;
+  so.weight_decay = o.weight_decay;
+  so.schedule.lr0 = o.lr;
+  so.schedule.milestones = {o.lr_step};
+  nn::Sgd sgd(tensors, so);
+
+  // Resumed (or checked) before the KPN pass over the images, so a bad checkpoint fails fast.
+  const Checkpointer checkpoint(ckpt, root ? log_path : std::string(),
+                                {"cullnet", o.seed, plan.global, net.metadata()}, root);
+  TrainCounters counters = checkpoint.start(o.resume, tensors, sgd, comm);
+  auto save_checkpoint = [&]() { checkpoint.save(tensors, sgd, counters); };
 
   // The KPN's proposals of every training image, once.
   std::vector<TrainImage> images;
@@ -124,51 +126,6 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
   if (images.empty())
     throw std::runtime_error("train-cull: the KPN gave no valid pose on any image of '" +
                              o.dataset + "/" + o.split + "'");
-
-  nn::models::CullNetConfig cfg;
-  cfg.input_size = o.patch_size;
-  cfg.width = o.width;
-  cfg.validate();
-  nn::models::CullNetResNet net(cfg);
-  net.init(o.seed);
-  net.set_training(true);
-  std::vector<nn::NamedTensor> tensors = net.collect();
-  nn::SgdOptions so;
-  so.momentum = o.momentum;
-  so.weight_decay = o.weight_decay;
-  so.schedule.lr0 = o.lr;
-  so.schedule.milestones = {o.lr_step};
-  nn::Sgd sgd(tensors, so);
-
-  TrainCounters counters;
-  counters.kind = "cullnet";
-  counters.seed = o.seed;
-  if (o.resume) {
-    const nn::TensorFile file = nn::load_tensor_file(ckpt);
-    counters = read_counters(file, ckpt, "cullnet");
-    if (counters.seed != o.seed)
-      throw std::invalid_argument(ckpt + ": checkpoint seed differs from --seed");
-    auto gb = file.metadata.find("train/global_batch");
-    if (gb != file.metadata.end() && gb->second != std::to_string(plan.global))
-      throw std::invalid_argument(ckpt + ": checkpoint of a run with global batch " + gb->second +
-                                  ", --batch is " + std::to_string(plan.global) +
-                                  " (the rank count may change, the global batch may not)");
-    nn::apply_weights(file, ckpt, tensors);
-    sgd.load_state(file, ckpt);
-    if (root) truncate_log(log_path, counters.iteration);
-  }
-  // Every rank starts from rank 0's weights (and checks that all hold the same network).
-  comm.broadcast(tensors);
-  auto save_checkpoint = [&]() {
-    if (!root) return;
-    nn::TensorFile file;
-    file.metadata = net.metadata();
-    file.metadata["train/global_batch"] = std::to_string(plan.global);
-    nn::add_weights(file, tensors);
-    sgd.save_state(file);
-    write_counters(file, counters);
-    nn::save_tensor_file(ckpt, file);
-  };
 
   // Patches per epoch: each image gives its proposals and as many perturbed copies.
   int64_t per_epoch_patches = 0;

@@ -4,9 +4,6 @@
 #include <chrono>
 #include <cmath>
 #include <filesystem>
-#include <fstream>
-#include <nlohmann/json.hpp>
-#include <sstream>
 
 #include "data/bop.h"
 #include "data/loader.h"
@@ -32,46 +29,7 @@ void check_gradients_finite(const std::vector<nn::NamedTensor>& tensors, int64_t
   }
 }
 
-int load_backbone(const std::string& path, nn::models::KeypointProposalNet& net) {
-  const nn::TensorFile file = nn::load_tensor_file(path);
-  int copied = 0;
-  for (const auto& nt : net.collect()) {
-    // Backbone tensors: "layers.<i>." with i < 75 (nn/models/kpn.h).
-    const size_t dot = nt.name.find('.', 7);
-    if (nt.name.rfind("layers.", 0) != 0 || dot == std::string::npos) continue;
-    if (std::stoi(nt.name.substr(7, dot - 7)) >= 75) continue;
-    const nn::Tensor* src = file.find(nt.name);
-    if (src == nullptr) throw nn::FormatError(path + ": backbone tensor '" + nt.name + "' missing");
-    if (src->shape() != nt.value->shape())
-      throw nn::FormatError(path + ": backbone tensor '" + nt.name + "' has shape " +
-                            src->shape().str() + ", the network expects " +
-                            nt.value->shape().str() + " (another width?)");
-    *nt.value = *src;
-    ++copied;
-  }
-  return copied;
-}
-
 namespace {
-
-// Keeps the log lines with iteration <= last (a resumed run rewrites what follows).
-void truncate_log(const std::string& path, int64_t last) {
-  std::ifstream in(path);
-  if (!in) return;
-  std::ostringstream kept;
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.empty()) continue;
-    try {
-      if (nlohmann::json::parse(line).at("iteration").get<int64_t>() <= last) kept << line << "\n";
-    } catch (const std::exception&) {
-      // A line cut by a kill: dropped.
-    }
-  }
-  in.close();
-  std::ofstream out(path, std::ios::trunc);
-  out << kept.str();
-}
 
 Terms terms_of(const KpnLossTerms& t, int stage) {
   Terms out = {{"loss", t.total}, {"kp", t.keypoints}, {"id", t.id}};
@@ -96,7 +54,6 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   Communicator& comm = o.comm != nullptr ? *o.comm : single_process;
   const BatchPlan plan = make_batch_plan(o.batch_size, comm.size(), o.micro_batch);
   const bool root = comm.is_root();
-  fs::create_directories(o.out_dir);
   const std::string ckpt = (fs::path(o.out_dir) / "kpn_checkpoint.cnt").string();
   const std::string weights = (fs::path(o.out_dir) / "kpn.cnt").string();
   const std::string log_path = (fs::path(o.out_dir) / "kpn_log.jsonl").string();
@@ -119,7 +76,7 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   cfg.validate();
   nn::models::KeypointProposalNet net(cfg);
   net.init(o.seed);
-  if (!o.init_backbone.empty() && !o.resume) load_backbone(o.init_backbone, net);
+  if (!o.init_backbone.empty() && !o.resume) nn::models::load_kpn_backbone(o.init_backbone, net);
   net.set_training(true);
   std::vector<nn::NamedTensor> tensors = net.collect();
 
@@ -132,43 +89,10 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   so.schedule.unit = nn::ScheduleUnit::kEpoch;
   nn::Sgd sgd(tensors, so);
 
-  TrainCounters counters;
-  counters.kind = "kpn";
-  counters.seed = o.seed;
-  if (o.resume) {
-    const nn::TensorFile file = nn::load_tensor_file(ckpt);
-    const nn::models::KpnConfig saved = nn::models::kpn_config_from_metadata(file.metadata, ckpt);
-    if (saved.width != cfg.width || saved.input_size != cfg.input_size ||
-        saved.classes != cfg.classes || saved.keypoints != cfg.keypoints)
-      throw std::invalid_argument(ckpt + ": checkpoint of another network (width " +
-                                  nn::models::format_double(saved.width) + ", input " +
-                                  std::to_string(saved.input_size) + ") than requested");
-    counters = read_counters(file, ckpt, "kpn");
-    if (counters.seed != o.seed)
-      throw std::invalid_argument(ckpt + ": checkpoint seed " + std::to_string(counters.seed) +
-                                  " differs from --seed " + std::to_string(o.seed));
-    auto gb = file.metadata.find("train/global_batch");
-    if (gb != file.metadata.end() && gb->second != std::to_string(plan.global))
-      throw std::invalid_argument(ckpt + ": checkpoint of a run with global batch " + gb->second +
-                                  ", --batch is " + std::to_string(plan.global) +
-                                  " (the rank count may change, the global batch may not)");
-    nn::apply_weights(file, ckpt, tensors);
-    sgd.load_state(file, ckpt);
-    if (root) truncate_log(log_path, counters.iteration);
-  }
-  // Every rank starts from rank 0's weights (and checks that all hold the same network).
-  comm.broadcast(tensors);
-
-  auto save_checkpoint = [&]() {
-    if (!root) return;
-    nn::TensorFile file;
-    file.metadata = net.metadata();
-    file.metadata["train/global_batch"] = std::to_string(plan.global);
-    nn::add_weights(file, tensors);
-    sgd.save_state(file);
-    write_counters(file, counters);
-    nn::save_tensor_file(ckpt, file);
-  };
+  const Checkpointer checkpoint(ckpt, root ? log_path : std::string(),
+                                {"kpn", o.seed, plan.global, net.metadata()}, root);
+  TrainCounters counters = checkpoint.start(o.resume, tensors, sgd, comm);
+  auto save_checkpoint = [&]() { checkpoint.save(tensors, sgd, counters); };
 
   data::LoaderOptions lo;
   lo.width = lo.height = static_cast<int>(o.input_size);
@@ -202,7 +126,9 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   GradientAccumulator accumulator;
   std::vector<std::vector<KpnInstance>> instances;
   while (counters.epoch < epochs) {
-    int stage = counters.epoch < o.epochs_stage1 ? 1 : 2;
+    // A stage 2 started early by the time budget (below) stays on; the checkpoint keeps it.
+    int stage = std::max(counters.epoch < o.epochs_stage1 ? 1 : 2, counters.stage);
+    counters.stage = stage;
     loss.set_stage(stage);
     sgd.set_epoch(counters.epoch);
     loader.start_epoch(static_cast<int>(counters.epoch), static_cast<int>(counters.batch));
@@ -210,12 +136,12 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
     while (loader.next(batch)) {
       // With a time budget, stage 2 starts at the latest when half of it is spent, so a run
       // cut short still trains the confidence (a time-dependent switch: such runs resume
-      // exactly only from checkpoints written after it).
+      // exactly only from checkpoints written after it, which record stage 2).
       if (stage == 1 && o.max_seconds > 0 &&
           any_rank(comm,
                    std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() >
                        0.5 * o.max_seconds)) {
-        stage = 2;
+        stage = counters.stage = 2;
         loss.set_stage(2);
       }
       // The rank's batch in micro-batches of m images (a final one may be smaller); each

@@ -90,9 +90,4 @@ KpnTrainResult train_kpn(const KpnTrainOptions& options);
 void check_gradients_finite(const std::vector<nn::NamedTensor>& tensors, int64_t iteration,
                             const std::string& checkpoint);
 
-// Copies the backbone (cfg layers 0..74) from a converted Darknet-53 file into the
-// network; throws nn::FormatError naming the file and the first missing/misshapen tensor.
-// Returns the number of tensors copied.
-int load_backbone(const std::string& path, nn::models::KeypointProposalNet& net);
-
 }  // namespace cullnet::pipeline
