@@ -21,6 +21,12 @@ int main(int argc, char** argv) {
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
+    // CLI11 reports a misspelt sub-command only as "A subcommand is required": name it.
+    if (app.get_subcommands().empty() && !app.remaining().empty()) {
+      std::fprintf(stderr, "cullnet: unknown sub-command '%s' (cullnet --help lists them)\n",
+                   app.remaining().front().c_str());
+      return e.get_exit_code();
+    }
     return app.exit(e);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "cullnet: error: %s\n", e.what());
