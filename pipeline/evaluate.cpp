@@ -79,6 +79,22 @@ double mean(const std::vector<double>& v) {
   return v.empty() ? 0 : s / static_cast<double>(v.size());
 }
 
+// Median with failures (+inf) counted as the largest errors; +inf when half or more failed.
+double median(std::vector<double> v) {
+  if (v.empty()) return kInf;
+  const size_t m = v.size() / 2;
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(m), v.end());
+  return v[m];
+}
+
+// "12.3" or "-" for an infinite value.
+std::string format_number(double x) {
+  if (!std::isfinite(x)) return "-";
+  char b[32];
+  std::snprintf(b, sizeof b, "%.1f", x);
+  return b;
+}
+
 
 }  // namespace
 
@@ -210,28 +226,46 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   out["bias_z_offset_m"] = bias;
   out["mean_latency_ms"] = mean(timing_total);
   nlohmann::ordered_json jr = nlohmann::ordered_json::array();
+  // The paper's thresholds (2D 5 px, ADD(-S) 10 % of the diameter) first; looser ones and
+  // the medians show how far off the poses are when few pass them (small, briefly trained
+  // networks).
   std::string md =
-      "| method | k | bias corr. | 2D < 5 px | ADD(-S) < 10% d | 5 cm 5 deg |\n"
-      "| --- | --- | --- | --- | --- | --- |\n";
+      "| method | k | bias corr. | 2D < 5 px | 2D < 10 px | 2D < 20 px | median 2D (px) | "
+      "ADD(-S) < 10% d | ADD(-S) < 30% d | median ADD(-S) (% d) | 5 cm 5 deg |\n"
+      "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
   for (const Row& r : rows) {
     const double a2d = pose::accuracy_at(r.errors.e2d, 5.0);
+    const double a2d10 = pose::accuracy_at(r.errors.e2d, 10.0);
+    const double a2d20 = pose::accuracy_at(r.errors.e2d, 20.0);
     const double aadd = pose::accuracy_at(r.errors.add, 0.1 * diameter);
+    const double aadd30 = pose::accuracy_at(r.errors.add, 0.3 * diameter);
+    const double med2d = median(r.errors.e2d);
+    const double medadd = 100 * median(r.errors.add) / diameter;
     const double a5 = mean(r.errors.cm5deg);
     nlohmann::ordered_json j;
     j["method"] = r.method;
     j["k"] = r.k;
     j["bias_correction"] = r.bias;
     j["acc_2d_5px"] = a2d;
+    j["acc_2d_10px"] = a2d10;
+    j["acc_2d_20px"] = a2d20;
+    j["median_2d_px"] = std::isfinite(med2d) ? nlohmann::ordered_json(med2d) : nullptr;
     j["acc_add_10"] = aadd;
+    j["acc_add_30"] = aadd30;
+    j["median_add_pct"] = std::isfinite(medadd) ? nlohmann::ordered_json(medadd) : nullptr;
     j["acc_5cm5deg"] = a5;
     const auto c2 = pose::accuracy_curve_2d(r.errors.e2d);
     const auto ca = pose::accuracy_curve_add(r.errors.add, diameter);
     j["curve_2d"] = {{"thresholds_px", c2.thresholds}, {"accuracy", c2.accuracy}};
     j["curve_add"] = {{"thresholds_m", ca.thresholds}, {"accuracy", ca.accuracy}};
     jr.push_back(j);
-    char line[256];
-    std::snprintf(line, sizeof line, "| %s | %d | %s | %.1f %% | %.1f %% | %.1f %% |\n",
-                  r.method.c_str(), r.k, r.bias ? "yes" : "no", 100 * a2d, 100 * aadd, 100 * a5);
+    char line[512];
+    std::snprintf(line, sizeof line,
+                  "| %s | %d | %s | %.1f %% | %.1f %% | %.1f %% | %s | %.1f %% | %.1f %% | %s | "
+                  "%.1f %% |\n",
+                  r.method.c_str(), r.k, r.bias ? "yes" : "no", 100 * a2d, 100 * a2d10,
+                  100 * a2d20, format_number(med2d).c_str(), 100 * aadd, 100 * aadd30,
+                  format_number(medadd).c_str(), 100 * a5);
     md += line;
   }
   out["results"] = jr;
@@ -329,15 +363,20 @@ double compute_bias(const BiasOptions& o) {
   eo.class_id = tg.class_index;
   PoseEstimator est(o.kpn, o.cullnet, tg.info->model_path, eo);
   std::vector<double> ez;
+  std::vector<const data::Sample*> samples;
+  for (const auto& sample : ds.samples)
+    if (instance_of(sample, tg.obj) != nullptr &&
+        (o.max_images < 0 || static_cast<int>(samples.size()) < o.max_images))
+      samples.push_back(&sample);
+  ProgressBar bar("bias", static_cast<int64_t>(samples.size()), 0, o.progress ? stderr : nullptr);
   int n = 0;
-  for (const auto& sample : ds.samples) {
-    const data::Instance* inst = instance_of(sample, tg.obj);
-    if (inst == nullptr) continue;
-    if (o.max_images >= 0 && n >= o.max_images) break;
-    ++n;
-    const PoseEstimate e = est.estimate(render::load_image(sample.image_path), sample.K);
+  for (const data::Sample* sample : samples) {
+    const data::Instance* inst = instance_of(*sample, tg.obj);
+    const PoseEstimate e = est.estimate(render::load_image(sample->image_path), sample->K);
     if (e.found()) ez.push_back(inst->pose.t.z() - e.best().pose.t.z());  // e_z = t_z gt - t_z est
+    bar.update(++n, 1, {});
   }
+  bar.finish();
   if (ez.empty())
     throw std::runtime_error("bias: no pose estimated on any image of '" + o.dataset + "/" +
                              o.split + "'");

@@ -47,6 +47,7 @@ struct BiasOptions {
   int bins = 400;
   std::string out;  // the bias JSON file (pose/bias_correction.h)
   int max_images = -1;
+  bool progress = true;  // progress bar on stderr
 };
 
 // Fits the z offset on the split's images and writes it; returns the offset in metres.

@@ -19,7 +19,10 @@ void add_bias_command(CLI::App& app) {
   cmd->add_option("--bins", o->bins, "Histogram bins")->capture_default_str();
   cmd->add_option("--max-images", o->max_images, "Use at most this many images");
   cmd->add_option("--out", o->out, "Bias file to write (JSON)")->required();
-  cmd->callback([o]() {
+  auto no_progress = std::make_shared<bool>(false);
+  cmd->add_flag("--no-progress", *no_progress, "No progress bar");
+  cmd->callback([o, no_progress]() {
+    o->progress = !*no_progress;
     const double z = pipeline::compute_bias(*o);
     std::printf("bias: z offset %.6f m written to %s\n", z, o->out.c_str());
   });

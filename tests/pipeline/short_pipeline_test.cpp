@@ -56,11 +56,30 @@ TEST(ShortPipeline, TrainCullBiasEvalWriteTheReport) {
   // argmax, cullnet x 2 k, ransac x 2 k; each with and without bias correction.
   ASSERT_EQ(m["results"].size(), 10u);
   for (const auto& r : m["results"]) {
-    for (const char* key : {"acc_2d_5px", "acc_add_10", "acc_5cm5deg"}) {
+    for (const char* key :
+         {"acc_2d_5px", "acc_2d_10px", "acc_2d_20px", "acc_add_10", "acc_add_30", "acc_5cm5deg"}) {
       EXPECT_GE(r[key].get<double>(), 0) << r["method"];
       EXPECT_LE(r[key].get<double>(), 1) << r["method"];
     }
-    EXPECT_EQ(r["curve_2d"]["accuracy"].size(), 41u);
+    // The looser thresholds are points of the accuracy curve (1 px steps from 0).
+    ASSERT_EQ(r["curve_2d"]["accuracy"].size(), 41u);
+    EXPECT_DOUBLE_EQ(r["acc_2d_10px"].get<double>(), r["curve_2d"]["accuracy"][10].get<double>());
+    EXPECT_DOUBLE_EQ(r["acc_2d_20px"].get<double>(), r["curve_2d"]["accuracy"][20].get<double>());
+    EXPECT_LE(r["acc_2d_5px"].get<double>(), r["acc_2d_10px"].get<double>());
+    EXPECT_LE(r["acc_add_10"].get<double>(), r["acc_add_30"].get<double>());
+    // The median splits the images: at least half within it, at most half below it.
+    if (!r["median_2d_px"].is_null()) {
+      const double med = r["median_2d_px"].get<double>();
+      const auto& th = r["curve_2d"]["thresholds_px"];
+      const auto& acc = r["curve_2d"]["accuracy"];
+      for (size_t i = 0; i < th.size(); ++i) {
+        if (th[i].get<double>() > med) {
+          EXPECT_GE(acc[i].get<double>(), 0.5) << th[i];
+        } else if (th[i].get<double>() < med) {
+          EXPECT_LE(acc[i].get<double>(), 0.5) << th[i];
+        }
+      }
+    }
   }
   EXPECT_GT(m["confidence_correlation"]["proposals"].get<int>(), 0);
   for (const char* f : {"metrics.md", "metrics.json", "curve_2d.svg", "curve_add.svg",
