@@ -7,6 +7,9 @@
 #include <Eigen/Geometry>
 #include <filesystem>
 #include <random>
+#include <string>
+#include <tuple>
+#include <utility>
 #include <vector>
 
 #include "nn/tensor.h"
@@ -14,6 +17,7 @@
 #include "pose/mesh.h"
 #include "render/mask_rasterizer.h"
 #include "render/patch.h"
+#include "render/prepared_mesh.h"
 #include "render/primitives.h"
 #include "render/renderer.h"
 
@@ -21,7 +25,7 @@ namespace {
 
 using namespace cullnet;
 
-const char* const kBunnyPath = "/usr/share/glmark2/models/bunny.obj";
+const char* const kModelDir = "/usr/share/glmark2/models";
 
 pose::Intrinsics linemod_camera() {
   return {572.4114, 573.5704, 325.2611, 242.0490};
@@ -46,32 +50,55 @@ render::Image noise_image(int w, int h) {
   return img;
 }
 
-void BM_MaskRasterize(benchmark::State& state, const pose::Mesh& mesh, render::RasterMethod method,
-                      bool cull) {
-  render::MaskRasterizer r(0.01, method);
-  r.set_cull_back_faces(cull);
+// cull: force back-face culling; auto_cull: kBatched's automatic culling of closed
+// meshes; prepared: pass a PreparedMesh (else the pose::Mesh overload and its cache).
+struct MaskCase {
+  render::RasterMethod method = render::RasterMethod::kBatched;
+  bool cull = false, auto_cull = true, prepared = false;
+};
+
+void BM_MaskRasterize(benchmark::State& state, const pose::Mesh& mesh, MaskCase c) {
+  render::MaskRasterizer r(0.01, c.method);
+  r.set_cull_back_faces(c.cull);
+  r.set_auto_cull(c.auto_cull);
+  const render::PreparedMesh prepared(mesh);
   render::Mask mask;
   const pose::Intrinsics K = linemod_camera();
+  const render::PixelBox image = render::PixelBox::of_size(640, 480);
+  auto draw = [&](const pose::Pose& pose) {
+    if (c.prepared)
+      r.rasterize(prepared, K, pose, image, mask);
+    else
+      r.rasterize(mesh, K, pose, image, mask);
+  };
   int i = 0;
   for (auto _ : state) {
-    r.rasterize(mesh, K, object_pose(0.01 * (i++ % 100)), render::PixelBox::of_size(640, 480),
-                mask);
+    draw(object_pose(0.01 * (i++ % 100)));
     benchmark::DoNotOptimize(mask.data.data());
   }
   state.counters["triangles"] = static_cast<double>(mesh.triangles.cols());
-  r.rasterize(mesh, K, object_pose(0), render::PixelBox::of_size(640, 480), mask);
+  state.counters["closed"] = prepared.closed();
+  draw(object_pose(0));
   state.counters["pixels"] = static_cast<double>(mask.count());  // at one fixed pose
+  state.counters["culled"] = r.last_culled();
 }
 
-BENCHMARK_CAPTURE(BM_MaskRasterize, sphere20k_scanline, sphere20k(),
-                  render::RasterMethod::kScanline, false)
-    ->Unit(benchmark::kMicrosecond);
-BENCHMARK_CAPTURE(BM_MaskRasterize, sphere20k_scanline_cull, sphere20k(),
-                  render::RasterMethod::kScanline, true)
-    ->Unit(benchmark::kMicrosecond);
-BENCHMARK_CAPTURE(BM_MaskRasterize, sphere20k_reference, sphere20k(),
-                  render::RasterMethod::kReference, false)
-    ->Unit(benchmark::kMicrosecond);
+void register_mask_benchmarks(const std::string& name, const pose::Mesh& mesh) {
+  using render::RasterMethod;
+  const std::pair<const char*, MaskCase> cases[] = {
+      {"batched", {RasterMethod::kBatched, false, true, false}},
+      {"batched_prepared", {RasterMethod::kBatched, false, true, true}},
+      {"batched_no_auto_cull", {RasterMethod::kBatched, false, false, true}},
+      {"scanline", {RasterMethod::kScanline, false, false, false}},
+      {"scanline_cull", {RasterMethod::kScanline, true, false, false}},
+      {"reference", {RasterMethod::kReference, false, false, false}},
+  };
+  for (const auto& [label, c] : cases)
+    benchmark::RegisterBenchmark(
+        ("BM_MaskRasterize/" + name + "_" + label).c_str(),
+        [&mesh, c = c](benchmark::State& s) { BM_MaskRasterize(s, mesh, c); })
+        ->Unit(benchmark::kMicrosecond);
+}
 
 // k = 6 proposals around one pose, as CullNet scores them: (6, 4, 112, 112).
 void BM_PatchExtract(benchmark::State& state) {
@@ -88,9 +115,14 @@ void BM_PatchExtract(benchmark::State& state) {
 }
 BENCHMARK(BM_PatchExtract)->Unit(benchmark::kMicrosecond);
 
-// A vertex-coloured 20k-triangle object and a box occluder over a 640 x 480 background.
+// A vertex-coloured 20k-triangle object and a box occluder over a background of
+// state.range(0) x state.range(1) pixels (LINEMOD's camera scaled with the image).
 void BM_ShadedRender(benchmark::State& state) {
-  const render::Image bg = noise_image(640, 480);
+  const int w = static_cast<int>(state.range(0)), h = static_cast<int>(state.range(1));
+  const double scale = w / 640.0;
+  const pose::Intrinsics K0 = linemod_camera();
+  const pose::Intrinsics K{K0.fx * scale, K0.fy * scale, K0.cx * scale, K0.cy * scale};
+  const render::Image bg = noise_image(w, h);
   pose::Mesh sphere = sphere20k();
   sphere.colors = (sphere.vertices.cast<float>().array() / 0.1f + 0.5f).matrix();
   const pose::Mesh box = render::make_box({-0.03, -0.03, -0.03}, {0.03, 0.03, 0.03});
@@ -106,26 +138,24 @@ void BM_ShadedRender(benchmark::State& state) {
   render::Renderer r;
   render::RenderResult out;
   for (auto _ : state) {
-    r.render(bg, linemod_camera(), objs, light, out);
+    r.render(bg, K, objs, light, out);
     benchmark::DoNotOptimize(out.rgb.data.data());
   }
 }
-BENCHMARK(BM_ShadedRender)->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_ShadedRender)->Args({640, 480})->Args({320, 240})->Unit(benchmark::kMicrosecond);
 
 }  // namespace
 
 int main(int argc, char** argv) {
-  pose::Mesh bunny;
-  if (std::filesystem::exists(kBunnyPath)) {
-    bunny = pose::load_mesh(kBunnyPath, 0.075);  // about 15 cm across
-    for (auto [name, cull] : {std::pair{"bunny_scanline", false}, {"bunny_scanline_cull", true}})
-      benchmark::RegisterBenchmark((std::string("BM_MaskRasterize/") + name).c_str(),
-                                   [&bunny, cull = cull](benchmark::State& s) {
-                                     BM_MaskRasterize(s, bunny, render::RasterMethod::kScanline,
-                                                      cull);
-                                   })
-          ->Unit(benchmark::kMicrosecond);
+  register_mask_benchmarks("sphere20k", sphere20k());
+  // glmark2's meshes when installed, about 15 cm across (cullnet synth's scales).
+  std::vector<std::pair<std::string, pose::Mesh>> meshes;
+  for (const auto& [name, file, scale] :
+       {std::tuple{"bunny", "bunny.obj", 0.075}, {"horse", "horse.3ds", 0.08}}) {
+    const std::string path = std::string(kModelDir) + "/" + file;
+    if (std::filesystem::exists(path)) meshes.emplace_back(name, pose::load_mesh(path, scale));
   }
+  for (const auto& [name, mesh] : meshes) register_mask_benchmarks(name, mesh);
   benchmark::Initialize(&argc, argv);
   benchmark::RunSpecifiedBenchmarks();
   benchmark::Shutdown();

@@ -5,6 +5,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <cmath>
 
 #include "pose/camera.h"
 #include "render/raster_setup.h"
@@ -42,6 +43,21 @@ constexpr int kMaxClipVertices = 3 + 5;
 // cut at bit-identical points in both.
 int clip_triangle(const ClipVertex in[3], const ClipPlanes& planes,
                   ClipVertex out[kMaxClipVertices]);
+
+// One coordinate of the camera-frame point R X + t of model point X (pose/camera.h),
+// r = row k of R: fma(r2, Z, fma(r1, Y, r0 X)) + t_k, written with explicit fused
+// multiply-adds so that the compiler cannot contract it differently in scalar and
+// vectorised loops: every rasteriser path snaps a vertex to the same fixed-point position.
+inline double camera_coordinate(double r0, double r1, double r2, double t, double X, double Y,
+                                double Z) {
+  return std::fma(r2, Z, std::fma(r1, Y, r0 * X)) + t;
+}
+inline Eigen::Vector3d to_camera(const pose::Pose& pose, double X, double Y, double Z) {
+  Eigen::Vector3d p;
+  for (int k = 0; k < 3; ++k)
+    p[k] = camera_coordinate(pose.R(k, 0), pose.R(k, 1), pose.R(k, 2), pose.t[k], X, Y, Z);
+  return p;
+}
 
 // The fixed-point pixel position of camera-frame point p (z > 0) relative to the window
 // origin (ox, oy), given in fixed point. Snapped in image coordinates and shifted by whole

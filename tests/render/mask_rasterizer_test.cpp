@@ -15,7 +15,8 @@ namespace {
 using testing::make_pose;
 using testing::vga_camera;
 
-const RasterMethod kMethods[] = {RasterMethod::kScanline, RasterMethod::kReference};
+const RasterMethod kMethods[] = {RasterMethod::kBatched, RasterMethod::kScanline,
+                                 RasterMethod::kReference};
 
 Mask render(const pose::Mesh& mesh, const pose::Pose& pose, RasterMethod m,
             PixelBox window = PixelBox::of_size(640, 480), double z_near = 0.01) {
