@@ -1,15 +1,11 @@
 #include "nn/kernels/conv_im2col.h"
 
-// GCC 12 at -O1 (the sanitizer build) reports a false -Wuninitialized inside its own
-// avx512fintrin.h (`__m512 __Y = __Y`) when inlining Eigen's GEMM packing.
-#pragma GCC diagnostic ignored "-Wuninitialized"
-
 #include <omp.h>
 
-#include <Eigen/Core>
 #include <algorithm>
 #include <cstring>
 
+#include "nn/kernels/gemm.h"
 #include "nn/kernels/im2col.h"
 #include "nn/kernels/workspace.h"
 
@@ -17,12 +13,9 @@ namespace cullnet::nn {
 
 namespace {
 
-using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using Stride = Eigen::OuterStride<>;
-using MatrixMap = Eigen::Map<RowMatrix, Eigen::Unaligned, Stride>;
-using ConstMatrixMap = Eigen::Map<const RowMatrix, Eigen::Unaligned, Stride>;
-
-// A column band (private to one thread) of about this many floats stays in L2.
+// A column band private to one thread: about this many floats. The GEMM packs its B
+// panels from it, so it need not fit L2; wide bands keep the GEMM's N large (K = 4608
+// still gets 227 columns).
 constexpr int64_t kPrivateBandFloats = int64_t{1} << 18;  // 1 MiB
 // Shared column bands (backward passes) are filled and consumed by all threads.
 constexpr int64_t kSharedBandFloats = int64_t{1} << 20;  // 4 MiB
@@ -43,11 +36,23 @@ void split(int64_t n, int parts, int i, int64_t& begin, int64_t& end) {
   end = n * (i + 1) / parts;
 }
 
-ConstMatrixMap cmap(const float* p, int64_t rows, int64_t cols, int64_t ld) {
-  return ConstMatrixMap(p, rows, cols, Stride(ld));
+MatrixView rm(const float* p, int64_t ld) {
+  return MatrixView::row_major(p, ld);
 }
-MatrixMap map(float* p, int64_t rows, int64_t cols, int64_t ld) {
-  return MatrixMap(p, rows, cols, Stride(ld));
+
+// Rows [begin, end) of [0, n) for thread i of parts, boundaries on multiples of 8 (the
+// GEMM's micro-tile rows) where n allows.
+void split_rows(int64_t n, int parts, int i, int64_t& begin, int64_t& end) {
+  const int64_t units = (n + 7) / 8;
+  begin = std::min(n, units * i / parts * 8);
+  end = std::min(n, units * (i + 1) / parts * 8);
+}
+
+// Small images: the output-channel split (every thread streams the whole column matrix,
+// packs only its share of W) beats output-row bands (every band re-packs all of W) when
+// the columns of the whole batch are few against the output channels.
+bool split_output_channels(int64_t columns, int64_t channels, int threads) {
+  return threads > 1 && columns <= 2 * channels;
 }
 
 }  // namespace
@@ -55,7 +60,9 @@ MatrixMap map(float* p, int64_t rows, int64_t cols, int64_t ld) {
 void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
                          const ConvEpilogue& epilogue, float* y) {
   const int threads = omp_get_max_threads();
-  const int64_t K = g.K(), P = g.P();
+  const int64_t K = g.K(), P = g.P(), HW = g.H * g.W;
+  Workspace& ws = Workspace::for_this_thread();
+  const bool by_channels = split_output_channels(g.N * P, g.Cout, threads);
   // Bands of output rows, private to a thread; enough of them to keep every thread busy.
   int64_t rows = band_rows(g, g.is_pointwise() ? g.Cout : K, kPrivateBandFloats);
   int64_t bands = (g.Ho + rows - 1) / rows;
@@ -64,11 +71,44 @@ void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
     rows = (g.Ho + bands - 1) / bands;
     bands = (g.Ho + rows - 1) / rows;
   }
+  PreparedA W;  // packed once per call, read by every band
+  W.prepare(default_gemm_kernel(), g.Cout, K, rm(w, K),
+            ws.get(Workspace::kPackedA, PreparedA::packed_floats(g.Cout, K)),
+            by_channels ? P : rows * g.Wo);
+
+  if (by_channels) {
+    // Each thread owns output channels [co0, co1); per image the column matrix is built
+    // once by all threads (split by input channel) and read by all.
+    float* col = g.is_pointwise() ? nullptr : ws.get(Workspace::kColumns, K * P);
+#pragma omp parallel
+    {
+      const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+      int64_t co0, co1, c0, c1;
+      split_rows(g.Cout, nt, t, co0, co1);
+      split(g.Cin, nt, t, c0, c1);
+      for (int64_t n = 0; n < g.N; ++n) {
+        const float* band = x + n * g.Cin * HW;
+        if (!g.is_pointwise()) {
+          if (n > 0) {
+#pragma omp barrier
+          }
+          im2col_rows(g, band, 0, g.Ho, c0, c1, col);
+#pragma omp barrier
+          band = col;
+        }
+        float* yn = y + n * g.Cout * P;
+        if (co1 > co0) {
+          gemm(W, co0, co1 - co0, P, rm(band, P), yn + co0 * P, P, false);
+          epilogue.apply(yn + co0 * P, co0, co1, P, P);
+        }
+      }
+    }
+    return;
+  }
+
   const int64_t band_floats = K * rows * g.Wo;
-  float* cols = g.is_pointwise() ? nullptr
-                                 : Workspace::for_this_thread().reserve_private(
-                                       Workspace::kColumns, band_floats, threads);
-  const ConstMatrixMap W = cmap(w, g.Cout, K, K);
+  float* cols =
+      g.is_pointwise() ? nullptr : ws.reserve_private(Workspace::kColumns, band_floats, threads);
 
 #pragma omp parallel for schedule(dynamic, 1)
   for (int64_t task = 0; task < g.N * bands; ++task) {
@@ -76,11 +116,11 @@ void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
     const int64_t oh1 = std::min(g.Ho, oh0 + rows), width = (oh1 - oh0) * g.Wo;
     float* yb = y + n * g.Cout * P + oh0 * g.Wo;
     if (g.is_pointwise()) {
-      map(yb, g.Cout, width, P).noalias() = W * cmap(x + n * g.Cin * P + oh0 * g.Wo, K, width, P);
+      gemm(W, 0, g.Cout, width, rm(x + n * g.Cin * P + oh0 * g.Wo, P), yb, P, false);
     } else {
       float* col = cols + Workspace::slice_stride(band_floats) * omp_get_thread_num();
-      im2col_rows(g, x + n * g.Cin * g.H * g.W, oh0, oh1, 0, g.Cin, col);
-      map(yb, g.Cout, width, P).noalias() = W * cmap(col, K, width, width);
+      im2col_rows(g, x + n * g.Cin * HW, oh0, oh1, 0, g.Cin, col);
+      gemm(W, 0, g.Cout, width, rm(col, width), yb, P, false);
     }
     epilogue.apply(yb, 0, g.Cout, width, P);
   }
@@ -89,9 +129,24 @@ void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
 void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const float* w, float* dx) {
   const int threads = omp_get_max_threads();
   const int64_t K = g.K(), P = g.P(), HW = g.H * g.W;
-  const ConstMatrixMap W = cmap(w, g.Cout, K, K);
+  Workspace& ws = Workspace::for_this_thread();
+  PreparedA Wt;  // W^T (K, Cout), packed once per call
+  Wt.prepare(default_gemm_kernel(), K, g.Cout, MatrixView::transposed(w, K),
+             ws.get(Workspace::kPackedA, PreparedA::packed_floats(K, g.Cout)), P);
 
-  if (g.is_pointwise()) {  // dx(n)(:, band) = W^T dy(n)(:, band), bands disjoint
+  if (g.is_pointwise()) {  // dx(n) = W^T dy(n)
+    if (split_output_channels(g.N * P, g.Cin, threads)) {
+#pragma omp parallel
+      {
+        int64_t c0, c1;
+        split_rows(g.Cin, omp_get_num_threads(), omp_get_thread_num(), c0, c1);
+        if (c1 > c0)
+          for (int64_t n = 0; n < g.N; ++n)
+            gemm(Wt, c0, c1 - c0, P, rm(dy + n * g.Cout * P, P), dx + (n * g.Cin + c0) * P, P,
+                 false);
+      }
+      return;
+    }
     int64_t rows = band_rows(g, g.Cin + g.Cout, kPrivateBandFloats);
     int64_t bands = (g.Ho + rows - 1) / rows;
     if (g.N * bands < 2 * threads) {
@@ -103,14 +158,13 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
     for (int64_t task = 0; task < g.N * bands; ++task) {
       const int64_t n = task / bands, oh0 = (task % bands) * rows;
       const int64_t width = (std::min(g.Ho, oh0 + rows) - oh0) * g.Wo;
-      map(dx + n * g.Cin * P + oh0 * g.Wo, g.Cin, width, P).noalias() =
-          W.transpose() * cmap(dy + n * g.Cout * P + oh0 * g.Wo, g.Cout, width, P);
+      gemm(Wt, 0, g.Cin, width, rm(dy + n * g.Cout * P + oh0 * g.Wo, P),
+           dx + n * g.Cin * P + oh0 * g.Wo, P, false);
     }
     return;
   }
 
   std::memset(dx, 0, sizeof(float) * g.N * g.Cin * HW);
-  Workspace& ws = Workspace::for_this_thread();
   if (g.N >= threads) {  // one image per task, private column band: no barriers
     const int64_t rows = band_rows(g, K, kPrivateBandFloats);
     const int64_t band_floats = K * rows * g.Wo;
@@ -120,8 +174,7 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
       float* col = cols + Workspace::slice_stride(band_floats) * omp_get_thread_num();
       for (int64_t oh0 = 0; oh0 < g.Ho; oh0 += rows) {
         const int64_t oh1 = std::min(g.Ho, oh0 + rows), width = (oh1 - oh0) * g.Wo;
-        map(col, K, width, width).noalias() =
-            W.transpose() * cmap(dy + n * g.Cout * P + oh0 * g.Wo, g.Cout, width, P);
+        gemm(Wt, 0, K, width, rm(dy + n * g.Cout * P + oh0 * g.Wo, P), col, width, false);
         col2im_rows(g, col, oh0, oh1, 0, g.Cin, dx + n * g.Cin * HW);
       }
     }
@@ -139,11 +192,10 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
       for (int64_t oh0 = 0; oh0 < g.Ho; oh0 += rows) {
         const int64_t oh1 = std::min(g.Ho, oh0 + rows), width = (oh1 - oh0) * g.Wo;
         int64_t r0, r1;
-        split(K, nt, t, r0, r1);
+        split_rows(K, nt, t, r0, r1);
         if (r1 > r0)
-          map(col + r0 * width, r1 - r0, width, width).noalias() =
-              W.middleCols(r0, r1 - r0).transpose() *
-              cmap(dy + n * g.Cout * P + oh0 * g.Wo, g.Cout, width, P);
+          gemm(Wt, r0, r1 - r0, width, rm(dy + n * g.Cout * P + oh0 * g.Wo, P), col + r0 * width,
+               width, false);
 #pragma omp barrier
         int64_t c0, c1;
         split(g.Cin, nt, t, c0, c1);
@@ -183,7 +235,6 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
       const int me = omp_get_thread_num();
       float* mine = partial + Workspace::slice_stride(dw_floats) * me;
       std::memset(mine, 0, sizeof(float) * dw_floats);
-      MatrixMap dW_mine = map(mine, g.Cout, K, K);
 #pragma omp for schedule(static)  // fixed band -> thread map: dW sums in the same order every run
       for (int64_t task = 0; task < g.N * bands; ++task) {
         const int64_t n = task / bands, oh0 = (task % bands) * rows;
@@ -196,8 +247,8 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
           band = col;
           ld = width;
         }
-        dW_mine.noalias() += cmap(dy + n * g.Cout * P + oh0 * g.Wo, g.Cout, width, P) *
-                             cmap(band, K, width, ld).transpose();
+        gemm(g.Cout, K, width, rm(dy + n * g.Cout * P + oh0 * g.Wo, P),
+             MatrixView::transposed(band, ld), mine, K, true);
       }
       const int nt = omp_get_num_threads();
 #pragma omp for schedule(static)
@@ -215,7 +266,6 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
                            : std::max(band_rows(g, K, kSharedBandFloats),
                                       std::min<int64_t>(g.Ho, kMinWeightBandColumns / g.Wo + 1));
   float* col = g.is_pointwise() ? nullptr : ws.get(Workspace::kColumns, K * rows * g.Wo);
-  MatrixMap dW = map(dw, g.Cout, K, K);
 
   // All threads share the column band: im2col splits the input channels, the GEMM
   // splits dW's rows, so no thread needs a private dW.
@@ -223,7 +273,7 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     int64_t co0, co1;
-    split(g.Cout, nt, t, co0, co1);
+    split_rows(g.Cout, nt, t, co0, co1);
     for (int64_t n = 0; n < g.N; ++n)
       for (int64_t oh0 = 0; oh0 < g.Ho; oh0 += rows) {
         const int64_t oh1 = std::min(g.Ho, oh0 + rows), width = (oh1 - oh0) * g.Wo;
@@ -238,9 +288,8 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
           ld = width;
         }
         if (co1 > co0)
-          dW.middleRows(co0, co1 - co0).noalias() +=
-              cmap(dy + (n * g.Cout + co0) * P + oh0 * g.Wo, co1 - co0, width, P) *
-              cmap(band, K, width, ld).transpose();
+          gemm(co1 - co0, K, width, rm(dy + (n * g.Cout + co0) * P + oh0 * g.Wo, P),
+               MatrixView::transposed(band, ld), dw + co0 * K, K, true);
         if (!g.is_pointwise()) {
 #pragma omp barrier
         }

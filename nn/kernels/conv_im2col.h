@@ -1,5 +1,7 @@
 // Convolution as im2col + GEMM (see im2col.h), partitioned over OpenMP threads by us;
-// every GEMM is a single-threaded Eigen product (EIGEN_DONT_PARALLELIZE).
+// every GEMM is single-threaded (gemm.h: our packed kernel, or Eigen with CULLNET_GEMM=eigen).
+// Small images (the batch's output columns <= 2 Cout) split the output channels over the
+// threads instead of output-row bands, so that W is packed once, not once per band.
 //
 //   forward:          y(n)(:, band) = W (Cout, K) * col(n, band) (K, Pb), then the epilogue
 //   backward-data:    dcol = W^T (K, Cout) * dy(n)(:, band), then col2im into dx

@@ -1,23 +1,17 @@
 #include "nn/kernels/winograd.h"
 
-// GCC 12 at -O1 (the sanitizer build) reports a false -Wuninitialized inside its own
-// avx512fintrin.h (`__m512 __Y = __Y`) when inlining Eigen's GEMM packing.
-#pragma GCC diagnostic ignored "-Wuninitialized"
-
 #include <omp.h>
 
-#include <Eigen/Core>
 #include <algorithm>
+#include <array>
+#include <vector>
 
+#include "nn/kernels/gemm.h"
 #include "nn/kernels/workspace.h"
 
 namespace cullnet::nn {
 
 namespace {
-
-using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using MatrixMap = Eigen::Map<RowMatrix>;
-using ConstMatrixMap = Eigen::Map<const RowMatrix>;
 
 // G (6x3) of F(4x4, 3x3) (Lavin & Gray, sec. 4.2).
 constexpr double kG[6][3] = {{1.0 / 4, 0, 0},
@@ -61,38 +55,57 @@ void apply_at(const float* const m[6], float* const out[4], int64_t n) {
   }
 }
 
+// The tiles of one forward: th x tw per image, numbered t = (n th + tr) tw + tc over the
+// whole batch, so that a block of consecutive tiles may span tile rows and images.
 struct Tiling {
-  int64_t th, tw;      // tile rows and columns of one image
-  int64_t chunk_rows;  // tile rows per chunk
-  int64_t lane;        // tw + 1: length of the per-phase scratch arrays
+  int64_t th, tw, tiles;
 };
 
 Tiling make_tiling(const ConvGeometry& g) {
   Tiling t;
   t.th = (g.Ho + kWinogradTile - 1) / kWinogradTile;
   t.tw = (g.Wo + kWinogradTile - 1) / kWinogradTile;
-  t.lane = t.tw + 1;
-  // V and M of a chunk: 36 (Cin + Cout) floats per tile, about 8 MiB in all.
-  const int64_t per_row = kWinogradPositions * (g.Cin + g.Cout) * t.tw;
-  t.chunk_rows = std::clamp<int64_t>((int64_t{2} << 20) / per_row, 1, t.th);
+  t.tiles = g.N * t.th * t.tw;
   return t;
 }
 
-// V(xi, c, (tr - tr0) tw + j) for one channel plane x_c (H, W) and tile row tr.
-// scratch: 48 lanes.
-void input_transform_row(const ConvGeometry& g, const Tiling& t, const float* x_c, int64_t tr,
-                         float* v_row, int64_t v_stride, float* scratch) {
-  const int64_t L = t.lane;
-  float* q = scratch;            // q[(k 4 + phase) L + j] = x(4 tr - p + k, 4 j + phase - p)
+// Scratch floats one thread needs for either transform of a segment of <= tw tiles.
+int64_t scratch_floats(const Tiling& t) {
+  return 64 * (t.tw + 1);
+}
+
+// A run of tiles inside one tile row: image n, tile row tr, tile columns [tc0, tc0 + count),
+// at offset `offset` inside its block.
+struct Segment {
+  int64_t n, tr, tc0, count, offset;
+};
+
+// Calls fn(segment) for the tile-row pieces of block [b0, b1), in tile order.
+template <class Fn>
+void for_each_segment(const Tiling& t, int64_t b0, int64_t b1, Fn&& fn) {
+  for (int64_t s = b0; s < b1;) {
+    const int64_t row = s / t.tw, tc0 = s % t.tw;  // row = n th + tr
+    const int64_t count = std::min(t.tw - tc0, b1 - s);
+    fn(Segment{row / t.th, row % t.th, tc0, count, s - b0});
+    s += count;
+  }
+}
+
+// V(xi, ., j) = (B^T d B)(xi) for tiles j of `seg` of one channel plane x_c (H, W), written
+// at v + xi v_stride + j. scratch: 48 (count + 1) floats.
+void input_transform_segment(const ConvGeometry& g, const float* x_c, const Segment& seg, float* v,
+                             int64_t v_stride, float* scratch) {
+  const int64_t L = seg.count + 1;  // lane j holds tile column tc0 + j (the last: columns 4, 5)
+  float* q = scratch;  // q[(k 4 + phase) L + j] = x(4 tr - p + k, 4 (tc0 + j) + phase - p)
   float* bt = scratch + 24 * L;  // bt[(r 4 + phase) L + j] = sum_k B^T(r, k) q[k, phase, j]
   for (int k = 0; k < 6; ++k) {
-    const int64_t ih = kWinogradTile * tr - g.pad + k;
+    const int64_t ih = kWinogradTile * seg.tr - g.pad + k;
     const bool row_inside = ih >= 0 && ih < g.H;
     const float* src = x_c + (row_inside ? ih : 0) * g.W;
     for (int phase = 0; phase < 4; ++phase) {
       float* dst = q + (k * 4 + phase) * L;
       for (int64_t j = 0; j < L; ++j) {
-        const int64_t iw = kWinogradTile * j + phase - g.pad;
+        const int64_t iw = kWinogradTile * (seg.tc0 + j) + phase - g.pad;
         dst[j] = row_inside && iw >= 0 && iw < g.W ? src[iw] : 0.f;
       }
     }
@@ -108,43 +121,47 @@ void input_transform_row(const ConvGeometry& g, const Tiling& t, const float* x_
     const float* d[6];
     float* o[6];
     for (int m = 0; m < 6; ++m) d[m] = bt + (r * 4 + m % 4) * L + m / 4;
-    for (int c = 0; c < 6; ++c) o[c] = v_row + (r * 6 + c) * v_stride;
-    apply_bt(d, o, t.tw);
+    for (int c = 0; c < 6; ++c) o[c] = v + (r * 6 + c) * v_stride;
+    apply_bt(d, o, seg.count);
   }
 }
 
-// y_k rows of tile row tr from M(xi, k, (tr - tr0) tw + j); scratch: 56 tw floats.
-void output_transform_row(const ConvGeometry& g, const Tiling& t, const float* m_row,
-                          int64_t m_stride, int64_t tr, int64_t co, const ConvEpilogue& epilogue,
-                          float* y_k, float* scratch) {
-  const int64_t n = t.tw;
+// The output rows of the tiles of `seg` for output channel co, from M(xi, co, j) at
+// m + xi m_stride + j, plus the epilogue; y_c: (Ho, Wo) plane of channel co of image seg.n.
+// scratch: 44 count floats.
+void output_transform_segment(const ConvGeometry& g, const float* m, int64_t m_stride,
+                              const Segment& seg, int64_t co, const ConvEpilogue& epilogue,
+                              float* y_c, float* scratch) {
+  const int64_t n = seg.count;
   float* s = scratch;           // s[(r 4 + q) n + j] = sum_c A^T(q, c) M(6 r + c)
   float* o = scratch + 24 * n;  // o[(p 4 + q) n + j] = sum_r A^T(p, r) s[r, q]
-  float* row = o + 16 * n;      // one output row, 4 n wide
+  float* row = o + 16 * n;      // one output row of the segment, 4 n wide
   for (int r = 0; r < 6; ++r) {
-    const float* m[6];
+    const float* mr[6];
     float* out[4];
-    for (int c = 0; c < 6; ++c) m[c] = m_row + (r * 6 + c) * m_stride;
+    for (int c = 0; c < 6; ++c) mr[c] = m + (r * 6 + c) * m_stride;
     for (int q = 0; q < 4; ++q) out[q] = s + (r * 4 + q) * n;
-    apply_at(m, out, n);
+    apply_at(mr, out, n);
   }
   for (int q = 0; q < 4; ++q) {
-    const float* m[6];
+    const float* mr[6];
     float* out[4];
-    for (int r = 0; r < 6; ++r) m[r] = s + (r * 4 + q) * n;
+    for (int r = 0; r < 6; ++r) mr[r] = s + (r * 4 + q) * n;
     for (int p = 0; p < 4; ++p) out[p] = o + (p * 4 + q) * n;
-    apply_at(m, out, n);
+    apply_at(mr, out, n);
   }
+  const int64_t ow0 = kWinogradTile * seg.tc0;
+  const int64_t width = std::min(kWinogradTile * n, g.Wo - ow0);
   for (int p = 0; p < 4; ++p) {
-    const int64_t oh = kWinogradTile * tr + p;
+    const int64_t oh = kWinogradTile * seg.tr + p;
     if (oh >= g.Ho) break;
     for (int q = 0; q < 4; ++q) {
       const float* src = o + (p * 4 + q) * n;
       for (int64_t j = 0; j < n; ++j) row[4 * j + q] = src[j];
     }
-    float* dst = y_k + oh * g.Wo;
-    std::copy(row, row + g.Wo, dst);
-    epilogue.apply(dst, co, co + 1, g.Wo, g.Wo);
+    float* dst = y_c + oh * g.Wo + ow0;
+    std::copy(row, row + width, dst);
+    epilogue.apply(dst, co, co + 1, width, g.Wo);
   }
 }
 
@@ -156,45 +173,99 @@ bool winograd_pays_off(const ConvGeometry& g, bool backward_data) {
 }
 
 void winograd_transform_weights(const float* w, int64_t Cout, int64_t Cin, bool flip, float* u) {
+  // u(xi, row, col) with (row, col) = (co, ci), or (ci, co) with flip. Each thread owns
+  // rows; 16 columns at a time: gather their taps, then U = G g G^T over the 16 lanes
+  // (vectorised), written as 36 contiguous runs.
   const int64_t rows = flip ? Cin : Cout, cols = flip ? Cout : Cin;
-  for (int64_t co = 0; co < Cout; ++co)
-    for (int64_t ci = 0; ci < Cin; ++ci) {
-      const float* g = w + (co * Cin + ci) * 9;
-      double kernel[3][3];
-      for (int a = 0; a < 3; ++a)
-        for (int b = 0; b < 3; ++b) kernel[a][b] = flip ? g[(2 - a) * 3 + (2 - b)] : g[a * 3 + b];
-      double gg[6][3];  // G g
-      for (int i = 0; i < 6; ++i)
-        for (int b = 0; b < 3; ++b)
-          gg[i][b] = kG[i][0] * kernel[0][b] + kG[i][1] * kernel[1][b] + kG[i][2] * kernel[2][b];
-      const int64_t row = flip ? ci : co, col = flip ? co : ci;
+  constexpr int kLanes = 16;
+#pragma omp parallel for schedule(static)
+  for (int64_t row = 0; row < rows; ++row) {
+    float taps[9][kLanes] = {}, gg[6][3][kLanes];  // lanes past `cols` stay defined
+    for (int64_t col0 = 0; col0 < cols; col0 += kLanes) {
+      const int lanes = static_cast<int>(std::min<int64_t>(kLanes, cols - col0));
+      for (int l = 0; l < lanes; ++l) {
+        const int64_t co = flip ? col0 + l : row, ci = flip ? row : col0 + l;
+        const float* g = w + (co * Cin + ci) * 9;
+        for (int a = 0; a < 3; ++a)
+          for (int b = 0; b < 3; ++b)
+            taps[a * 3 + b][l] = flip ? g[(2 - a) * 3 + (2 - b)] : g[a * 3 + b];
+      }
+      for (int i = 0; i < 6; ++i)  // G g
+        for (int b = 0; b < 3; ++b) {
+          const float g0 = static_cast<float>(kG[i][0]), g1 = static_cast<float>(kG[i][1]),
+                      g2 = static_cast<float>(kG[i][2]);
+#pragma omp simd
+          for (int l = 0; l < kLanes; ++l)
+            gg[i][b][l] = g0 * taps[b][l] + g1 * taps[3 + b][l] + g2 * taps[6 + b][l];
+        }
       for (int i = 0; i < 6; ++i)
         for (int j = 0; j < 6; ++j) {  // (G g) G^T
-          const double v = gg[i][0] * kG[j][0] + gg[i][1] * kG[j][1] + gg[i][2] * kG[j][2];
-          u[((i * 6 + j) * rows + row) * cols + col] = static_cast<float>(v);
+          const float g0 = static_cast<float>(kG[j][0]), g1 = static_cast<float>(kG[j][1]),
+                      g2 = static_cast<float>(kG[j][2]);
+          float* dst = u + ((i * 6 + j) * rows + row) * cols + col0;
+#pragma omp simd
+          for (int l = 0; l < lanes; ++l)
+            dst[l] = gg[i][0][l] * g0 + gg[i][1][l] * g1 + gg[i][2][l] * g2;
         }
     }
+  }
 }
 
 namespace {
 
-// One chunk of tile rows [tr0, tr0 + rows) of image n, all three stages on this thread.
-void forward_chunk(const ConvGeometry& g, const Tiling& t, const float* x, const float* u,
-                   const ConvEpilogue& epilogue, float* y, int64_t n, int64_t tr0, int64_t rows,
-                   float* V, float* M, float* scratch) {
-  const int64_t T = rows * t.tw;
-  for (int64_t c = 0; c < g.Cin; ++c)
-    for (int64_t r = 0; r < rows; ++r)
-      input_transform_row(g, t, x + (n * g.Cin + c) * g.H * g.W, tr0 + r, V + c * T + r * t.tw,
-                          g.Cin * T, scratch);
-  for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
-    MatrixMap(M + xi * g.Cout * T, g.Cout, T).noalias() =
-        ConstMatrixMap(u + xi * g.Cout * g.Cin, g.Cout, g.Cin) *
-        ConstMatrixMap(V + xi * g.Cin * T, g.Cin, T);
-  for (int64_t co = 0; co < g.Cout; ++co)
-    for (int64_t r = 0; r < rows; ++r)
-      output_transform_row(g, t, M + co * T + r * t.tw, g.Cout * T, tr0 + r, co, epilogue,
-                           y + (n * g.Cout + co) * g.P(), scratch);
+// Blocks of tiles: a block's V (36, Cin, T) and M (36, Cout, T) take 36 (Cin + Cout) T
+// floats. About kBlockFloats of them per block (8 MiB: L3-resident, while one xi's
+// U, V and M slices fit L2), but never fewer than kMinBlockTiles tiles, so that each of the
+// 36 GEMMs is wide enough to amortise Eigen's packing of U(xi) (measured: Eigen reaches
+// ~45 GFLOP/s at T = 13, ~120 at T >= 64 on (256 x 128) x (128 x T)).
+constexpr int64_t kBlockFloats = int64_t{2} << 20;
+constexpr int64_t kMinBlockTiles = 64;
+constexpr int64_t kMaxBlockTiles = 512;
+
+struct Blocking {
+  int64_t tiles_per_block, blocks;
+  bool shared;  // one block at a time, all threads on it (too few tiles for a block each)
+};
+
+Blocking make_blocking(const ConvGeometry& g, const Tiling& t, int threads) {
+  const int64_t per_tile = kWinogradPositions * (g.Cin + g.Cout);
+  const int64_t target =
+      std::clamp<int64_t>(kBlockFloats / per_tile, kMinBlockTiles, kMaxBlockTiles);
+  Blocking b;
+  b.shared = threads > 1 && t.tiles < threads * kMinBlockTiles;
+  int64_t blocks = (t.tiles + target - 1) / target;
+  if (!b.shared) blocks = (blocks + threads - 1) / threads * threads;  // equal work per thread
+  b.tiles_per_block = (t.tiles + blocks - 1) / blocks;
+  b.blocks = (t.tiles + b.tiles_per_block - 1) / b.tiles_per_block;
+  return b;
+}
+
+using PreparedU = std::array<PreparedA, kWinogradPositions>;
+
+// M(xi) (Cout, T) = U(xi) (Cout, Cin) V(xi) (Cin, T) for xi in [xi0, xi1).
+void tile_gemms(const ConvGeometry& g, const PreparedU& U, const float* V, float* M, int64_t T,
+                int64_t xi0, int64_t xi1) {
+  for (int64_t xi = xi0; xi < xi1; ++xi)
+    gemm(U[xi], 0, g.Cout, T, MatrixView::row_major(V + xi * g.Cin * T, T), M + xi * g.Cout * T, T,
+         false);
+}
+
+// Block [b0, b1) of tiles, all three stages on this thread.
+void forward_block(const ConvGeometry& g, const Tiling& t, const float* x, const PreparedU& U,
+                   const ConvEpilogue& epilogue, float* y, int64_t b0, int64_t b1, float* V,
+                   float* M, float* scratch) {
+  const int64_t T = b1 - b0, plane = g.H * g.W;
+  for_each_segment(t, b0, b1, [&](const Segment& s) {
+    for (int64_t c = 0; c < g.Cin; ++c)
+      input_transform_segment(g, x + (s.n * g.Cin + c) * plane, s, V + c * T + s.offset, g.Cin * T,
+                              scratch);
+  });
+  tile_gemms(g, U, V, M, T, 0, kWinogradPositions);
+  for_each_segment(t, b0, b1, [&](const Segment& s) {
+    for (int64_t co = 0; co < g.Cout; ++co)
+      output_transform_segment(g, M + co * T + s.offset, g.Cout * T, s, co, epilogue,
+                               y + (s.n * g.Cout + co) * g.P(), scratch);
+  });
 }
 
 }  // namespace
@@ -202,66 +273,67 @@ void forward_chunk(const ConvGeometry& g, const Tiling& t, const float* x, const
 void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u,
                            const ConvEpilogue& epilogue, float* y) {
   const int threads = omp_get_max_threads();
-  Tiling t = make_tiling(g);
+  const Tiling t = make_tiling(g);
+  const Blocking b = make_blocking(g, t, threads);
+  const int64_t T = b.tiles_per_block;
+  const int64_t v_floats = kWinogradPositions * g.Cin * T,
+                m_floats = kWinogradPositions * g.Cout * T;
+  const int64_t s_floats = scratch_floats(t);
   Workspace& ws = Workspace::for_this_thread();
-  const int64_t scratch_floats = 64 * t.lane;
-  float* scratch = ws.reserve_private(Workspace::kPartial, scratch_floats, threads);
-  const int64_t per_row = kWinogradPositions * (g.Cin + g.Cout) * t.tw;
+  float* scratch = ws.reserve_private(Workspace::kPartial, s_floats, threads);
+  // U(xi) packed once per call for the GEMM kernel, read by every block.
+  const int64_t u_floats = PreparedA::packed_floats(g.Cout, g.Cin);
+  float* packed = ws.get(Workspace::kPackedA, kWinogradPositions * u_floats);
+  PreparedU U;
+  for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
+    U[xi].prepare(default_gemm_kernel(), g.Cout, g.Cin,
+                  MatrixView::row_major(u + xi * g.Cout * g.Cin, g.Cin), packed + xi * u_floats, T);
 
-  if (t.th >= 4 * threads) {
-    // Large images: each thread runs whole chunks with private V and M (no barriers);
-    // chunks of about 1 MiB of V + M each, at least two per thread.
-    const int64_t rows = std::clamp<int64_t>((int64_t{1} << 18) / per_row, 1,
-                                             (t.th + 2 * threads - 1) / (2 * threads));
-    const int64_t chunks = (t.th + rows - 1) / rows;
-    const int64_t v_floats = kWinogradPositions * g.Cin * rows * t.tw;
-    const int64_t m_floats = kWinogradPositions * g.Cout * rows * t.tw;
+  if (!b.shared) {
+    // Each thread runs whole blocks with private V and M: no barriers.
     float* V = ws.reserve_private(Workspace::kWinogradInput, v_floats, threads);
     float* M = ws.reserve_private(Workspace::kWinogradOutput, m_floats, threads);
 #pragma omp parallel for schedule(dynamic, 1)
-    for (int64_t task = 0; task < g.N * chunks; ++task) {
+    for (int64_t i = 0; i < b.blocks; ++i) {
       const int me = omp_get_thread_num();
-      const int64_t n = task / chunks, tr0 = (task % chunks) * rows;
-      forward_chunk(g, t, x, u, epilogue, y, n, tr0, std::min(rows, t.th - tr0),
+      forward_block(g, t, x, U, epilogue, y, i * T, std::min(t.tiles, (i + 1) * T),
                     V + Workspace::slice_stride(v_floats) * me,
                     M + Workspace::slice_stride(m_floats) * me,
-                    scratch + Workspace::slice_stride(scratch_floats) * me);
+                    scratch + Workspace::slice_stride(s_floats) * me);
     }
     return;
   }
 
-  // Small images: few tiles, large U. All threads share each chunk so that U is streamed
-  // once per chunk: the transforms split (channel, tile row) pairs, the GEMMs split xi.
-  const int64_t T_max = t.chunk_rows * t.tw;
-  float* V = ws.get(Workspace::kWinogradInput, kWinogradPositions * g.Cin * T_max);
-  float* M = ws.get(Workspace::kWinogradOutput, kWinogradPositions * g.Cout * T_max);
+  // Few tiles (small images), large U: all threads share each block so that U is read
+  // once per block. The transforms split (segment, channel) pairs, the GEMMs split xi.
+  float* V = ws.get(Workspace::kWinogradInput, v_floats);
+  float* M = ws.get(Workspace::kWinogradOutput, m_floats);
+  std::vector<Segment> segments;
+  for (int64_t i = 0; i < b.blocks; ++i) {
+    const int64_t b0 = i * T, b1 = std::min(t.tiles, (i + 1) * T), Tb = b1 - b0;
+    segments.clear();
+    for_each_segment(t, b0, b1, [&](const Segment& s) { segments.push_back(s); });
+    const int64_t nseg = static_cast<int64_t>(segments.size());
 #pragma omp parallel
-  {
-    float* mine = scratch + Workspace::slice_stride(scratch_floats) * omp_get_thread_num();
-    for (int64_t n = 0; n < g.N; ++n)
-      for (int64_t tr0 = 0; tr0 < t.th; tr0 += t.chunk_rows) {
-        const int64_t rows = std::min(t.chunk_rows, t.th - tr0), T = rows * t.tw;
-        // V(xi, c, tile) = B^T d B
+    {
+      float* mine = scratch + Workspace::slice_stride(s_floats) * omp_get_thread_num();
 #pragma omp for schedule(static)
-        for (int64_t task = 0; task < g.Cin * rows; ++task) {
-          const int64_t c = task / rows, r = task % rows;
-          input_transform_row(g, t, x + (n * g.Cin + c) * g.H * g.W, tr0 + r, V + c * T + r * t.tw,
-                              g.Cin * T, mine);
-        }
-        // M(xi) = U(xi) V(xi)
-#pragma omp for schedule(static)
-        for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
-          MatrixMap(M + xi * g.Cout * T, g.Cout, T).noalias() =
-              ConstMatrixMap(u + xi * g.Cout * g.Cin, g.Cout, g.Cin) *
-              ConstMatrixMap(V + xi * g.Cin * T, g.Cin, T);
-          // y = A^T M A (+ epilogue)
-#pragma omp for schedule(static)
-        for (int64_t task = 0; task < g.Cout * rows; ++task) {
-          const int64_t co = task / rows, r = task % rows;
-          output_transform_row(g, t, M + co * T + r * t.tw, g.Cout * T, tr0 + r, co, epilogue,
-                               y + (n * g.Cout + co) * g.P(), mine);
-        }
+      for (int64_t task = 0; task < g.Cin * nseg; ++task) {
+        const Segment& s = segments[task % nseg];
+        const int64_t c = task / nseg;
+        input_transform_segment(g, x + (s.n * g.Cin + c) * g.H * g.W, s, V + c * Tb + s.offset,
+                                g.Cin * Tb, mine);
       }
+#pragma omp for schedule(static)
+      for (int64_t xi = 0; xi < kWinogradPositions; ++xi) tile_gemms(g, U, V, M, Tb, xi, xi + 1);
+#pragma omp for schedule(static)
+      for (int64_t task = 0; task < g.Cout * nseg; ++task) {
+        const Segment& s = segments[task % nseg];
+        const int64_t co = task / nseg;
+        output_transform_segment(g, M + co * Tb + s.offset, g.Cout * Tb, s, co, epilogue,
+                                 y + (s.n * g.Cout + co) * g.P(), mine);
+      }
+    }
   }
 }
 

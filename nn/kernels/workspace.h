@@ -18,7 +18,7 @@ namespace cullnet::nn {
 
 class Workspace {
  public:
-  enum Slot { kColumns, kWinogradInput, kWinogradOutput, kPartial, kSlotCount };
+  enum Slot { kColumns, kWinogradInput, kWinogradOutput, kPartial, kPackedA, kSlotCount };
 
   static Workspace& for_this_thread();
 

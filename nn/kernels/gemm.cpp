@@ -1,0 +1,305 @@
+#include "nn/kernels/gemm.h"
+
+// GCC 12 at -O1 (the sanitizer build) reports a false -Wuninitialized inside its own
+// avx512fintrin.h (`__m512 __Y = __Y`) when inlining Eigen's GEMM packing.
+#pragma GCC diagnostic ignored "-Wuninitialized"
+
+#include <omp.h>
+
+#include <Eigen/Core>
+#include <algorithm>
+#include <atomic>
+#include <cstdlib>
+#include <cstring>
+#include <stdexcept>
+
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
+#include "nn/tensor.h"
+
+namespace cullnet::nn {
+
+namespace {
+
+// ---------------------------------------------------------------------------------------
+// Switch
+
+GemmKernel from_environment() {
+  const char* env = std::getenv("CULLNET_GEMM");
+  if (!env || !*env) return GemmKernel::Packed;
+  const std::string name = env;
+  if (name == "eigen") return GemmKernel::Eigen;
+  if (name == "packed") return GemmKernel::Packed;
+  throw std::invalid_argument("CULLNET_GEMM: unknown GEMM kernel '" + name +
+                              "' (expected eigen or packed)");
+}
+
+std::atomic<int>& override_slot() {
+  static std::atomic<int> slot{-1};  // -1: the environment's choice
+  return slot;
+}
+
+// ---------------------------------------------------------------------------------------
+// Eigen
+
+using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using ConstMap = Eigen::Map<const RowMatrix, Eigen::Unaligned, Eigen::OuterStride<>>;
+using Map = Eigen::Map<RowMatrix, Eigen::Unaligned, Eigen::OuterStride<>>;
+
+// Calls fn with an Eigen expression of the rows x cols view v (row-major or transposed).
+template <class Fn>
+void with_eigen(const MatrixView& v, int64_t rows, int64_t cols, Fn&& fn) {
+  if (v.cs == 1)
+    fn(ConstMap(v.data, rows, cols, Eigen::OuterStride<>(v.rs)));
+  else if (v.rs == 1)
+    fn(ConstMap(v.data, cols, rows, Eigen::OuterStride<>(v.cs)).transpose());
+  else
+    throw std::invalid_argument("gemm: a view needs unit row or column stride");
+}
+
+void gemm_eigen(int64_t M, int64_t N, int64_t K, const MatrixView& A, const MatrixView& B, float* C,
+                int64_t ldc, bool accumulate) {
+  Map c(C, M, N, Eigen::OuterStride<>(ldc));
+  with_eigen(A, M, K, [&](const auto& a) {
+    with_eigen(B, K, N, [&](const auto& b) {
+      if (accumulate)
+        c.noalias() += a * b;
+      else
+        c.noalias() = a * b;
+    });
+  });
+}
+
+// ---------------------------------------------------------------------------------------
+// Packed
+
+constexpr int kMR = 8;         // micro-tile rows (A panel width)
+constexpr int kNR = 48;        // micro-tile columns: three 16-float vectors
+constexpr int64_t kKC = 192;   // K block: one B micro-panel (kKC x 48, 36 KiB) stays in L1
+constexpr int64_t kMC = 128;   // A block rows: kMC x kKC (96 KiB) stays in L2
+constexpr int64_t kNC = 3072;  // B block columns: kKC x kNC (2.25 MiB), L2/L3
+// Narrower products run on Eigen (see gemm.h).
+constexpr int64_t kPackedMinColumns = 64;
+
+// Per-thread packing buffers, reused across calls (huge pages via Tensor when large).
+struct PackBuffers {
+  Tensor a, b;
+  float* get(Tensor& t, int64_t floats) {
+    if (t.numel() < floats) t.resize({floats});
+    return t.data();
+  }
+};
+
+PackBuffers& pack_buffers() {
+  thread_local PackBuffers buffers;
+  return buffers;
+}
+
+// A rows [i0, i0 + mc), columns [k0, k0 + kc) into panels of kMR rows: panel p holds
+// ap[(p kc + k) kMR + r] = A(i0 + p kMR + r, k0 + k), zero past row i0 + mc.
+void pack_a(const MatrixView& A, int64_t i0, int64_t mc, int64_t k0, int64_t kc, float* ap) {
+  for (int64_t p = 0; p < mc; p += kMR) {
+    const int rows = static_cast<int>(std::min<int64_t>(kMR, mc - p));
+    float* dst = ap + p * kc;
+    const float* src = A.data + (i0 + p) * A.rs + k0 * A.cs;
+    for (int64_t k = 0; k < kc; ++k)  // kMR read streams, one contiguous write
+      for (int r = 0; r < rows; ++r) dst[k * kMR + r] = src[r * A.rs + k * A.cs];
+    for (int r = rows; r < kMR; ++r)
+      for (int64_t k = 0; k < kc; ++k) dst[k * kMR + r] = 0.f;
+  }
+}
+
+// B rows [k0, k0 + kc), columns [j0, j0 + nc) into panels of kNR columns: panel q holds
+// bp[(q kc + k) kNR + c] = B(k0 + k, j0 + q kNR + c), zero past column j0 + nc.
+void pack_b(const MatrixView& B, int64_t k0, int64_t kc, int64_t j0, int64_t nc, float* bp) {
+  for (int64_t q = 0; q < nc; q += kNR) {
+    const int cols = static_cast<int>(std::min<int64_t>(kNR, nc - q));
+    float* dst = bp + q * kc;
+    const float* src = B.data + k0 * B.rs + (j0 + q) * B.cs;
+    if (B.cs == 1) {  // row-major: kNR contiguous floats per k
+      for (int64_t k = 0; k < kc; ++k) {
+        const float* s = src + k * B.rs;
+        float* d = dst + k * kNR;
+        for (int c = 0; c < cols; ++c) d[c] = s[c];
+        for (int c = cols; c < kNR; ++c) d[c] = 0.f;
+      }
+    } else {  // transposed: each column contiguous along k
+      for (int c = 0; c < cols; ++c)
+        for (int64_t k = 0; k < kc; ++k) dst[k * kNR + c] = src[c * B.cs + k * B.rs];
+      for (int64_t k = 0; k < kc; ++k)
+        for (int c = cols; c < kNR; ++c) dst[k * kNR + c] = 0.f;
+    }
+  }
+}
+
+// C tile (m <= kMR rows, n <= kNR columns, leading dimension ldc) = or += the product of
+// an A panel (kc x kMR) and a B panel (kc x kNR).
+#if defined(__AVX512F__)
+// NV = 1..3 vectors of 16 columns: narrow tiles (n <= 16, 32) skip the zero padding.
+template <int NV>
+void micro_kernel(int64_t kc, const float* ap, const float* bp, float* c, int64_t ldc, int m, int n,
+                  bool accumulate) {
+  __m512 acc[kMR][NV];
+#pragma GCC unroll 8
+  for (int r = 0; r < kMR; ++r)
+#pragma GCC unroll 3
+    for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_setzero_ps();
+  for (int64_t k = 0; k < kc; ++k) {
+    __m512 b[NV];
+#pragma GCC unroll 3
+    for (int v = 0; v < NV; ++v) b[v] = _mm512_load_ps(bp + 16 * v);
+#pragma GCC unroll 8
+    for (int r = 0; r < kMR; ++r) {
+      const __m512 a = _mm512_set1_ps(ap[r]);
+#pragma GCC unroll 3
+      for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_fmadd_ps(a, b[v], acc[r][v]);
+    }
+    ap += kMR;
+    bp += kNR;
+  }
+  __mmask16 mask[NV];
+  for (int v = 0; v < NV; ++v) {
+    const int width = std::clamp(n - 16 * v, 0, 16);
+    mask[v] = static_cast<__mmask16>((1u << width) - 1u);
+  }
+  for (int r = 0; r < m; ++r) {
+    float* row = c + r * ldc;
+    for (int v = 0; v < NV; ++v) {
+      __m512 out = acc[r][v];
+      if (accumulate) out = _mm512_add_ps(out, _mm512_maskz_loadu_ps(mask[v], row + 16 * v));
+      _mm512_mask_storeu_ps(row + 16 * v, mask[v], out);
+    }
+  }
+}
+
+void micro_tile(int64_t kc, const float* ap, const float* bp, float* c, int64_t ldc, int m, int n,
+                bool accumulate) {
+  if (n > 32)
+    micro_kernel<3>(kc, ap, bp, c, ldc, m, n, accumulate);
+  else if (n > 16)
+    micro_kernel<2>(kc, ap, bp, c, ldc, m, n, accumulate);
+  else
+    micro_kernel<1>(kc, ap, bp, c, ldc, m, n, accumulate);
+}
+#else
+void micro_tile(int64_t kc, const float* ap, const float* bp, float* c, int64_t ldc, int m, int n,
+                bool accumulate) {
+  float acc[kMR][kNR] = {};
+  for (int64_t k = 0; k < kc; ++k, ap += kMR, bp += kNR)
+    for (int r = 0; r < kMR; ++r)
+      for (int j = 0; j < kNR; ++j) acc[r][j] += ap[r] * bp[j];
+  for (int r = 0; r < m; ++r)
+    for (int j = 0; j < n; ++j)
+      c[r * ldc + j] = accumulate ? c[r * ldc + j] + acc[r][j] : acc[r][j];
+}
+#endif
+
+// A is either packed on the fly from `A` (pre == null) or read from `pre`: A packed whole by
+// pack_all_a, starting at row `row0` (a multiple of kMR) of an A with mpad padded rows.
+void gemm_packed(int64_t M, int64_t N, int64_t K, const MatrixView& A, const float* pre,
+                 int64_t row0, int64_t mpad, const MatrixView& B, float* C, int64_t ldc,
+                 bool accumulate) {
+  if (K == 0) {
+    if (!accumulate)
+      for (int64_t i = 0; i < M; ++i) std::fill(C + i * ldc, C + i * ldc + N, 0.f);
+    return;
+  }
+  PackBuffers& buf = pack_buffers();
+  const int64_t nc_max = std::min(kNC, (N + kNR - 1) / kNR * kNR);
+  const int64_t mc_max = std::min(kMC, (M + kMR - 1) / kMR * kMR);
+  float* bp = buf.get(buf.b, std::min(kKC, K) * nc_max);
+  float* ap = pre ? nullptr : buf.get(buf.a, std::min(kKC, K) * mc_max);
+  for (int64_t jc = 0; jc < N; jc += kNC) {
+    const int64_t nc = std::min(kNC, N - jc);
+    for (int64_t pc = 0; pc < K; pc += kKC) {
+      const int64_t kc = std::min(kKC, K - pc);
+      const bool acc = accumulate || pc > 0;
+      pack_b(B, pc, kc, jc, nc, bp);
+      for (int64_t ic = 0; ic < M; ic += kMC) {
+        const int64_t mc = std::min(kMC, M - ic);
+        const float* a = pre ? pre + pc * mpad + (row0 + ic) * kc : ap;
+        if (!pre) pack_a(A, ic, mc, pc, kc, ap);
+        for (int64_t jr = 0; jr < nc; jr += kNR)
+          for (int64_t ir = 0; ir < mc; ir += kMR)
+            micro_tile(kc, a + ir * kc, bp + jr * kc, C + (ic + ir) * ldc + jc + jr, ldc,
+                       static_cast<int>(std::min<int64_t>(kMR, mc - ir)),
+                       static_cast<int>(std::min<int64_t>(kNR, nc - jr)), acc);
+      }
+    }
+  }
+}
+
+}  // namespace
+
+std::string to_string(GemmKernel k) {
+  return k == GemmKernel::Eigen ? "eigen" : "packed";
+}
+
+GemmKernel default_gemm_kernel() {
+  static const GemmKernel env = from_environment();
+  const int o = override_slot().load();
+  return o < 0 ? env : static_cast<GemmKernel>(o);
+}
+
+void set_gemm_kernel(GemmKernel k) {
+  override_slot().store(static_cast<int>(k));
+}
+
+void gemm(int64_t M, int64_t N, int64_t K, MatrixView A, MatrixView B, float* C, int64_t ldc,
+          bool accumulate) {
+  gemm(default_gemm_kernel(), M, N, K, A, B, C, ldc, accumulate);
+}
+
+void gemm(GemmKernel kernel, int64_t M, int64_t N, int64_t K, MatrixView A, MatrixView B, float* C,
+          int64_t ldc, bool accumulate) {
+  if (M <= 0 || N <= 0) return;
+  if (kernel == GemmKernel::Eigen || N < kPackedMinColumns)
+    gemm_eigen(M, N, K, A, B, C, ldc, accumulate);
+  else
+    gemm_packed(M, N, K, A, nullptr, 0, 0, B, C, ldc, accumulate);
+}
+
+int64_t PreparedA::packed_floats(int64_t M, int64_t K) {
+  return (M + kMR - 1) / kMR * kMR * K;
+}
+
+void PreparedA::prepare(GemmKernel kernel, int64_t M, int64_t K, MatrixView A, float* storage,
+                        int64_t columns) {
+  if (kernel == GemmKernel::Packed && columns < kPackedMinColumns) kernel = GemmKernel::Eigen;
+  kernel_ = kernel;
+  M_ = M;
+  K_ = K;
+  A_ = A;
+  packed_ = nullptr;
+  if (kernel != GemmKernel::Packed) return;
+  packed_ = storage;
+  const int64_t mpad = (M + kMR - 1) / kMR * kMR, panels = mpad / kMR;
+  const int64_t blocks = (K + kKC - 1) / kKC;
+  // The blocks along K hold pc mpad + (panel kMR) kc floats before them (see gemm_packed).
+#pragma omp parallel for schedule(static) if (!omp_in_parallel() && blocks * panels > 1)
+  for (int64_t task = 0; task < blocks * panels; ++task) {
+    const int64_t pc = task / panels * kKC, p = task % panels * kMR;
+    const int64_t kc = std::min(kKC, K - pc);
+    pack_a(A, p, std::min<int64_t>(kMR, M - p), pc, kc, storage + pc * mpad + p * kc);
+  }
+}
+
+void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, MatrixView B, float* C,
+          int64_t ldc, bool accumulate) {
+  if (rows <= 0 || N <= 0) return;
+  if (row0 < 0 || row0 + rows > a.M_ || (a.packed_ && row0 % kMR != 0))
+    throw std::invalid_argument("gemm: rows [" + std::to_string(row0) + ", " +
+                                std::to_string(row0 + rows) + ") of a prepared A with " +
+                                std::to_string(a.M_) + " rows (start a multiple of 8)");
+  if (!a.packed_ || N < kPackedMinColumns) {
+    const MatrixView sub{a.A_.data + row0 * a.A_.rs, a.A_.rs, a.A_.cs};
+    gemm(a.kernel_, rows, N, a.K_, sub, B, C, ldc, accumulate);
+    return;
+  }
+  gemm_packed(rows, N, a.K_, a.A_, a.packed_, row0, (a.M_ + kMR - 1) / kMR * kMR, B, C, ldc,
+              accumulate);
+}
+
+}  // namespace cullnet::nn
