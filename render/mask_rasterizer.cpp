@@ -160,15 +160,18 @@ inline int32_t edge_covers(int32_t x0, int32_t y0, int32_t x1, int32_t y1, int32
 
 // kBatched's classification pass over the (3, T) triangles and the (V) window-relative
 // fixed-point vertices X, Y, written to vectorise (int32 lanes throughout). cover[t] is
-//   0              no pixel centre of the W x H window in t's box, or its box spans at
-//                  most 2 x 2 pixel centres and it has zero area or (kCull) faces away
-//                  (area2 > 0, raster_setup.h): nothing to draw;
-//   kNeedsSetup    t's box spans more than 2 x 2 pixel centres: setup_triangle and fills
-//                  (which test area and facing themselves);
-//   bits 0..3      otherwise, which of the pixels (x0, y0), (x0 + 1, y0), (x0, y0 + 1),
-//                  (x0 + 1, y0 + 1) t covers, (x0, y0) = origin[t]: the edge functions and
-//                  top-left rule of setup_triangle, in int32 relative to (x0, y0)
-//                  (|coordinates| < 3 pixels, so every product is below 2^21).
+//   0              nothing to draw: no pixel centre of the W x H window in t's box, or a
+//                  small triangle (below) of zero area or (kCull) facing away (area2 > 0,
+//                  raster_setup.h);
+//   kNeedsSetup    t's box spans more than 2 x 2 pixel centres, or touches the window's
+//                  last row or column: setup_triangle and fills (which test area and
+//                  facing themselves);
+//   bits 0..3      a small triangle: which of the pixels (x0, y0), (x0 + 1, y0),
+//                  (x0, y0 + 1), (x0 + 1, y0 + 1) it covers, (x0, y0) = origin[t], all
+//                  four inside the window; the edge functions and top-left rule of
+//                  setup_triangle in int32 relative to (x0, y0) (|coordinates| < 3
+//                  pixels, so every product is below 2^21).
+// origin is (0, 0) for the first two.
 constexpr int32_t kNeedsSetup = 0x10;
 
 template <bool kCull>
@@ -188,27 +191,50 @@ void classify_triangles(const int* __restrict tri, Eigen::Index T, const int32_t
     const int32_t py1 = std::max(ay, std::max(by, cy)) >> kBits;
     const int32_t in_window =
         (std::max(0, px0) <= std::min(W - 1, px1)) & (std::max(0, py0) <= std::min(H - 1, py1));
-    const int32_t tiny = (px1 - px0 <= 1) & (py1 - py0 <= 1);
-    // Coordinates relative to the first pixel centre; 0 for large triangles (no
-    // overflow in lanes whose result is not used).
-    const int32_t m = -tiny, ox = px0 * kOne, oy = py0 * kOne;
+    const int32_t small = (px1 - px0 <= 1) & (py1 - py0 <= 1) & (px0 >= 0) & (py0 >= 0) &
+                          (px0 + 1 <= W - 1) & (py0 + 1 <= H - 1);
+    // Coordinates relative to the first pixel centre; 0 for the others (no overflow in
+    // lanes whose result is not used).
+    const int32_t m = -small, ox = px0 * kOne, oy = py0 * kOne;
     const int32_t rax = (ax - ox) & m, rbx = (bx - ox) & m, rcx = (cx - ox) & m;
     const int32_t ray = (ay - oy) & m, rby = (by - oy) & m, rcy = (cy - oy) & m;
     // edge_function(v[1], v[2], v[0]) of setup_triangle
     const int32_t area2 = (rcx - rbx) * (ray - rby) - (rcy - rby) * (rax - rbx);
-    const int32_t keep = in_window & ((tiny ^ 1) | (kCull ? area2 < 0 : area2 != 0));
+    const int32_t keep = in_window & ((small ^ 1) | (kCull ? area2 < 0 : area2 != 0));
     const int32_t negative = area2 < 0;
     const int32_t covered = edge_covers(rax, ray, rbx, rby, negative) &
                             edge_covers(rbx, rby, rcx, rcy, negative) &
                             edge_covers(rcx, rcy, rax, ray, negative);
-    const int32_t col0 = px0 >= 0, col1 = (px0 + 1 <= px1) & (px0 + 1 <= W - 1);
-    const int32_t row0 = py0 >= 0, row1 = (py0 + 1 <= py1) & (py0 + 1 <= H - 1);
-    const int32_t valid =
-        (col0 & row0) | (col1 & row0) << 1 | (col0 & row1) << 2 | (col1 & row1) << 3;
-    cover[t] = keep * (tiny ? covered & valid : kNeedsSetup);
-    origin_x[t] = px0;
-    origin_y[t] = py0;
+    const int32_t col1 = px0 + 1 <= px1, row1 = py0 + 1 <= py1;
+    const int32_t bits = covered & (1 | col1 << 1 | row1 << 2 | (col1 & row1) << 3) & -keep;
+    cover[t] = small ? bits : keep * kNeedsSetup;
+    const int32_t drawn = small & (bits != 0);
+    origin_x[t] = drawn ? px0 : 0;
+    origin_y[t] = drawn ? py0 : 0;
   }
+}
+
+// Grows bounds to hold the pixels of classify_triangles' small triangles (vectorises).
+void add_small_triangles(const int32_t* __restrict cover, const int32_t* __restrict origin_x,
+                         const int32_t* __restrict origin_y, Eigen::Index T, Bounds& bounds) {
+  int32_t x0 = bounds.x0, x1 = bounds.x1, y0 = bounds.y0, y1 = bounds.y1;
+  for (Eigen::Index t = 0; t < T; ++t) {
+    const int32_t c = cover[t];
+    const int32_t drawn = -((c != 0) & ((c & kNeedsSetup) == 0));  // all ones or 0
+    // Column x0 holds bits 0 and 2, row y0 bits 0 and 1; not drawn: an empty box.
+    auto pick = [drawn](int32_t v, int32_t otherwise) {
+      return (v & drawn) | (otherwise & ~drawn);
+    };
+    const int32_t lo_x = pick(origin_x[t] + ((c & 5) == 0), INT32_MAX);
+    const int32_t hi_x = pick(origin_x[t] + ((c & 10) != 0), -1);
+    const int32_t lo_y = pick(origin_y[t] + ((c & 3) == 0), INT32_MAX);
+    const int32_t hi_y = pick(origin_y[t] + ((c & 12) != 0), -1);
+    x0 = std::min(x0, lo_x);
+    x1 = std::max(x1, hi_x);
+    y0 = std::min(y0, lo_y);
+    y1 = std::max(y1, hi_y);
+  }
+  bounds.x0 = x0, bounds.x1 = x1, bounds.y0 = y0, bounds.y1 = y1;
 }
 
 }  // namespace
@@ -479,31 +505,33 @@ void MaskRasterizer::raster_batched(const PreparedMesh& mesh, const pose::Intrin
   origin_x_.resize(static_cast<size_t>(T));
   origin_y_.resize(static_cast<size_t>(T));
   const int* tri = mesh.triangles().data();
+  uint8_t* data = out.data.data();
+  Bounds bounds;
   if (cull)
     classify_triangles<true>(tri, T, fx_.data(), fy_.data(), W, H, cover_.data(), origin_x_.data(),
                              origin_y_.data());
   else
     classify_triangles<false>(tri, T, fx_.data(), fy_.data(), W, H, cover_.data(), origin_x_.data(),
                               origin_y_.data());
-
-  uint8_t* data = out.data.data();
-  Bounds bounds;
+  add_small_triangles(cover_.data(), origin_x_.data(), origin_y_.data(), T, bounds);
+  // Small triangles: four unconditional ORs at their origin (all inside the window;
+  // (0, 0) with no bits for those with nothing to draw, so no branch on what is
+  // covered). The window holds (0, 0) .. (1, 1) whenever some triangle is small.
+  const bool any_small = W >= 2 && H >= 2;
   for (Eigen::Index t = 0; t < T; ++t) {
     const int32_t c = cover_[t];
-    if (c == 0) continue;
     if (c & kNeedsSetup) {
       const int a = tri[3 * t], b = tri[3 * t + 1], d = tri[3 * t + 2];
       const FixedPoint v[3] = {{fx_[a], fy_[a]}, {fx_[b], fy_[b]}, {fx_[d], fy_[d]}};
       draw_scanline(v, W, H, cull, data, bounds);
       continue;
     }
-    const int x = origin_x_[t], y = origin_y_[t];
-    for (int q = 0; q < 4; ++q)
-      if (c >> q & 1) {
-        const int px = x + (q & 1), py = y + (q >> 1);
-        data[static_cast<size_t>(py) * W + px] = 1;
-        bounds.add_span(py, px, px);
-      }
+    if (!any_small) continue;
+    uint8_t* p = data + static_cast<size_t>(origin_y_[t]) * W + origin_x_[t];
+    p[0] |= static_cast<uint8_t>(c & 1);
+    p[1] |= static_cast<uint8_t>(c >> 1 & 1);
+    p[W] |= static_cast<uint8_t>(c >> 2 & 1);
+    p[W + 1] |= static_cast<uint8_t>(c >> 3);
   }
   out.bbox = image_box(bounds, window);
 }
