@@ -207,6 +207,27 @@ TEST(BatchedRaster, EqualsReferenceBitForBit) {
   EXPECT_GT(clipped, 0);  // ...except when cut by the near plane
 }
 
+// Cells of 1 and 1/2 pixel with vertices and edges on pixel centres: every triangle takes
+// the small-triangle path and the top-left rule decides each boundary pixel, for both
+// windings (seen from the front and from behind) and rotated edge directions.
+TEST(BatchedRaster, SmallTrianglesOnPixelCentresFollowTopLeftRule) {
+  MaskRasterizer batched, reference(0.01, RasterMethod::kReference);
+  Mask mask, ref;
+  for (int cells : {100, 200}) {
+    // 0.2 m across at 1 m, f = 500: u in [270, 370], v in [190, 290] on pixel centres.
+    const pose::Mesh quad = make_grid_quad(0.1, 0.1, cells, cells);
+    for (const Eigen::Vector3d& r : {Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(0, 0, M_PI / 2),
+                                     Eigen::Vector3d(0, 0, M_PI), Eigen::Vector3d(0, M_PI, 0)}) {
+      const pose::Pose pose = make_pose(r, {0, 0, 1});
+      batched.rasterize(quad, vga_camera(), pose, PixelBox::of_size(640, 480), mask);
+      reference.rasterize(quad, vga_camera(), pose, PixelBox::of_size(640, 480), ref);
+      EXPECT_EQ(mask.data, ref.data) << cells << " cells, rotation " << r.transpose();
+      EXPECT_EQ(mask.count(), 100 * 100) << cells << " cells, rotation " << r.transpose();
+      EXPECT_EQ(mask.bbox, (PixelBox{270, 190, 370, 290}));
+    }
+  }
+}
+
 TEST(BatchedRaster, CullsClosedMeshesOnlyWhenNothingIsClipped) {
   const pose::Mesh sphere = make_icosphere(0.05, 3);
   MaskRasterizer r;
