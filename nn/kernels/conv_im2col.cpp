@@ -19,6 +19,10 @@ namespace {
 constexpr int64_t kPrivateBandFloats = int64_t{1} << 18;  // 1 MiB
 // Shared column bands (backward passes) are filled and consumed by all threads.
 constexpr int64_t kSharedBandFloats = int64_t{1} << 20;  // 4 MiB
+// Backward-data gathers the images of a batch into one GEMM when their outputs have fewer
+// columns than this (ResNet at 14, 7, 4), up to this many column floats (32 MiB).
+constexpr int64_t kBatchImagesBelow = 256;
+constexpr int64_t kBatchedColumnFloats = int64_t{8} << 20;
 // Backward-weights rewrites its dW block once per band: at least this many columns.
 constexpr int64_t kMinWeightBandColumns = 512;
 // Backward-weights keeps a private dW per thread up to this size (4 MiB).
@@ -48,11 +52,12 @@ void split_rows(int64_t n, int parts, int i, int64_t& begin, int64_t& end) {
   end = std::min(n, units * (i + 1) / parts * 8);
 }
 
-// Small images: the output-channel split (every thread streams the whole column matrix,
-// packs only its share of W) beats output-row bands (every band re-packs all of W) when
-// the columns of the whole batch are few against the output channels.
-bool split_output_channels(int64_t columns, int64_t channels, int threads) {
-  return threads > 1 && columns <= 2 * channels;
+// Small images: splitting the output channels over the threads (each GEMM is as wide as
+// the batch's columns; the threads share one column matrix) beats bands
+// of output rows (narrow GEMMs, N = 16 at 4x4) when the batch's columns are few against
+// the output channels.
+bool split_output_channels(int64_t columns, int64_t channels) {
+  return columns <= 2 * channels;
 }
 
 }  // namespace
@@ -62,7 +67,7 @@ void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
   const int threads = omp_get_max_threads();
   const int64_t K = g.K(), P = g.P(), HW = g.H * g.W;
   Workspace& ws = Workspace::for_this_thread();
-  const bool by_channels = split_output_channels(g.N * P, g.Cout, threads);
+  const bool by_channels = split_output_channels(g.N * P, g.Cout);
   // Bands of output rows, private to a thread; enough of them to keep every thread busy.
   int64_t rows = band_rows(g, g.is_pointwise() ? g.Cout : K, kPrivateBandFloats);
   int64_t bands = (g.Ho + rows - 1) / rows;
@@ -74,32 +79,46 @@ void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
   PreparedA W;  // packed once per call, read by every band
   W.prepare(default_gemm_kernel(), g.Cout, K, rm(w, K),
             ws.get(Workspace::kPackedA, PreparedA::packed_floats(g.Cout, K)),
-            by_channels ? P : rows * g.Wo);
+            by_channels ? g.N * P : rows * g.Wo);
 
   if (by_channels) {
-    // Each thread owns output channels [co0, co1); per image the column matrix is built
-    // once by all threads (split by input channel) and read by all.
-    float* col = g.is_pointwise() ? nullptr : ws.get(Workspace::kColumns, K * P);
+    // Small images: the columns of all N images side by side in one (K, N P) matrix, one
+    // GEMM per thread over its output channels [co0, co1) (so W is packed once and the
+    // GEMM is N P wide), then the (Cout, N P) result scattered into y's images. The
+    // column matrix is built by all threads, split by input channel. One image: straight
+    // into y (and pointwise: x itself is the column matrix).
+    const int64_t NP = g.N * P;
+    const bool direct_x = g.is_pointwise() && g.N == 1;
+    float* col = direct_x ? nullptr : ws.get(Workspace::kColumns, K * NP);
+    float* out = g.N == 1 ? y : ws.get(Workspace::kOutput, g.Cout * NP);
 #pragma omp parallel
     {
       const int t = omp_get_thread_num(), nt = omp_get_num_threads();
       int64_t co0, co1, c0, c1;
       split_rows(g.Cout, nt, t, co0, co1);
       split(g.Cin, nt, t, c0, c1);
-      for (int64_t n = 0; n < g.N; ++n) {
-        const float* band = x + n * g.Cin * HW;
-        if (!g.is_pointwise()) {
-          if (n > 0) {
-#pragma omp barrier
-          }
-          im2col_rows(g, band, 0, g.Ho, c0, c1, col);
-#pragma omp barrier
-          band = col;
+      if (!direct_x) {
+        for (int64_t n = 0; n < g.N; ++n) {
+          const float* xn = x + n * g.Cin * HW;
+          if (g.is_pointwise())
+            for (int64_t c = c0; c < c1; ++c)
+              std::copy(xn + c * P, xn + (c + 1) * P, col + c * NP + n * P);
+          else
+            im2col_rows(g, xn, 0, g.Ho, c0, c1, col + n * P, NP);
         }
-        float* yn = y + n * g.Cout * P;
-        if (co1 > co0) {
-          gemm(W, co0, co1 - co0, P, rm(band, P), yn + co0 * P, P, false);
-          epilogue.apply(yn + co0 * P, co0, co1, P, P);
+#pragma omp barrier
+      }
+      if (co1 > co0) {
+        gemm(W, co0, co1 - co0, NP, rm(direct_x ? x : col, NP), out + co0 * NP, NP, false);
+        if (g.N == 1) {
+          epilogue.apply(y + co0 * P, co0, co1, P, P);
+        } else {
+          for (int64_t co = co0; co < co1; ++co)
+            for (int64_t n = 0; n < g.N; ++n) {
+              float* dst = y + (n * g.Cout + co) * P;
+              std::copy(out + co * NP + n * P, out + co * NP + (n + 1) * P, dst);
+              epilogue.apply(dst, co, co + 1, P, P);
+            }
         }
       }
     }
@@ -130,12 +149,47 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
   const int threads = omp_get_max_threads();
   const int64_t K = g.K(), P = g.P(), HW = g.H * g.W;
   Workspace& ws = Workspace::for_this_thread();
+  const int64_t NP = g.N * P;
+  const bool batched = g.N > 1 && P < kBatchImagesBelow && K * NP <= kBatchedColumnFloats;
   PreparedA Wt;  // W^T (K, Cout), packed once per call
   Wt.prepare(default_gemm_kernel(), K, g.Cout, MatrixView::transposed(w, K),
-             ws.get(Workspace::kPackedA, PreparedA::packed_floats(K, g.Cout)), P);
+             ws.get(Workspace::kPackedA, PreparedA::packed_floats(K, g.Cout)), batched ? NP : P);
+
+  if (batched) {
+    // Small images: dy of all images side by side (Cout, N P), one GEMM dcol (K, N P) =
+    // W^T dy split over K rows, then col2im (or, pointwise, a copy) per image.
+    float* dyc = ws.get(Workspace::kOutput, g.Cout * NP);
+    float* dcol = ws.get(Workspace::kColumns, K * NP);
+    if (!g.is_pointwise()) std::memset(dx, 0, sizeof(float) * g.N * g.Cin * HW);
+#pragma omp parallel
+    {
+      const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+      int64_t a, b;
+      split(g.Cout, nt, t, a, b);
+      for (int64_t co = a; co < b; ++co)
+        for (int64_t n = 0; n < g.N; ++n)
+          std::copy(dy + (n * g.Cout + co) * P, dy + (n * g.Cout + co + 1) * P,
+                    dyc + co * NP + n * P);
+#pragma omp barrier
+      int64_t r0, r1;
+      split_rows(K, nt, t, r0, r1);
+      if (r1 > r0) gemm(Wt, r0, r1 - r0, NP, rm(dyc, NP), dcol + r0 * NP, NP, false);
+#pragma omp barrier
+      int64_t c0, c1;
+      split(g.Cin, nt, t, c0, c1);
+      for (int64_t n = 0; n < g.N; ++n) {
+        if (g.is_pointwise())
+          for (int64_t c = c0; c < c1; ++c)
+            std::copy(dcol + c * NP + n * P, dcol + c * NP + (n + 1) * P, dx + (n * g.Cin + c) * P);
+        else
+          col2im_rows(g, dcol + n * P, 0, g.Ho, c0, c1, dx + n * g.Cin * HW, NP);
+      }
+    }
+    return;
+  }
 
   if (g.is_pointwise()) {  // dx(n) = W^T dy(n)
-    if (split_output_channels(g.N * P, g.Cin, threads)) {
+    if (split_output_channels(g.N * P, g.Cin)) {
 #pragma omp parallel
       {
         int64_t c0, c1;

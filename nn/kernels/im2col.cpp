@@ -19,8 +19,8 @@ void valid_columns(const ConvGeometry& g, int64_t kw, int64_t& lo, int64_t& hi) 
 }  // namespace
 
 void im2col_rows(const ConvGeometry& g, const float* x, int64_t oh0, int64_t oh1, int64_t ci0,
-                 int64_t ci1, float* col) {
-  const int64_t band = (oh1 - oh0) * g.Wo;
+                 int64_t ci1, float* col, int64_t ld) {
+  const int64_t band = ld > 0 ? ld : (oh1 - oh0) * g.Wo;
   for (int64_t ci = ci0; ci < ci1; ++ci)
     for (int64_t kh = 0; kh < g.k; ++kh)
       for (int64_t kw = 0; kw < g.k; ++kw) {
@@ -48,8 +48,8 @@ void im2col_rows(const ConvGeometry& g, const float* x, int64_t oh0, int64_t oh1
 }
 
 void col2im_rows(const ConvGeometry& g, const float* col, int64_t oh0, int64_t oh1, int64_t ci0,
-                 int64_t ci1, float* dx) {
-  const int64_t band = (oh1 - oh0) * g.Wo;
+                 int64_t ci1, float* dx, int64_t ld) {
+  const int64_t band = ld > 0 ? ld : (oh1 - oh0) * g.Wo;
   for (int64_t ci = ci0; ci < ci1; ++ci)
     for (int64_t kh = 0; kh < g.k; ++kh)
       for (int64_t kw = 0; kw < g.k; ++kw) {

@@ -284,7 +284,8 @@ void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u
   // U(xi) packed once per call for the GEMM kernel, read by every block.
   const int64_t u_floats = PreparedA::packed_floats(g.Cout, g.Cin);
   float* packed = ws.get(Workspace::kPackedA, kWinogradPositions * u_floats);
-  PreparedU U;
+  PreparedU U;  // one parallel region for all 36 (each packs serially inside it)
+#pragma omp parallel for schedule(static)
   for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
     U[xi].prepare(default_gemm_kernel(), g.Cout, g.Cin,
                   MatrixView::row_major(u + xi * g.Cout * g.Cin, g.Cin), packed + xi * u_floats, T);

@@ -6,9 +6,14 @@
 //   Y = A^T [ (G g G^T) . (B^T d B) ] A
 // Summed over input channels, the element-wise product becomes 36 GEMMs, one per
 // transform position xi = 6 a + b:
-//   M(xi) (Cout, T) = U(xi) (Cout, Cin) * V(xi) (Cin, T),   T = tiles of the chunk.
-// U = G g G^T is made once per weight update (winograd_transform_weights); V = B^T d B
-// and the output transform run per chunk of tile rows, all three stages over OpenMP.
+//   M(xi) (Cout, T) = U(xi) (Cout, Cin) * V(xi) (Cin, T),   T = tiles of the block.
+// U = G g G^T is made once per weight update (winograd_transform_weights) and packed for
+// the GEMM kernel (gemm.h) once per call. Tiles are numbered over the whole batch, row by
+// row, and cut into blocks of T >= 64 consecutive tiles (spanning tile rows and images,
+// about 8 MiB of V and M per block) so that the 36 GEMMs are wide. With enough tiles each
+// thread runs whole blocks (V = B^T d B, the GEMMs, the output transform) privately; with
+// fewer (small images) all threads share each block: the transforms split (segment,
+// channel) pairs and the GEMMs split xi.
 //
 // Backward-data of a 3x3 stride-1 conv with padding p is the same algorithm: dx is the
 // 3x3 convolution of dy with the flipped, transposed kernel W'(ci, co, a, b) =

@@ -18,7 +18,7 @@ namespace cullnet::nn {
 
 class Workspace {
  public:
-  enum Slot { kColumns, kWinogradInput, kWinogradOutput, kPartial, kPackedA, kSlotCount };
+  enum Slot { kColumns, kWinogradInput, kWinogradOutput, kPartial, kPackedA, kOutput, kSlotCount };
 
   static Workspace& for_this_thread();
 

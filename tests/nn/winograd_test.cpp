@@ -1,6 +1,7 @@
 // The fast convolution paths on the two networks' layer shapes (channels and images
-// scaled down to keep the suite fast), each algorithm against the double reference,
-// forward and both gradients; plus the Winograd weight-transform cache rules.
+// scaled down to keep the suite fast), each algorithm with each GEMM kernel (gemm.h)
+// against the double reference, forward and both gradients; Winograd's tile blocks at
+// several thread counts; plus the Winograd weight-transform cache rules.
 //
 // Error bounds, as max |fast - ref| / max |ref| over the whole output/gradient:
 //   Reference, Im2col   1e-5  (float accumulation over K <= 4608)
@@ -8,7 +9,9 @@
 #include "nn/kernels/winograd.h"
 
 #include <gtest/gtest.h>
+#include <omp.h>
 
+#include "nn/kernels/gemm.h"
 #include "nn/layers/conv2d.h"
 #include "tests/nn/conv_test_util.h"
 
@@ -39,43 +42,91 @@ const ConvCase kNetworkCases[] = {
     {"resnet_1x1_s2_downsample", 2, 32, 14, 14, 64, 1, 2, 0, false},
     {"resnet_3x3_at_7", 2, 32, 7, 7, 32, 3, 1, 1, false},
     {"resnet_bottleneck_3x3_batch", 3, 16, 14, 14, 16, 3, 1, 1, true},
+    // Winograd tile blocks that span tile rows and images (168 tiles, private blocks at 2
+    // threads), and a shared block over 4 small images (24 tiles).
+    {"winograd_blocks_span_images", 3, 8, 30, 26, 16, 3, 1, 1, true},
+    {"winograd_shared_block_batch", 4, 16, 7, 9, 24, 3, 1, 1, false},
+    // im2col on small images: all images in one GEMM split over output channels
+    // (N P <= 2 Cout), Cout not a multiple of 8; 3x3 and pointwise.
+    {"im2col_batched_images_3x3", 2, 24, 5, 5, 60, 3, 1, 1, true},
+    {"im2col_batched_images_1x1", 3, 20, 4, 5, 44, 1, 1, 0, true},
 };
 
-class ConvNetworkShapes : public ::testing::TestWithParam<std::tuple<ConvCase, ConvAlgorithm>> {};
+// Runs fn with the process-wide GEMM kernel set to k, restoring the previous one after.
+template <class Fn>
+void with_gemm(nn::GemmKernel k, Fn&& fn) {
+  const nn::GemmKernel before = nn::default_gemm_kernel();
+  nn::set_gemm_kernel(k);
+  fn();
+  nn::set_gemm_kernel(before);
+}
+
+class ConvNetworkShapes
+    : public ::testing::TestWithParam<std::tuple<ConvCase, ConvAlgorithm, nn::GemmKernel>> {};
 
 TEST_P(ConvNetworkShapes, ForwardAndGradientsMatchDoubleReference) {
-  const auto [c, algorithm] = GetParam();
-  Conv2d conv(c.options());
-  conv.set_algorithm(algorithm);
-  fill(conv.weight.value, 11, 0.3f);
-  if (c.bias) fill(conv.bias.value, 12);
-  Tensor x(c.input_shape());
-  fill(x, 13);
-  Tensor dy(conv.output_shape(x.shape()));
-  fill(dy, 14);
-  const Tensor& y = conv.forward(x);
-  const Tensor& dx = conv.backward(dy);
-  const ReferencePasses ref = reference_passes(conv, x, dy);
-  // The layer accumulated into zeroed grads, so they hold this call's gradients.
-  const double tol = bound(algorithm);
-  EXPECT_LT(relative_error(y.data(), ref.y), tol) << c.name << " forward";
-  EXPECT_LT(relative_error(dx.data(), ref.dx), tol) << c.name << " dL/dx";
-  EXPECT_LT(relative_error(conv.weight.grad.data(), ref.dw), 1e-5) << c.name << " dL/dW";
-  if (c.bias) {
-    EXPECT_LT(relative_error(conv.bias.grad.data(), ref.db), 1e-5) << c.name << " dL/db";
+  const auto [c, algorithm, kernel] = GetParam();
+  with_gemm(kernel, [&, c = c, algorithm = algorithm] {
+    Conv2d conv(c.options());
+    conv.set_algorithm(algorithm);
+    fill(conv.weight.value, 11, 0.3f);
+    if (c.bias) fill(conv.bias.value, 12);
+    Tensor x(c.input_shape());
+    fill(x, 13);
+    Tensor dy(conv.output_shape(x.shape()));
+    fill(dy, 14);
+    const Tensor& y = conv.forward(x);
+    const Tensor& dx = conv.backward(dy);
+    const ReferencePasses ref = reference_passes(conv, x, dy);
+    // The layer accumulated into zeroed grads, so they hold this call's gradients.
+    const double tol = bound(algorithm);
+    EXPECT_LT(relative_error(y.data(), ref.y), tol) << c.name << " forward";
+    EXPECT_LT(relative_error(dx.data(), ref.dx), tol) << c.name << " dL/dx";
+    EXPECT_LT(relative_error(conv.weight.grad.data(), ref.dw), 1e-5) << c.name << " dL/dW";
+    if (c.bias) {
+      EXPECT_LT(relative_error(conv.bias.grad.data(), ref.db), 1e-5) << c.name << " dL/db";
+    }
+  });
+}
+
+std::string case_name(
+    const ::testing::TestParamInfo<std::tuple<ConvCase, ConvAlgorithm, nn::GemmKernel>>& info) {
+  return std::string(std::get<0>(info.param).name) + "_" + nn::to_string(std::get<1>(info.param)) +
+         "_" + nn::to_string(std::get<2>(info.param));
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    Networks, ConvNetworkShapes,
+    ::testing::Combine(::testing::ValuesIn(kNetworkCases),
+                       ::testing::Values(ConvAlgorithm::Im2col, ConvAlgorithm::Winograd,
+                                         ConvAlgorithm::Auto),
+                       ::testing::Values(nn::GemmKernel::Eigen, nn::GemmKernel::Packed)),
+    case_name);
+
+TEST(Winograd, SameResultAtEveryThreadCount) {
+  // 1 thread: private blocks; 2-3 threads: private blocks split differently or the shared
+  // block; each against the double reference (the blocking changes only the tile order).
+  for (const ConvCase& c : {kNetworkCases[11], kNetworkCases[12]}) {
+    Conv2d conv(c.options());
+    conv.set_algorithm(ConvAlgorithm::Winograd);
+    fill(conv.weight.value, 51, 0.3f);
+    if (c.bias) fill(conv.bias.value, 52);
+    Tensor x(c.input_shape());
+    fill(x, 53);
+    Tensor dy(conv.output_shape(x.shape()));
+    fill(dy, 54);
+    const ReferencePasses ref = reference_passes(conv, x, dy);
+    const int before = omp_get_max_threads();
+    for (int threads : {1, 2, 3}) {
+      omp_set_num_threads(threads);
+      EXPECT_LT(relative_error(conv.forward(x).data(), ref.y), bound(ConvAlgorithm::Winograd))
+          << c.name << " threads " << threads;
+      EXPECT_LT(relative_error(conv.backward(dy).data(), ref.dx), bound(ConvAlgorithm::Winograd))
+          << c.name << " threads " << threads;
+    }
+    omp_set_num_threads(before);
   }
 }
-
-std::string case_name(const ::testing::TestParamInfo<std::tuple<ConvCase, ConvAlgorithm>>& info) {
-  return std::string(std::get<0>(info.param).name) + "_" + nn::to_string(std::get<1>(info.param));
-}
-
-INSTANTIATE_TEST_SUITE_P(Networks, ConvNetworkShapes,
-                         ::testing::Combine(::testing::ValuesIn(kNetworkCases),
-                                            ::testing::Values(ConvAlgorithm::Im2col,
-                                                              ConvAlgorithm::Winograd,
-                                                              ConvAlgorithm::Auto)),
-                         case_name);
 
 TEST(Winograd, TransformOfDeltaKernelIsIdentityOnTiles) {
   // A kernel with 1 at the centre copies x: every output equals the input (pad 1).
