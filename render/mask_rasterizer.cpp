@@ -128,6 +128,16 @@ PixelBox image_box(const Bounds& bounds, const PixelBox& window) {
           window.y0 + bounds.y1 + 1};
 }
 
+// The footprint window: every covered pixel centre lies inside the hull of the
+// projections, [umin, umax] x [vmin, vmax]; one pixel of slack absorbs the snapping to
+// 1/256 pixel.
+PixelBox hull_window(double umin, double umax, double vmin, double vmax, const PixelBox& limit) {
+  auto clampd = [](double x) { return static_cast<int>(std::clamp(x, -2e9, 2e9)); };
+  const PixelBox hull{clampd(std::floor(umin)) - 1, clampd(std::floor(vmin)) - 1,
+                      clampd(std::ceil(umax)) + 2, clampd(std::ceil(vmax)) + 2};
+  return intersect(hull, limit);
+}
+
 // The scanline fills of one screen triangle.
 inline void draw_scanline(const FixedPoint v[3], int W, int H, bool cull, uint8_t* data,
                           Bounds& bounds) {
@@ -311,12 +321,7 @@ PixelBox MaskRasterizer::footprint_window(const pose::Intrinsics& K, const Pixel
     umin = std::min(umin, u), umax = std::max(umax, u);
     vmin = std::min(vmin, v), vmax = std::max(vmax, v);
   }
-  // Every covered pixel centre lies inside the hull of the projections; one pixel of
-  // slack absorbs the snapping to 1/256 pixel.
-  auto clampd = [](double x) { return static_cast<int>(std::clamp(x, -2e9, 2e9)); };
-  const PixelBox hull{clampd(std::floor(umin)) - 1, clampd(std::floor(vmin)) - 1,
-                      clampd(std::ceil(umax)) + 2, clampd(std::ceil(vmax)) + 2};
-  return intersect(hull, limit);
+  return hull_window(umin, umax, vmin, vmax, limit);
 }
 
 void MaskRasterizer::raster(const Eigen::Matrix3Xi& triangles, const pose::Intrinsics& K,
@@ -392,34 +397,34 @@ void MaskRasterizer::project_batched(const PreparedMesh& mesh, const pose::Intri
   double* __restrict v = v_.data();
   uint8_t* __restrict front = front_.data();
   int bad = 0;
+  int64_t behind = 0;
   for (Eigen::Index i = 0; i < V; ++i) {
     const double X = P[3 * i], Y = P[3 * i + 1], Z = P[3 * i + 2];
     const double x = camera_coordinate(r00, r01, r02, t0, X, Y, Z);
     const double y = camera_coordinate(r10, r11, r12, t1, X, Y, Z);
     const double z = camera_coordinate(r20, r21, r22, t2, X, Y, Z);
-    u[i] = fx * x / z + cx;  // as project_fixed
-    v[i] = fy * y / z + cy;
-    front[i] = z >= z_near;
+    const bool in_front = z >= z_near;
+    // As project_fixed; 0 (unused) behind the near plane, where z may be 0.
+    u[i] = in_front ? fx * x / z + cx : 0.0;
+    v[i] = in_front ? fy * y / z + cy : 0.0;
+    front[i] = in_front;
+    behind += !in_front;
     bad |= !(std::abs(x) <= DBL_MAX) | !(std::abs(y) <= DBL_MAX) | !(std::abs(z) <= DBL_MAX);
   }
+  behind_ = behind;
   if (bad) throw std::invalid_argument("MaskRasterizer: mesh vertices or pose are not finite");
 }
 
 PixelBox MaskRasterizer::footprint_window_batched(const PixelBox& limit) const {
   const size_t V = u_.size();
   if (V == 0) return PixelBox{};
-  for (size_t i = 0; i < V; ++i)
-    if (!front_[i]) return limit;
-  // footprint_window's box: floor and ceil commute with min and max.
-  auto clampd = [](double x) { return static_cast<int>(std::clamp(x, -2e9, 2e9)); };
-  int umin = INT32_MAX, umax = INT32_MIN, vmin = INT32_MAX, vmax = INT32_MIN;
+  if (behind_ > 0) return limit;
+  double umin = INFINITY, umax = -INFINITY, vmin = INFINITY, vmax = -INFINITY;
   for (size_t i = 0; i < V; ++i) {
-    umin = std::min(umin, clampd(std::floor(u_[i])));
-    umax = std::max(umax, clampd(std::ceil(u_[i])));
-    vmin = std::min(vmin, clampd(std::floor(v_[i])));
-    vmax = std::max(vmax, clampd(std::ceil(v_[i])));
+    umin = std::min(umin, u_[i]), umax = std::max(umax, u_[i]);
+    vmin = std::min(vmin, v_[i]), vmax = std::max(vmax, v_[i]);
   }
-  return intersect(PixelBox{umin - 1, vmin - 1, umax + 2, vmax + 2}, limit);
+  return hull_window(umin, umax, vmin, vmax, limit);
 }
 
 void MaskRasterizer::raster_batched(const PreparedMesh& mesh, const pose::Intrinsics& K,

@@ -100,6 +100,7 @@ class MaskRasterizer {
   // kBatched, over the prepared vertices:
   std::vector<double> u_, v_;                 // (V') pixel coordinates
   std::vector<uint8_t> front_;                // (V') z >= z_near
+  int64_t behind_ = 0;                        // vertices with z < z_near
   std::vector<int32_t> fx_, fy_;              // (V') window-relative fixed point
   std::vector<int32_t> cover_;                // (T') what to draw of each triangle
   std::vector<int32_t> origin_x_, origin_y_;  // (T') first pixel centre of its box
