@@ -20,8 +20,8 @@ constexpr int64_t kPrivateBandFloats = int64_t{1} << 18;  // 1 MiB
 // Shared column bands (backward passes) are filled and consumed by all threads.
 constexpr int64_t kSharedBandFloats = int64_t{1} << 20;  // 4 MiB
 // Backward-data gathers the images of a batch into one GEMM when their outputs have fewer
-// columns than this (ResNet at 14, 7, 4), up to this many column floats (32 MiB).
-constexpr int64_t kBatchImagesBelow = 256;
+// columns than this (ResNet at 7 and 4: 49, 16), up to this many column floats (32 MiB).
+constexpr int64_t kBatchImagesBelow = 128;
 constexpr int64_t kBatchedColumnFloats = int64_t{8} << 20;
 // Backward-weights rewrites its dW block once per band: at least this many columns.
 constexpr int64_t kMinWeightBandColumns = 512;

@@ -167,9 +167,10 @@ void output_transform_segment(const ConvGeometry& g, const float* m, int64_t m_s
 
 }  // namespace
 
-bool winograd_pays_off(const ConvGeometry& g, bool backward_data) {
-  const int64_t tiles = ((g.Ho + 3) / 4) * ((g.Wo + 3) / 4);
-  return g.Cin >= 16 && g.Cout >= 16 && tiles >= 64;
+bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call) {
+  if (g.Cin < 16 || g.Cout < 16) return false;
+  if (!transform_per_call) return true;
+  return std::min(g.Ho, g.Wo) >= 20 && std::min(g.Cin, g.Cout) >= 64;
 }
 
 void winograd_transform_weights(const float* w, int64_t Cout, int64_t Cin, bool flip, float* u) {

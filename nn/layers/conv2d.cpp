@@ -65,7 +65,9 @@ ConvAlgorithm Conv2d::resolve(const ConvGeometry& g, bool backward_data) const {
       backward_data ? winograd_backward_data_applicable(g) : winograd_forward_applicable(g);
   if (!applicable) return ConvAlgorithm::Im2col;
   if (a == ConvAlgorithm::Winograd) return a;
-  return winograd_pays_off(g, backward_data) ? ConvAlgorithm::Winograd : ConvAlgorithm::Im2col;
+  // Training rebuilds the transform on every call, inference keeps it (conv2d.h).
+  return winograd_pays_off(g, backward_data || training_) ? ConvAlgorithm::Winograd
+                                                          : ConvAlgorithm::Im2col;
 }
 
 ConvAlgorithm Conv2d::forward_algorithm(const Shape& input) const {

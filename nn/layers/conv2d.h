@@ -7,6 +7,8 @@
 // Kernels (nn/kernels/conv_algorithm.h): the reference loops, im2col + GEMM, or
 // Winograd F(4x4, 3x3) for 3x3 stride-1 forward and backward-data. set_algorithm()
 // picks per layer; Default follows the process-wide default (env CULLNET_CONV_ALGO).
+// Auto's choice depends on the mode: inference keeps the Winograd transform, training
+// rebuilds it every call, so fewer layers run Winograd in training (winograd_pays_off).
 //
 // Weights start at zero: the network that owns the layer initialises them.
 //
