@@ -9,7 +9,9 @@
 //
 // Three methods, switchable at run time, all giving identical masks (tests compare them):
 //   kBatched (default)  the mesh prepared once (render/prepared_mesh.h; the pose::Mesh
-//                       overloads keep a prepared copy, checked bitwise on every call),
+//                       overloads keep a prepared copy of the last mesh, compared bitwise
+//                       on every call and prepared anew when it differs -- pass a
+//                       PreparedMesh to skip the comparison),
 //                       vertices transformed and projected in one vectorised loop, a
 //                       vectorised pass that drops the triangles whose box holds no pixel
 //                       centre and decides the coverage of those whose box holds at most
