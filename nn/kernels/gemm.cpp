@@ -77,9 +77,9 @@ void gemm_eigen(int64_t M, int64_t N, int64_t K, const MatrixView& A, const Matr
 
 constexpr int kMR = 8;         // micro-tile rows (A panel width)
 constexpr int kNR = 48;        // micro-tile columns: three 16-float vectors
-constexpr int64_t kKC = 192;   // K block: one B micro-panel (kKC x 48, 36 KiB) stays in L1
-constexpr int64_t kMC = 128;   // A block rows: kMC x kKC (96 KiB) stays in L2
-constexpr int64_t kNC = 3072;  // B block columns: kKC x kNC (2.25 MiB), L2/L3
+constexpr int64_t kKC = 128;   // K block: a B micro-panel (kKC x 48, 24 KiB) stays in L1
+constexpr int64_t kMC = 128;   // A block rows: kMC x kKC (64 KiB) stays in L2
+constexpr int64_t kNC = 3072;  // B block columns: kKC x kNC (1.5 MiB), L2
 // Narrower products run on Eigen (see gemm.h).
 constexpr int64_t kPackedMinColumns = 64;
 
@@ -97,6 +97,28 @@ PackBuffers& pack_buffers() {
   return buffers;
 }
 
+#if defined(__AVX512F__)
+// out[j 8 + r] = src[r ld + j] for r, j < 8.
+inline void transpose_8x8(const float* src, int64_t ld, float* out) {
+  __m256 r[8], t[8], u[8];
+  for (int i = 0; i < 8; ++i) r[i] = _mm256_loadu_ps(src + i * ld);
+  for (int i = 0; i < 4; ++i) {
+    t[2 * i] = _mm256_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+    t[2 * i + 1] = _mm256_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+  }
+  for (int i = 0; i < 2; ++i) {
+    u[4 * i + 0] = _mm256_shuffle_ps(t[4 * i], t[4 * i + 2], 0x44);
+    u[4 * i + 1] = _mm256_shuffle_ps(t[4 * i], t[4 * i + 2], 0xEE);
+    u[4 * i + 2] = _mm256_shuffle_ps(t[4 * i + 1], t[4 * i + 3], 0x44);
+    u[4 * i + 3] = _mm256_shuffle_ps(t[4 * i + 1], t[4 * i + 3], 0xEE);
+  }
+  for (int j = 0; j < 4; ++j) {
+    _mm256_storeu_ps(out + j * 8, _mm256_permute2f128_ps(u[j], u[j + 4], 0x20));
+    _mm256_storeu_ps(out + (j + 4) * 8, _mm256_permute2f128_ps(u[j], u[j + 4], 0x31));
+  }
+}
+#endif
+
 // A rows [i0, i0 + mc), columns [k0, k0 + kc) into panels of kMR rows: panel p holds
 // ap[(p kc + k) kMR + r] = A(i0 + p kMR + r, k0 + k), zero past row i0 + mc.
 void pack_a(const MatrixView& A, int64_t i0, int64_t mc, int64_t k0, int64_t kc, float* ap) {
@@ -104,7 +126,12 @@ void pack_a(const MatrixView& A, int64_t i0, int64_t mc, int64_t k0, int64_t kc,
     const int rows = static_cast<int>(std::min<int64_t>(kMR, mc - p));
     float* dst = ap + p * kc;
     const float* src = A.data + (i0 + p) * A.rs + k0 * A.cs;
-    for (int64_t k = 0; k < kc; ++k)  // kMR read streams, one contiguous write
+    int64_t k = 0;
+#if defined(__AVX512F__)
+    if (A.cs == 1 && rows == kMR)  // row-major: 8 x 8 blocks transposed in registers
+      for (; k + 8 <= kc; k += 8) transpose_8x8(src + k, A.rs, dst + k * kMR);
+#endif
+    for (; k < kc; ++k)  // kMR read streams, one contiguous write
       for (int r = 0; r < rows; ++r) dst[k * kMR + r] = src[r * A.rs + k * A.cs];
     for (int r = rows; r < kMR; ++r)
       for (int64_t k = 0; k < kc; ++k) dst[k * kMR + r] = 0.f;

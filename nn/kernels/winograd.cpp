@@ -155,12 +155,13 @@ void output_transform_segment(const ConvGeometry& g, const float* m, int64_t m_s
   for (int p = 0; p < 4; ++p) {
     const int64_t oh = kWinogradTile * seg.tr + p;
     if (oh >= g.Ho) break;
+    float* dst = y_c + oh * g.Wo + ow0;
+    float* out = width == kWinogradTile * n ? dst : row;  // the image's last tile: clip
     for (int q = 0; q < 4; ++q) {
       const float* src = o + (p * 4 + q) * n;
-      for (int64_t j = 0; j < n; ++j) row[4 * j + q] = src[j];
+      for (int64_t j = 0; j < n; ++j) out[4 * j + q] = src[j];
     }
-    float* dst = y_c + oh * g.Wo + ow0;
-    std::copy(row, row + width, dst);
+    if (out == row) std::copy(row, row + width, dst);
     epilogue.apply(dst, co, co + 1, width, g.Wo);
   }
 }

@@ -1,6 +1,6 @@
 // The conv GEMM (nn/kernels/gemm.h): both kernels against a double triple loop on shapes
 // that cross every blocking boundary of the packed kernel (8-row and 48-column
-// micro-tiles, kc = 192, mc = 128, nc = 3072, the N < 64 hand-over to Eigen), row-major
+// micro-tiles, kc = 128, mc = 128, nc = 3072, the N < 64 hand-over to Eigen), row-major
 // and transposed views with leading dimensions larger than the width, C = AB and C += AB;
 // and PreparedA (packed once, products on row ranges).
 //
