@@ -10,6 +10,7 @@
 // on a shared machine that others load, they estimate the rate with a core per thread
 // (spinning at OpenMP barriers counts as busy, so they are not flattering).
 // darknet53_fpn_conv_sum runs all 75 convs of the network forward, as in one inference.
+// CULLNET_GEMM=eigen runs every GEMM on Eigen instead of the packed kernel (gemm.h).
 //
 //   bench_conv --benchmark_format=json --benchmark_out=conv.json
 //   python3 bench/torch_conv_compare.py conv.json     # PyTorch on the same shapes

@@ -19,8 +19,9 @@ namespace {
 constexpr int64_t kPrivateBandFloats = int64_t{1} << 18;  // 1 MiB
 // Shared column bands (backward passes) are filled and consumed by all threads.
 constexpr int64_t kSharedBandFloats = int64_t{1} << 20;  // 4 MiB
-// Backward-data gathers the images of a batch into one GEMM when their outputs have fewer
-// columns than this (ResNet at 7 and 4: 49, 16), up to this many column floats (32 MiB).
+// Backward-data and backward-weights gather the images of a batch into one GEMM when
+// their outputs have fewer columns than this (ResNet at 7 and 4: 49, 16), up to this many column
+// floats (32 MiB).
 constexpr int64_t kBatchImagesBelow = 128;
 constexpr int64_t kBatchedColumnFloats = int64_t{8} << 20;
 // Backward-weights rewrites its dW block once per band: at least this many columns.
@@ -272,6 +273,40 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
         for (int64_t p = 0; p < P; ++p) s += row[p];
         db[co] += static_cast<float>(s);
       }
+  }
+
+  const int64_t NP = g.N * P;
+  if (g.N > 1 && P < kBatchImagesBelow && K * NP <= kBatchedColumnFloats) {
+    // Small images: the columns (K, N P) and dy (Cout, N P) of all images side by side, so
+    // that one GEMM per thread (over its rows of dW) sums all images in one pass over dW
+    // instead of one pass per image.
+    float* col = ws.get(Workspace::kColumns, K * NP);
+    float* dyc = ws.get(Workspace::kOutput, g.Cout * NP);
+#pragma omp parallel
+    {
+      const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+      int64_t c0, c1, a, b;
+      split(g.Cin, nt, t, c0, c1);
+      split(g.Cout, nt, t, a, b);
+      for (int64_t n = 0; n < g.N; ++n) {
+        const float* xn = x + n * g.Cin * HW;
+        if (g.is_pointwise())
+          for (int64_t c = c0; c < c1; ++c)
+            std::copy(xn + c * P, xn + (c + 1) * P, col + c * NP + n * P);
+        else
+          im2col_rows(g, xn, 0, g.Ho, c0, c1, col + n * P, NP);
+        for (int64_t co = a; co < b; ++co)
+          std::copy(dy + (n * g.Cout + co) * P, dy + (n * g.Cout + co + 1) * P,
+                    dyc + co * NP + n * P);
+      }
+#pragma omp barrier
+      int64_t co0, co1;
+      split_rows(g.Cout, nt, t, co0, co1);
+      if (co1 > co0)
+        gemm(co1 - co0, K, NP, rm(dyc + co0 * NP, NP), MatrixView::transposed(col, NP),
+             dw + co0 * K, K, true);
+    }
+    return;
   }
 
   if (g.Cout * K <= kPrivateWeightFloats) {

@@ -80,6 +80,11 @@ constexpr int kNR = 48;        // micro-tile columns: three 16-float vectors
 constexpr int64_t kKC = 128;   // K block: a B micro-panel (kKC x 48, 24 KiB) stays in L1
 constexpr int64_t kMC = 128;   // A block rows: kMC x kKC (64 KiB) stays in L2
 constexpr int64_t kNC = 3072;  // B block columns: kKC x kNC (1.5 MiB), L2
+// K up to 2 kKC is one block: a short K (backward-weights over a small image) then
+// passes over C once instead of twice.
+int64_t block_k(int64_t K) {
+  return K <= 2 * kKC ? K : kKC;
+}
 // Narrower products run on Eigen (see gemm.h).
 constexpr int64_t kPackedMinColumns = 64;
 
@@ -98,8 +103,8 @@ PackBuffers& pack_buffers() {
 }
 
 #if defined(__AVX512F__)
-// out[j 8 + r] = src[r ld + j] for r, j < 8.
-inline void transpose_8x8(const float* src, int64_t ld, float* out) {
+// out[j out_ld + r] = src[r ld + j] for r, j < 8.
+inline void transpose_8x8(const float* src, int64_t ld, float* out, int64_t out_ld) {
   __m256 r[8], t[8], u[8];
   for (int i = 0; i < 8; ++i) r[i] = _mm256_loadu_ps(src + i * ld);
   for (int i = 0; i < 4; ++i) {
@@ -113,8 +118,8 @@ inline void transpose_8x8(const float* src, int64_t ld, float* out) {
     u[4 * i + 3] = _mm256_shuffle_ps(t[4 * i + 1], t[4 * i + 3], 0xEE);
   }
   for (int j = 0; j < 4; ++j) {
-    _mm256_storeu_ps(out + j * 8, _mm256_permute2f128_ps(u[j], u[j + 4], 0x20));
-    _mm256_storeu_ps(out + (j + 4) * 8, _mm256_permute2f128_ps(u[j], u[j + 4], 0x31));
+    _mm256_storeu_ps(out + j * out_ld, _mm256_permute2f128_ps(u[j], u[j + 4], 0x20));
+    _mm256_storeu_ps(out + (j + 4) * out_ld, _mm256_permute2f128_ps(u[j], u[j + 4], 0x31));
   }
 }
 #endif
@@ -129,7 +134,7 @@ void pack_a(const MatrixView& A, int64_t i0, int64_t mc, int64_t k0, int64_t kc,
     int64_t k = 0;
 #if defined(__AVX512F__)
     if (A.cs == 1 && rows == kMR)  // row-major: 8 x 8 blocks transposed in registers
-      for (; k + 8 <= kc; k += 8) transpose_8x8(src + k, A.rs, dst + k * kMR);
+      for (; k + 8 <= kc; k += 8) transpose_8x8(src + k, A.rs, dst + k * kMR, kMR);
 #endif
     for (; k < kc; ++k)  // kMR read streams, one contiguous write
       for (int r = 0; r < rows; ++r) dst[k * kMR + r] = src[r * A.rs + k * A.cs];
@@ -153,7 +158,18 @@ void pack_b(const MatrixView& B, int64_t k0, int64_t kc, int64_t j0, int64_t nc,
         for (int c = cols; c < kNR; ++c) d[c] = 0.f;
       }
     } else {  // transposed: each column contiguous along k
-      for (int c = 0; c < cols; ++c)
+      int c = 0;
+#if defined(__AVX512F__)
+      if (B.rs == 1)  // 8 x 8 blocks (8 columns, 8 k) transposed in registers
+        for (; c + 8 <= cols; c += 8) {
+          int64_t k = 0;
+          for (; k + 8 <= kc; k += 8)
+            transpose_8x8(src + c * B.cs + k, B.cs, dst + k * kNR + c, kNR);
+          for (; k < kc; ++k)
+            for (int j = c; j < c + 8; ++j) dst[k * kNR + j] = src[j * B.cs + k];
+        }
+#endif
+      for (; c < cols; ++c)
         for (int64_t k = 0; k < kc; ++k) dst[k * kNR + c] = src[c * B.cs + k * B.rs];
       for (int64_t k = 0; k < kc; ++k)
         for (int c = cols; c < kNR; ++c) dst[k * kNR + c] = 0.f;
@@ -236,12 +252,13 @@ void gemm_packed(int64_t M, int64_t N, int64_t K, const MatrixView& A, const flo
   PackBuffers& buf = pack_buffers();
   const int64_t nc_max = std::min(kNC, (N + kNR - 1) / kNR * kNR);
   const int64_t mc_max = std::min(kMC, (M + kMR - 1) / kMR * kMR);
-  float* bp = buf.get(buf.b, std::min(kKC, K) * nc_max);
-  float* ap = pre ? nullptr : buf.get(buf.a, std::min(kKC, K) * mc_max);
+  const int64_t kb = block_k(K);
+  float* bp = buf.get(buf.b, kb * nc_max);
+  float* ap = pre ? nullptr : buf.get(buf.a, kb * mc_max);
   for (int64_t jc = 0; jc < N; jc += kNC) {
     const int64_t nc = std::min(kNC, N - jc);
-    for (int64_t pc = 0; pc < K; pc += kKC) {
-      const int64_t kc = std::min(kKC, K - pc);
+    for (int64_t pc = 0; pc < K; pc += kb) {
+      const int64_t kc = std::min(kb, K - pc);
       const bool acc = accumulate || pc > 0;
       pack_b(B, pc, kc, jc, nc, bp);
       for (int64_t ic = 0; ic < M; ic += kMC) {
@@ -303,12 +320,12 @@ void PreparedA::prepare(GemmKernel kernel, int64_t M, int64_t K, MatrixView A, f
   if (kernel != GemmKernel::Packed) return;
   packed_ = storage;
   const int64_t mpad = (M + kMR - 1) / kMR * kMR, panels = mpad / kMR;
-  const int64_t blocks = (K + kKC - 1) / kKC;
+  const int64_t kb = block_k(K), blocks = (K + kb - 1) / kb;
   // The blocks along K hold pc mpad + (panel kMR) kc floats before them (see gemm_packed).
 #pragma omp parallel for schedule(static) if (!omp_in_parallel() && blocks * panels > 1)
   for (int64_t task = 0; task < blocks * panels; ++task) {
-    const int64_t pc = task / panels * kKC, p = task % panels * kMR;
-    const int64_t kc = std::min(kKC, K - pc);
+    const int64_t pc = task / panels * kb, p = task % panels * kMR;
+    const int64_t kc = std::min(kb, K - pc);
     pack_a(A, p, std::min<int64_t>(kMR, M - p), pc, kc, storage + pc * mpad + p * kc);
   }
 }
