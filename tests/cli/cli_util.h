@@ -31,10 +31,6 @@ extern char** environ;
 
 namespace cullnet::test {
 
-inline bool sanitized() {
-  return std::getenv("CULLNET_SANITIZED") != nullptr;
-}
-
 inline std::string read_text(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   std::ostringstream s;
