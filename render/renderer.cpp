@@ -59,9 +59,11 @@ void Renderer::draw_object(int id, const RenderObject& obj, const pose::Intrinsi
     throw std::invalid_argument(
         "Renderer: object " + std::to_string(id) + " asks for vertex colours but its mesh has " +
         std::to_string(mesh.colors.cols()) + " for " + std::to_string(V) + " vertices");
+  // The same camera transform as the mask rasteriser (render/clip.h), so the full mask
+  // equals MaskRasterizer's bit for bit.
   cam_.resize(3, V);
-  cam_.noalias() = obj.pose.R * mesh.vertices;
-  cam_.colwise() += obj.pose.t;
+  for (Eigen::Index v = 0; v < V; ++v)
+    cam_.col(v) = to_camera(obj.pose, mesh.vertices(0, v), mesh.vertices(1, v), mesh.vertices(2, v));
   if (!cam_.allFinite())
     throw std::invalid_argument("Renderer: object " + std::to_string(id) +
                                 ": vertices or pose are not finite");
