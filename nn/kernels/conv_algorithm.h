@@ -5,9 +5,10 @@
 //              1x1 stride-1 unpadded convolutions are a plain GEMM without im2col.
 //   Winograd   F(4x4, 3x3) for 3x3 stride-1 forward and backward-data; every other
 //              layer and pass (and backward-weights always) falls back to Im2col.
-//   Auto       Winograd where it measured faster (winograd_pays_off: every 3x3 stride-1
-//              layer with >= 16 channels in inference; in training, which rebuilds the
-//              transform every call, only outputs >= 20x20 with >= 64 channels), else Im2col.
+//   Auto       Winograd where it measured faster (winograd_pays_off: in inference every
+//              3x3 stride-1 layer with >= 16 channels whose transform is <= 32 MiB; in
+//              training, which rebuilds the transform every call, only outputs >= 20x20
+//              with >= 64 channels), else Im2col.
 //
 // The process-wide default is Auto unless the environment variable CULLNET_CONV_ALGO
 // names another ("reference", "im2col", "winograd", "auto"; read once, on first use; any

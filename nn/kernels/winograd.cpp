@@ -170,7 +170,7 @@ void output_transform_segment(const ConvGeometry& g, const float* m, int64_t m_s
 
 bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call) {
   if (g.Cin < 16 || g.Cout < 16) return false;
-  if (!transform_per_call) return true;
+  if (!transform_per_call) return kWinogradPositions * g.Cin * g.Cout <= kMaxCachedTransformFloats;
   return std::min(g.Ho, g.Wo) >= 20 && std::min(g.Cin, g.Cout) >= 64;
 }
 

@@ -44,14 +44,18 @@ inline bool winograd_backward_data_applicable(const ConvGeometry& g) {
 // Auto's choice: whether Winograd measured faster than im2col on this shape (bench_conv,
 // 1 thread, CPU time, effective GFLOP/s Winograd vs im2col; ResNet at batch 8):
 //   weights transformed once (inference forward): Winograd on every 3x3 stride-1 layer
-//     with Cin, Cout >= 16: Darknet 208: 138 vs 112, 104: 200 vs 133, 52: 260 vs 144,
-//     26: 241 vs 125, 13: 113 vs 88; ResNet 28: 133 vs 112, 14: 121 vs 115,
-//     7: 143 vs 116, 4: 107 vs 105. The stem (Cin 3) stays im2col (29 vs 81).
+//     with Cin, Cout >= 16 whose cached transform (36 Cin Cout floats, 4x the weights)
+//     is at most 32 MiB: Darknet 208: 138 vs 112, 104: 200 vs 133, 52: 260 vs 144,
+//     26: 241 vs 125; ResNet 28: 133 vs 112, 14: 121 vs 115, 7: 143 vs 116. The two
+//     larger ones gain little for their memory (Darknet 13, 512 -> 1024: 75 MB each,
+//     243 vs 215 at 2 threads; ResNet 4, 512 -> 512: 38 MB, 107 vs 105) and stay
+//     im2col, as does the stem (Cin 3: 29 vs 81).
 //   transform per call (training forward, backward-data): U must be rebuilt from W each
 //     time, which only the larger images amortise: Winograd for outputs >= 20x20
 //     (Darknet 104: 163 vs 146, 52: 197 vs 147, 26: 151 vs 125; ResNet 28: 136 vs 119),
 //     im2col below (Darknet 13: 29 vs 53; ResNet 14: 106 vs 116, 7: 102 vs 112,
 //     4: 43 vs 102). Darknet 208 (32 -> 64) is a tie (117 vs 126): im2col.
+constexpr int64_t kMaxCachedTransformFloats = int64_t{8} << 20;  // 32 MiB
 bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call);
 
 // w: (Cout, Cin, 3, 3). Writes u: (36, Cout, Cin), or with flip the backward-data
