@@ -14,8 +14,11 @@
 //                       images/s
 // `resume` continues from kpn_checkpoint.cnt exactly: same batches, same augmentation,
 // same losses bit for bit as a run that was never interrupted (the log is cut back to the
-// checkpoint's iteration first). A non-finite loss or gradient throws TrainingDiverged
-// before the optimiser step, leaving the last good checkpoint in place.
+// checkpoint's iteration first), checked to be of the same network, seed and global batch
+// (pipeline/checkpoint.h). The checkpoint records the loss stage, so a stage 2 that
+// max_seconds started early goes on after a resume; whether and when such a time-based
+// switch happens is itself not reproducible. A non-finite loss or gradient throws
+// TrainingDiverged before the optimiser step, leaving the last good checkpoint in place.
 #pragma once
 
 #include <cstdint>
