@@ -1,7 +1,9 @@
 // Convolution as im2col + GEMM (see im2col.h), partitioned over OpenMP threads by us;
 // every GEMM is single-threaded (gemm.h: our packed kernel, or Eigen with CULLNET_GEMM=eigen).
-// Small images (the batch's output columns <= 2 Cout) split the output channels over the
-// threads instead of output-row bands, so that W is packed once, not once per band.
+// W (or W^T) is packed once per call for all bands. Small images: forward with the batch's
+// output columns <= 2 Cout runs all images as one GEMM split over output channels;
+// backward-data and backward-weights gather images with < 128 output columns into one
+// GEMM (columns of all images side by side).
 //
 //   forward:          y(n)(:, band) = W (Cout, K) * col(n, band) (K, Pb), then the epilogue
 //   backward-data:    dcol = W^T (K, Cout) * dy(n)(:, band), then col2im into dx

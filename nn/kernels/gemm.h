@@ -6,21 +6,22 @@
 //   Eigen   Eigen's own product on Eigen::Map views (the reference the tests compare to).
 //   Packed  our blocked GEMM: A packed into 8-row panels, B into 48-column panels (zero
 //           padded), an 8 x 48 AVX-512 micro-kernel holding C in 24 registers; blocks of
-//           kc = 128 along K (kc = 192 and 256 measured 0-25 % slower; K <= 256 is one
-//           block), A blocks of
-//           mc = 128 rows (L2), B blocks of nc <= 3072 columns (L2). The micro-kernel is the only
-//           place with intrinsics; without AVX-512 a plain-loop kernel of the same shape runs.
-//           Products with N < 64 columns run on Eigen even here: with 16-float vectors their column
-//           tails (N = 16, 49: Winograd tiles of 13x13 and 26x26 images) waste lanes, and Eigen
-//           measured 1.4-1.8x faster on them (1 thread, (512 x 256) x (256 x 49), (1024 x 512) x
-//           (512 x 16)); from N = 96 on the packed kernel is faster.
+//           kc = 128 along K (192 and 256 measured 0-25 % slower; K <= 256 is one block),
+//           A blocks of mc = 128 rows (L2), B blocks of nc <= 3072 columns (L2). The
+//           micro-kernel and the 8 x 8 packing transposes are the only intrinsics; without
+//           AVX-512 a plain-loop kernel of the same shape runs. Products with N < 64
+//           columns run on Eigen even here: with 16-float vectors their column tails
+//           (N = 16, 49: Winograd tiles of 13x13 and 26x26 images) waste lanes, and Eigen
+//           measured 1.4-1.8x faster on them (1 thread, (512 x 256) x (256 x 49),
+//           (1024 x 512) x (512 x 16)); from N = 96 on the packed kernel is faster.
 // The process-wide choice is Packed unless the environment variable CULLNET_GEMM says
 // "eigen" (read once; any other value than "eigen" or "packed" is an error), or
 // set_gemm_kernel() overrides it.
 //
 // Error: both sum each C element over K in float; Packed sums in blocks of 128 along K,
-// so results differ from Eigen's in the last bits only (tests: 1e-6 relative to the
-// largest |C| against a double triple loop, K <= 4608).
+// so results differ from Eigen's in the last bits only (tests/nn/gemm_test.cpp: 1e-5
+// relative to the largest |C| against a double triple loop, K <= 400; the conv tests
+// cover K up to 4608).
 #pragma once
 
 #include <cstdint>
