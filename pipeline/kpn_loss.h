@@ -42,14 +42,18 @@ struct KpnInstance {
 };
 
 struct KpnLossOptions {
-  // Our defaults: the per-count normalisation already balances the many no-object cells
-  // against the few responsible ones, so all weights are 1 except the object confidence,
-  // which YOLO-6D also weights up (object_scale 5) so that the responsible cells learn to
-  // stand out of the background.
+  // Our defaults. The per-count normalisation of eq. 6 gives each of the |B| no-object
+  // cells 1/|B| of lambda_noobj, against 1/|R| of lambda_obj for an object cell; with
+  // |B|/|R| ~ G^2 (400 on a 20x20 grid) and lambda_noobj = 1, background cells that look
+  // like the object were barely pushed down and won the top-1 (demo data, width 0.125,
+  // 40 epochs: median 2D error 64 px). lambda_noobj = 30 makes the per-cell balance at the
+  // finest grid about YOLO-6D's (object_scale 5 vs noobject_scale 0.1 on summed terms) and
+  // halved that error (31 px, same run otherwise). The object confidence is weighted up
+  // (YOLO-6D's object_scale 5) so that the responsible cells stand out of the background.
   int64_t keypoints = 9;  // n, as the network's KpnConfig
   double lambda_pt = 1.0;
   double lambda_obj = 5.0;
-  double lambda_noobj = 1.0;
+  double lambda_noobj = 30.0;
   double lambda_id = 1.0;
   int stage = 2;       // 1: L_pt + L_id; 2: all terms
   double alpha = 2.0;  // eq. 1 sharpness

@@ -28,6 +28,11 @@ run_suite() {
   (cd "$dir" && ctest --output-on-failure -j"$jobs" --timeout 900)
 }
 
+# ctest runs $(nproc) tests at once, each with $(nproc) OpenMP threads: with more threads
+# than cores, libgomp's default spin-waiting at every barrier made the training tests ~30x
+# slower (a descheduled thread holds up its team for a time slice). Passive waiting sleeps.
+export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-passive}
+
 mkdir -p build
 start=$(date +%s)
 if [ $do_release -eq 1 ]; then
