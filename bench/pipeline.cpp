@@ -72,7 +72,7 @@ void BM_Full(benchmark::State& state) {
   run(state, 1.0, 416, 1.0);
 }
 void BM_Demo(benchmark::State& state) {
-  run(state, 0.25, 224, 0.25);
+  run(state, 0.125, 160, 0.125);  // scripts/demo.sh's networks
 }
 
 BENCHMARK(BM_Full)->Unit(benchmark::kMillisecond)->Iterations(3)->UseRealTime();
