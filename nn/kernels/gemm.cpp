@@ -28,7 +28,7 @@ namespace {
 
 GemmKernel from_environment() {
   const char* env = std::getenv("CULLNET_GEMM");
-  if (!env || !*env) return GemmKernel::Packed;
+  if (!env || !*env) return GemmKernel::Eigen;
   const std::string name = env;
   if (name == "eigen") return GemmKernel::Eigen;
   if (name == "packed") return GemmKernel::Packed;

@@ -14,9 +14,12 @@
 //           (N = 16, 49: Winograd tiles of 13x13 and 26x26 images) waste lanes, and Eigen
 //           measured 1.4-1.8x faster on them (1 thread, (512 x 256) x (256 x 49),
 //           (1024 x 512) x (512 x 16)); from N = 96 on the packed kernel is faster.
-// The process-wide choice is Packed unless the environment variable CULLNET_GEMM says
-// "eigen" (read once; any other value than "eigen" or "packed" is an error), or
-// set_gemm_kernel() overrides it.
+// The process-wide choice is Eigen -- the design's "im2col GEMM on Eigen" -- unless the
+// environment variable CULLNET_GEMM says "packed" (read once; any other value than "eigen"
+// or "packed" is an error), or set_gemm_kernel() overrides it. Packed is faster on single
+// products (1 thread: 135-165 vs 110-140 GFLOP/s), but on the quiet 2-core machine the
+// Darknet-53 FPN conv sum at 416 took the same 234 ms with either (im2col only: 303 vs
+// 315 ms), so it stays opt-in.
 //
 // Error: both sum each C element over K in float; Packed sums in blocks of 128 along K,
 // so results differ from Eigen's in the last bits only (tests/nn/gemm_test.cpp: 1e-5
