@@ -71,6 +71,7 @@ step() {
 
 step "build ($build, Release)"
 if [ ! -f "$build/CMakeCache.txt" ]; then
+  mkdir -p "$(dirname "$build")"
   cmake -S . -B "$build" -DCMAKE_BUILD_TYPE=Release -DCULLNET_BUILD_TESTS=OFF \
     -DCULLNET_BUILD_BENCH=OFF > "$build.configure.log" 2>&1 || { cat "$build.configure.log"; exit 1; }
 fi
