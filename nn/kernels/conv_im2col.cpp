@@ -61,6 +61,20 @@ bool split_output_channels(int64_t columns, int64_t channels) {
   return columns <= 2 * channels;
 }
 
+// Input channels [c0, c1) of the column matrix (K, N P) of all N images side by side:
+// image n's P columns start at column n P (pointwise: x's channel rows copied).
+void batched_columns(const ConvGeometry& g, const float* x, int64_t c0, int64_t c1, float* col) {
+  const int64_t P = g.P(), HW = g.H * g.W, NP = g.N * P;
+  for (int64_t n = 0; n < g.N; ++n) {
+    const float* xn = x + n * g.Cin * HW;
+    if (g.is_pointwise())
+      for (int64_t c = c0; c < c1; ++c)
+        std::copy(xn + c * P, xn + (c + 1) * P, col + c * NP + n * P);
+    else
+      im2col_rows(g, xn, 0, g.Ho, c0, c1, col + n * P, NP);
+  }
+}
+
 }  // namespace
 
 void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
@@ -99,14 +113,7 @@ void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
       split_rows(g.Cout, nt, t, co0, co1);
       split(g.Cin, nt, t, c0, c1);
       if (!direct_x) {
-        for (int64_t n = 0; n < g.N; ++n) {
-          const float* xn = x + n * g.Cin * HW;
-          if (g.is_pointwise())
-            for (int64_t c = c0; c < c1; ++c)
-              std::copy(xn + c * P, xn + (c + 1) * P, col + c * NP + n * P);
-          else
-            im2col_rows(g, xn, 0, g.Ho, c0, c1, col + n * P, NP);
-        }
+        batched_columns(g, x, c0, c1, col);
 #pragma omp barrier
       }
       if (co1 > co0) {
@@ -288,13 +295,8 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
       int64_t c0, c1, a, b;
       split(g.Cin, nt, t, c0, c1);
       split(g.Cout, nt, t, a, b);
+      batched_columns(g, x, c0, c1, col);
       for (int64_t n = 0; n < g.N; ++n) {
-        const float* xn = x + n * g.Cin * HW;
-        if (g.is_pointwise())
-          for (int64_t c = c0; c < c1; ++c)
-            std::copy(xn + c * P, xn + (c + 1) * P, col + c * NP + n * P);
-        else
-          im2col_rows(g, xn, 0, g.Ho, c0, c1, col + n * P, NP);
         for (int64_t co = a; co < b; ++co)
           std::copy(dy + (n * g.Cout + co) * P, dy + (n * g.Cout + co + 1) * P,
                     dyc + co * NP + n * P);
