@@ -10,7 +10,7 @@
 // on a shared machine that others load, they estimate the rate with a core per thread
 // (spinning at OpenMP barriers counts as busy, so they are not flattering).
 // darknet53_fpn_conv_sum runs all 75 convs of the network forward, as in one inference.
-// CULLNET_GEMM=eigen runs every GEMM on Eigen instead of the packed kernel (gemm.h).
+// CULLNET_GEMM=packed runs every GEMM on our packed kernel instead of Eigen (gemm.h).
 //
 //   bench_conv --benchmark_format=json --benchmark_out=conv.json
 //   python3 bench/torch_conv_compare.py conv.json     # PyTorch on the same shapes
@@ -283,10 +283,16 @@ void BM_conv(benchmark::State& state, ConvShape s, Pass pass, ConvAlgorithm algo
       run = [&] { cullnet::nn::im2col_conv_backward_data(g, dy.data(), w, dx.data()); };
     }
   } else {
-    run = [&] {
-      cullnet::nn::im2col_conv_backward_weights(g, x.data(), dy.data(), conv.weight.grad.data(),
-                                                nullptr);
-    };
+    ran = conv.backward_weights_algorithm(x.shape());
+    float* dw = conv.weight.grad.data();
+    if (ran == ConvAlgorithm::Winograd)
+      run = [&, dw] {
+        cullnet::nn::winograd_conv_backward_weights(g, x.data(), dy.data(), dw, nullptr);
+      };
+    else
+      run = [&, dw] {
+        cullnet::nn::im2col_conv_backward_weights(g, x.data(), dy.data(), dw, nullptr);
+      };
   }
   run();  // warm-up: workspaces and outputs reach their size
   const Timer timer;
@@ -349,7 +355,7 @@ void register_all() {
     for (const ConvShape& s : *table)
       for (Pass p : {Pass::Forward, Pass::BackwardData, Pass::BackwardWeights}) {
         std::vector<ConvAlgorithm> algorithms = {ConvAlgorithm::Auto};
-        const bool winograd = s.k == 3 && s.stride == 1 && p != Pass::BackwardWeights;
+        const bool winograd = s.k == 3 && s.stride == 1;
         if (winograd) {  // both candidates, to see what Auto chose against
           algorithms.push_back(ConvAlgorithm::Im2col);
           algorithms.push_back(ConvAlgorithm::Winograd);

@@ -7,11 +7,13 @@
 //   cullnet_train_step   (8, 4, 112, 112)
 // Counters: GFLOP/s (forward convs + fc, 2 x MACs; a train step counts 3x the forward),
 // peak_rss_MiB (VmHWM of /proc/self/status: the process's high-water mark so far, so run
-// one benchmark alone, --benchmark_filter=..., to see its own peak).
+// one benchmark alone, --benchmark_filter=..., to see its own peak), faults_per_iter (minor
+// page faults per timed iteration, after the warm-up: 0 when every buffer is reused).
 // Every layer's kernel switch applies: CULLNET_CONV_ALGO=reference|im2col|winograd|auto.
 // CPU is the process's CPU time (all threads): on a loaded machine compare it at
 // OMP_NUM_THREADS=1 with bench/torch_networks.py --threads 1.
 #include <benchmark/benchmark.h>
+#include <sys/resource.h>
 
 #include <fstream>
 #include <memory>
@@ -40,7 +42,16 @@ void fill(Tensor& t, uint32_t seed) {
   for (int64_t i = 0; i < t.numel(); ++i) t[i] = u(rng);
 }
 
-void report(benchmark::State& state, double flops_per_iteration) {
+long minor_faults() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return u.ru_minflt;
+}
+
+// faults0: minor_faults() before the timed loop.
+void report(benchmark::State& state, double flops_per_iteration, long faults0) {
+  state.counters["faults_per_iter"] =
+      static_cast<double>(minor_faults() - faults0) / static_cast<double>(state.iterations());
   state.counters["GFLOP/s"] =
       benchmark::Counter(flops_per_iteration * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
   state.counters["peak_rss_MiB"] = peak_rss_mib();
@@ -53,8 +64,9 @@ void kpn_forward(benchmark::State& state) {
   Tensor x({1, 3, 416, 416});
   fill(x, 2);
   net.forward(x);  // warm-up: first touch of every buffer
+  const long faults0 = minor_faults();
   for (auto _ : state) benchmark::DoNotOptimize(net.forward(x)[2]->data());
-  report(state, net.flops(1));
+  report(state, net.flops(1), faults0);
 }
 
 void kpn_train_step(benchmark::State& state) {
@@ -70,12 +82,13 @@ void kpn_train_step(benchmark::State& state) {
   }
   const auto tensors = net.collect();
   net.backward(r[0], r[1], r[2]);  // warm-up: first touch of every buffer
+  const long faults0 = minor_faults();
   for (auto _ : state) {
     zero_grad(tensors);
     net.forward(x);
     benchmark::DoNotOptimize(net.backward(r[0], r[1], r[2]).data());
   }
-  report(state, 3 * net.flops(1));
+  report(state, 3 * net.flops(1), faults0);
 }
 
 void cullnet_forward(benchmark::State& state) {
@@ -86,8 +99,9 @@ void cullnet_forward(benchmark::State& state) {
   Tensor x({batch, 4, 112, 112});
   fill(x, 3);
   net.forward(x);  // warm-up: first touch of every buffer
+  const long faults0 = minor_faults();
   for (auto _ : state) benchmark::DoNotOptimize(net.forward(x).data());
-  report(state, net.flops(batch));
+  report(state, net.flops(batch), faults0);
 }
 
 void cullnet_train_step(benchmark::State& state) {
@@ -100,12 +114,13 @@ void cullnet_train_step(benchmark::State& state) {
   const auto tensors = net.collect();
   net.forward(x);
   net.backward(r);  // warm-up: first touch of every buffer
+  const long faults0 = minor_faults();
   for (auto _ : state) {
     zero_grad(tensors);
     net.forward(x);
     benchmark::DoNotOptimize(net.backward(r).data());
   }
-  report(state, 3 * net.flops(8));
+  report(state, 3 * net.flops(8), faults0);
 }
 
 BENCHMARK(kpn_forward)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();

@@ -3,12 +3,14 @@
 //   Reference  the plain loops of nn/reference/conv2d_ref.h (slow; for tests).
 //   Im2col     im2col + single-threaded GEMMs (gemm.h) partitioned over OpenMP threads;
 //              1x1 stride-1 unpadded convolutions are a plain GEMM without im2col.
-//   Winograd   F(4x4, 3x3) for 3x3 stride-1 forward and backward-data; every other
-//              layer and pass (and backward-weights always) falls back to Im2col.
+//   Winograd   F(4x4, 3x3) for 3x3 stride-1 forward and backward-data, and its dual
+//              F(3x3, 4x4) for their backward-weights; every other layer falls back to
+//              Im2col.
 //   Auto       Winograd where it measured faster (winograd_pays_off: in inference every
 //              3x3 stride-1 layer with >= 16 channels whose transform is <= 32 MiB; in
 //              training, which rebuilds the transform every call, only outputs >= 20x20
-//              with >= 64 channels), else Im2col.
+//              with >= 64 channels; backward-weights: outputs >= 20x20 with >= 16
+//              channels, winograd_backward_weights_pays_off), else Im2col.
 //
 // The process-wide default is Auto unless the environment variable CULLNET_CONV_ALGO
 // names another ("reference", "im2col", "winograd", "auto"; read once, on first use; any

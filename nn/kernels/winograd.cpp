@@ -55,6 +55,26 @@ void apply_at(const float* const m[6], float* const out[4], int64_t n) {
   }
 }
 
+// out_r = sum_p A(r, p) d_p for r = 0..5, element-wise over [0, n): the transpose of
+// apply_at, for the output-gradient transform of backward-weights.
+//   A = [1 0 0 0;  1 1 1 1;  1 -1 1 -1;  1 2 4 8;  1 -2 4 -8;  0 0 0 1]
+void apply_a(const float* const d[4], float* const out[6], int64_t n) {
+  const float *d0 = d[0], *d1 = d[1], *d2 = d[2], *d3 = d[3];
+  float *o0 = out[0], *o1 = out[1], *o2 = out[2], *o3 = out[3], *o4 = out[4], *o5 = out[5];
+#pragma omp simd
+  for (int64_t j = 0; j < n; ++j) {
+    const float a0 = d0[j], a1 = d1[j], a2 = d2[j], a3 = d3[j];
+    const float s02 = a0 + a2, s13 = a1 + a3;
+    const float e = a0 + 4 * a2, f = 2 * a1 + 8 * a3;
+    o0[j] = a0;
+    o1[j] = s02 + s13;
+    o2[j] = s02 - s13;
+    o3[j] = e + f;
+    o4[j] = e - f;
+    o5[j] = a3;
+  }
+}
+
 // The tiles of one forward: th x tw per image, numbered t = (n th + tr) tw + tc over the
 // whole batch, so that a block of consecutive tiles may span tile rows and images.
 struct Tiling {
@@ -166,12 +186,52 @@ void output_transform_segment(const ConvGeometry& g, const float* m, int64_t m_s
   }
 }
 
+// D(xi, ., j) = (A dY A^T)(xi) for tiles j of `seg` of one output-gradient plane dy_c
+// (Ho, Wo), written at d + xi d_stride + j; dY is zero past the image's last row and column
+// (those outputs do not exist). scratch: 40 count floats.
+void output_gradient_transform_segment(const ConvGeometry& g, const float* dy_c, const Segment& seg,
+                                       float* d, int64_t d_stride, float* scratch) {
+  const int64_t n = seg.count;
+  float* q = scratch;           // q[(p 4 + phase) n + j] = dY(4 tr + p, 4 (tc0 + j) + phase)
+  float* s = scratch + 16 * n;  // s[(r 4 + phase) n + j] = sum_p A(r, p) q[p, phase, j]
+  for (int p = 0; p < 4; ++p) {
+    const int64_t oh = kWinogradTile * seg.tr + p;
+    const bool row_inside = oh < g.Ho;
+    const float* src = dy_c + (row_inside ? oh : 0) * g.Wo;
+    for (int phase = 0; phase < 4; ++phase) {
+      float* dst = q + (p * 4 + phase) * n;
+      for (int64_t j = 0; j < n; ++j) {
+        const int64_t ow = kWinogradTile * (seg.tc0 + j) + phase;
+        dst[j] = row_inside && ow < g.Wo ? src[ow] : 0.f;
+      }
+    }
+  }
+  for (int phase = 0; phase < 4; ++phase) {  // A over the tile's rows
+    const float* in[4];
+    float* out[6];
+    for (int p = 0; p < 4; ++p) in[p] = q + (p * 4 + phase) * n;
+    for (int r = 0; r < 6; ++r) out[r] = s + (r * 4 + phase) * n;
+    apply_a(in, out, n);
+  }
+  for (int r = 0; r < 6; ++r) {  // A^T over the tile's columns
+    const float* in[4];
+    float* out[6];
+    for (int phase = 0; phase < 4; ++phase) in[phase] = s + (r * 4 + phase) * n;
+    for (int c = 0; c < 6; ++c) out[c] = d + (r * 6 + c) * d_stride;
+    apply_a(in, out, n);
+  }
+}
+
 }  // namespace
 
 bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call) {
   if (g.Cin < 16 || g.Cout < 16) return false;
   if (!transform_per_call) return kWinogradPositions * g.Cin * g.Cout <= kMaxCachedTransformFloats;
   return std::min(g.Ho, g.Wo) >= 20 && std::min(g.Cin, g.Cout) >= 64;
+}
+
+bool winograd_backward_weights_pays_off(const ConvGeometry& g) {
+  return g.Cin >= 16 && g.Cout >= 16 && std::min(g.Ho, g.Wo) >= 20;
 }
 
 void winograd_transform_weights(const float* w, int64_t Cout, int64_t Cin, bool flip, float* u) {
@@ -346,6 +406,119 @@ void winograd_conv_backward_data(const ConvGeometry& g, const float* dy, const f
   // forward.
   const ConvGeometry back = ConvGeometry::make(g.N, g.Cout, g.Ho, g.Wo, g.Cin, 3, 1, 2 - g.pad);
   winograd_conv_forward(back, dy, u, ConvEpilogue{}, dx);
+}
+
+namespace {
+
+// dW(co, ci) += G^T Z(., co, ci) G for co in [co0, co1): Z (36, Cout, Cin) -> dw (Cout, Cin,
+// 3, 3), 16 input channels at a time (Z's rows are contiguous in ci).
+void weight_gradient_transform(const float* Z, int64_t Cout, int64_t Cin, int64_t co0, int64_t co1,
+                               float* dw) {
+  constexpr int kLanes = 16;
+  const int64_t plane = Cout * Cin;
+  for (int64_t co = co0; co < co1; ++co)
+    for (int64_t ci0 = 0; ci0 < Cin; ci0 += kLanes) {
+      const int lanes = static_cast<int>(std::min<int64_t>(kLanes, Cin - ci0));
+      float zg[6][3][kLanes] = {};  // (Z G)(i, b)
+      for (int i = 0; i < 6; ++i)
+        for (int j = 0; j < 6; ++j) {
+          const float* z = Z + (i * 6 + j) * plane + co * Cin + ci0;
+          const float g0 = static_cast<float>(kG[j][0]), g1 = static_cast<float>(kG[j][1]),
+                      g2 = static_cast<float>(kG[j][2]);
+#pragma omp simd
+          for (int l = 0; l < lanes; ++l) {
+            zg[i][0][l] += z[l] * g0;
+            zg[i][1][l] += z[l] * g1;
+            zg[i][2][l] += z[l] * g2;
+          }
+        }
+      for (int a = 0; a < 3; ++a)
+        for (int b = 0; b < 3; ++b) {
+          float out[kLanes] = {};  // sum_i G(i, a) (Z G)(i, b)
+          for (int i = 0; i < 6; ++i) {
+            const float gi = static_cast<float>(kG[i][a]);
+#pragma omp simd
+            for (int l = 0; l < kLanes; ++l) out[l] += gi * zg[i][b][l];
+          }
+          float* dst = dw + (co * Cin + ci0) * 9 + a * 3 + b;
+          for (int l = 0; l < lanes; ++l) dst[l * 9] += out[l];
+        }
+    }
+}
+
+}  // namespace
+
+void winograd_conv_backward_weights(const ConvGeometry& g, const float* x, const float* dy,
+                                    float* dw, float* db, int64_t block_tiles) {
+  const int threads = omp_get_max_threads();
+  const Tiling t = make_tiling(g);
+  // One block at a time, all threads on it (Z has one owner per xi, so no reduction):
+  // blocks as large as the forward's, since here T is the GEMMs' inner dimension.
+  const int64_t per_tile = kWinogradPositions * (g.Cin + g.Cout);
+  const int64_t target =
+      block_tiles > 0
+          ? block_tiles
+          : std::clamp<int64_t>(kBlockFloats / per_tile, kMinBlockTiles, kMaxBlockTiles);
+  const int64_t blocks = (t.tiles + target - 1) / target;
+  const int64_t T = (t.tiles + blocks - 1) / blocks;
+  const int64_t s_floats = scratch_floats(t);
+  Workspace& ws = Workspace::for_this_thread();
+  float* scratch = ws.reserve_private(Workspace::kPartial, s_floats, threads);
+  float* V = ws.get(Workspace::kWinogradInput, kWinogradPositions * g.Cin * T);
+  float* D = ws.get(Workspace::kWinogradOutput, kWinogradPositions * g.Cout * T);
+  float* Z = ws.get(Workspace::kWinogradWeights, kWinogradPositions * g.Cout * g.Cin);
+  std::vector<Segment> segments;
+  std::vector<int64_t> first_segment(blocks + 1);  // block i: segments [first[i], first[i+1])
+  for (int64_t i = 0; i < blocks; ++i) {
+    first_segment[i] = static_cast<int64_t>(segments.size());
+    for_each_segment(t, i * T, std::min(t.tiles, (i + 1) * T),
+                     [&](const Segment& s) { segments.push_back(s); });
+  }
+  first_segment[blocks] = static_cast<int64_t>(segments.size());
+  const int64_t plane = g.H * g.W;
+#pragma omp parallel
+  {
+    float* mine = scratch + Workspace::slice_stride(s_floats) * omp_get_thread_num();
+    for (int64_t i = 0; i < blocks; ++i) {
+      const int64_t Tb = std::min(t.tiles, (i + 1) * T) - i * T;
+      const Segment* seg = segments.data() + first_segment[i];
+      const int64_t nseg = first_segment[i + 1] - first_segment[i];
+      // V = B^T d B of the input tiles, D = A dY A^T of the output-gradient tiles.
+#pragma omp for schedule(static)
+      for (int64_t task = 0; task < (g.Cin + g.Cout) * nseg; ++task) {
+        const Segment& s = seg[task % nseg];
+        const int64_t c = task / nseg;
+        if (c < g.Cin)
+          input_transform_segment(g, x + (s.n * g.Cin + c) * plane, s, V + c * Tb + s.offset,
+                                  g.Cin * Tb, mine);
+        else
+          output_gradient_transform_segment(g, dy + (s.n * g.Cout + c - g.Cin) * g.P(), s,
+                                            D + (c - g.Cin) * Tb + s.offset, g.Cout * Tb, mine);
+      }
+      // Z(xi) (Cout, Cin) += D(xi) (Cout, Tb) V(xi)^T (Tb, Cin); static: each thread keeps
+      // its xi (and their Z) across blocks.
+#pragma omp for schedule(static)
+      for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
+        gemm(g.Cout, g.Cin, Tb, MatrixView::row_major(D + xi * g.Cout * Tb, Tb),
+             MatrixView::transposed(V + xi * g.Cin * Tb, Tb), Z + xi * g.Cout * g.Cin, g.Cin,
+             i > 0);
+    }
+#pragma omp for schedule(static)
+    for (int64_t co = 0; co < g.Cout; ++co) {
+      weight_gradient_transform(Z, g.Cout, g.Cin, co, co + 1, dw);
+      if (db) {
+        double sum = 0;
+        for (int64_t n = 0; n < g.N; ++n) {
+          const float* row = dy + (n * g.Cout + co) * g.P();
+          float s = 0;
+#pragma omp simd reduction(+ : s)
+          for (int64_t p = 0; p < g.P(); ++p) s += row[p];
+          sum += s;
+        }
+        db[co] += static_cast<float>(sum);
+      }
+    }
+  }
 }
 
 }  // namespace cullnet::nn

@@ -19,6 +19,16 @@
 // 3x3 convolution of dy with the flipped, transposed kernel W'(ci, co, a, b) =
 // W(co, ci, 2 - a, 2 - b) and padding 2 - p (so p <= 2), which is what `flip` builds.
 //
+// Backward-weights is the dual algorithm F(3x3, 4x4) on the same 6x6 tiles (transposition
+// principle): with V = B^T d B the input tile's transform and D = A dY A^T the transform of
+// the tile's 4x4 output gradient (zero past the image's edge),
+//   dW(co, ci) = G^T [ sum over tiles of D(co) . V(ci) ] G,
+// which follows from differentiating Y = A^T [ (G g G^T) . V ] A. The sum over tiles is 36
+// GEMMs with the tiles as inner dimension, Z(xi) (Cout, Cin) += D(xi) (Cout, T) V(xi)^T
+// (T, Cin), accumulated over blocks of tiles; G^T Z G is applied once at the end. All
+// threads share each block: they split the transforms, then the 36 GEMMs by xi, so that
+// each Z(xi) has one owner and needs no reduction.
+//
 // Error: the transforms' constants (1/4, 1/6, 1/24, 8, ...) cost about two decimal digits
 // against direct float convolution; the tests bound the error (see winograd_test.cpp).
 #pragma once
@@ -37,6 +47,7 @@ inline bool winograd_forward_applicable(const ConvGeometry& g) {
   return g.k == 3 && g.stride == 1;
 }
 // Whether the backward-data pass of g can (padding 2 - p must not be negative).
+// Backward-weights can wherever the forward can.
 inline bool winograd_backward_data_applicable(const ConvGeometry& g) {
   return winograd_forward_applicable(g) && g.pad <= 2;
 }
@@ -55,6 +66,14 @@ inline bool winograd_backward_data_applicable(const ConvGeometry& g) {
 //     (Darknet 104: 163 vs 146, 52: 197 vs 147, 26: 151 vs 125; ResNet 28: 136 vs 119),
 //     im2col below (Darknet 13: 29 vs 53; ResNet 14: 106 vs 116, 7: 102 vs 112,
 //     4: 43 vs 102). Darknet 208 (32 -> 64) is a tie (117 vs 126): im2col.
+// Backward-weights needs no weight transform per call (only G^T Z G at the end), but its
+// GEMMs' inner dimension is the tile count, and Z (36 Cout Cin floats) is read and written
+// once per block: small images have too few tiles for it. Winograd for outputs >= 20x20
+// with Cin, Cout >= 16 (bench_conv, 2 threads, effective GFLOP/s Winograd vs im2col,
+// machine under load: Darknet 208: 232 vs 198, 104: 358 vs 245, 52: 454 vs 228, 26: 393 vs
+// 252, 13: 95 vs 120; ResNet at batch 8, 28: 224 vs 186, 14: 131 vs 152, 7: 156 vs 174,
+// 4: 126 vs 216; the stem (Cin 3): 38 vs 94).
+bool winograd_backward_weights_pays_off(const ConvGeometry& g);
 constexpr int64_t kMaxCachedTransformFloats = int64_t{8} << 20;  // 32 MiB
 bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call);
 
@@ -70,5 +89,11 @@ void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u
 // dx of the 3x3 stride-1 geometry g from dy and u = flipped transform (36, Cin, Cout).
 // dx: (N, Cin, H, W) overwritten.
 void winograd_conv_backward_data(const ConvGeometry& g, const float* dy, const float* u, float* dx);
+
+// dW (g.Cout, g.Cin, 3, 3) and db (g.Cout; may be null) of a 3x3 stride-1 geometry g,
+// accumulated into, from x (N, Cin, H, W) and dy (N, Cout, Ho, Wo). block_tiles > 0 sets
+// the tiles per block (tests: many blocks on small shapes); 0 sizes blocks by the cache.
+void winograd_conv_backward_weights(const ConvGeometry& g, const float* x, const float* dy,
+                                    float* dw, float* db, int64_t block_tiles = 0);
 
 }  // namespace cullnet::nn

@@ -18,7 +18,16 @@ namespace cullnet::nn {
 
 class Workspace {
  public:
-  enum Slot { kColumns, kWinogradInput, kWinogradOutput, kPartial, kPackedA, kOutput, kSlotCount };
+  enum Slot {
+    kColumns,
+    kWinogradInput,
+    kWinogradOutput,
+    kWinogradWeights,
+    kPartial,
+    kPackedA,
+    kOutput,
+    kSlotCount
+  };
 
   static Workspace& for_this_thread();
 

@@ -77,8 +77,13 @@ ConvAlgorithm Conv2d::backward_data_algorithm(const Shape& input) const {
   return resolve(geometry(input), true);
 }
 ConvAlgorithm Conv2d::backward_weights_algorithm(const Shape& input) const {
-  const ConvAlgorithm a = resolve(geometry(input), false);
-  return a == ConvAlgorithm::Reference ? a : ConvAlgorithm::Im2col;
+  const ConvGeometry g = geometry(input);
+  const ConvAlgorithm a =
+      algorithm_ == ConvAlgorithm::Default ? default_conv_algorithm() : algorithm_;
+  if (a == ConvAlgorithm::Reference || a == ConvAlgorithm::Im2col) return a;
+  if (!winograd_forward_applicable(g)) return ConvAlgorithm::Im2col;
+  if (a == ConvAlgorithm::Winograd) return a;
+  return winograd_backward_weights_pays_off(g) ? ConvAlgorithm::Winograd : ConvAlgorithm::Im2col;
 }
 
 void Conv2d::set_fused_leaky_relu(float slope) {
@@ -157,7 +162,10 @@ const Tensor& Conv2d::backward(const Tensor& dy) {
     winograd_conv_backward_data(g, dy.data(), prepare_winograd(true).data(), dx_.data());
   else
     im2col_conv_backward_data(g, dy.data(), weight.value.data(), dx_.data());
-  im2col_conv_backward_weights(g, x_->data(), dy.data(), weight.grad.data(), db);
+  if (backward_weights_algorithm(x_->shape()) == ConvAlgorithm::Winograd)
+    winograd_conv_backward_weights(g, x_->data(), dy.data(), weight.grad.data(), db);
+  else
+    im2col_conv_backward_weights(g, x_->data(), dy.data(), weight.grad.data(), db);
   return dx_;
 }
 

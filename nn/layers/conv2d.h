@@ -5,7 +5,8 @@
 // Ho = (H + 2p - k) / s + 1 (zero padding).
 //
 // Kernels (nn/kernels/conv_algorithm.h): the reference loops, im2col + GEMM, or
-// Winograd F(4x4, 3x3) for 3x3 stride-1 forward and backward-data. set_algorithm()
+// Winograd F(4x4, 3x3) for 3x3 stride-1 forward and backward-data, and F(3x3, 4x4) for
+// their backward-weights (nn/kernels/winograd.h). set_algorithm()
 // picks per layer; Default follows the process-wide default (env CULLNET_CONV_ALGO).
 // Auto's choice depends on the mode: inference keeps the Winograd transform, training
 // rebuilds it every call, so fewer layers run Winograd in training (winograd_pays_off).

@@ -189,7 +189,7 @@ TEST(ConvAlgorithm, ParsesNamesAndDefaults) {
   conv.set_algorithm(ConvAlgorithm::Im2col);
   EXPECT_EQ(conv.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
   nn::set_default_conv_algorithm(ConvAlgorithm::Default);
-  // Winograd covers only 3x3 stride-1 forward/backward-data; other layers fall back.
+  // Winograd covers only 3x3 stride-1 layers (all three passes); other layers fall back.
   Conv2d pointwise({4, 4, 1, 1, 0, true}), strided({4, 4, 3, 2, 1, true});
   pointwise.set_algorithm(ConvAlgorithm::Winograd);
   strided.set_algorithm(ConvAlgorithm::Winograd);
@@ -198,11 +198,22 @@ TEST(ConvAlgorithm, ParsesNamesAndDefaults) {
   EXPECT_EQ(strided.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
   EXPECT_EQ(conv.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
   EXPECT_EQ(conv.backward_data_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
-  EXPECT_EQ(conv.backward_weights_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(conv.backward_weights_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(pointwise.backward_weights_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(strided.backward_weights_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
   Conv2d wide_pad({4, 4, 3, 1, 3, true});
   wide_pad.set_algorithm(ConvAlgorithm::Winograd);
   EXPECT_EQ(wide_pad.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
   EXPECT_EQ(wide_pad.backward_data_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(wide_pad.backward_weights_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
+  // Auto's backward-weights rule (winograd.h): outputs >= 20x20, channels >= 16.
+  Conv2d mid({16, 16, 3, 1, 1, false});
+  mid.set_algorithm(ConvAlgorithm::Auto);
+  EXPECT_EQ(mid.backward_weights_algorithm({2, 16, 20, 24}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(mid.backward_weights_algorithm({2, 16, 14, 24}), ConvAlgorithm::Im2col);
+  Conv2d narrow({8, 16, 3, 1, 1, false});
+  narrow.set_algorithm(ConvAlgorithm::Auto);
+  EXPECT_EQ(narrow.backward_weights_algorithm({2, 8, 32, 32}), ConvAlgorithm::Im2col);
 }
 
 }  // namespace

@@ -25,6 +25,11 @@ using nn::Tensor;
 double bound(ConvAlgorithm a) {
   return a == ConvAlgorithm::Winograd ? 5e-4 : 1e-5;
 }
+// Backward-weights sums products over every tile, which averages the transforms' rounding:
+// F(3x3, 4x4) measured <= 1.1e-5 on full-size layers (Darknet 208/52/13, ResNet 28/7).
+double dw_bound(ConvAlgorithm a) {
+  return a == ConvAlgorithm::Winograd ? 1e-4 : 1e-5;
+}
 
 // Darknet-53 + YOLOv3 head (416 -> 13) and ResNet-50 (4-channel stem, 112 -> 4): the
 // distinct kinds of layer, channels / 8 and images / 8 (K and tile counts stay
@@ -82,7 +87,9 @@ TEST_P(ConvNetworkShapes, ForwardAndGradientsMatchDoubleReference) {
     const double tol = bound(algorithm);
     EXPECT_LT(relative_error(y.data(), ref.y), tol) << c.name << " forward";
     EXPECT_LT(relative_error(dx.data(), ref.dx), tol) << c.name << " dL/dx";
-    EXPECT_LT(relative_error(conv.weight.grad.data(), ref.dw), 1e-5) << c.name << " dL/dW";
+    EXPECT_LT(relative_error(conv.weight.grad.data(), ref.dw),
+              dw_bound(conv.backward_weights_algorithm(x.shape())))
+        << c.name << " dL/dW";
     if (c.bias) {
       EXPECT_LT(relative_error(conv.bias.grad.data(), ref.db), 1e-5) << c.name << " dL/db";
     }
@@ -126,6 +133,34 @@ TEST(Winograd, SameResultAtEveryThreadCount) {
     }
     omp_set_num_threads(before);
   }
+}
+
+TEST(Winograd, BackwardWeightsAccumulatesOverBlocksAndCallers) {
+  // Blocks of 5 tiles: they split tile rows and span images (3 images of 3 x 3 tiles, the
+  // last tiles clipped at 10 x 9), so Z accumulates over 6 blocks; the kernel adds to what
+  // dW and db hold, as the layer's gradients do.
+  const nn::ConvGeometry g = nn::ConvGeometry::make(3, 5, 10, 9, 7, 3, 1, 1);
+  const std::vector<float> x = random_floats(g.N * g.Cin * g.H * g.W, 61);
+  const std::vector<float> dy = random_floats(g.N * g.Cout * g.P(), 62);
+  const std::vector<double> xd(x.begin(), x.end()), dyd(dy.begin(), dy.end());
+  std::vector<double> ref_dw(g.Cout * g.Cin * 9, 0.0), ref_db(g.Cout, 0.0);
+  nn::reference::conv2d_backward_weights<double>(g, xd.data(), dyd.data(), ref_dw.data());
+  nn::reference::conv2d_backward_bias<double>(g, dyd.data(), ref_db.data());
+  const int before = omp_get_max_threads();
+  for (int threads : {1, 2, 3})
+    for (int64_t block_tiles : {5, 0}) {
+      omp_set_num_threads(threads);
+      std::vector<float> dw(ref_dw.size(), 1.f), db(g.Cout, 2.f);
+      nn::winograd_conv_backward_weights(g, x.data(), dy.data(), dw.data(), db.data(),
+                                         block_tiles);
+      for (float& v : dw) v -= 1.f;
+      for (float& v : db) v -= 2.f;
+      EXPECT_LT(relative_error(dw.data(), ref_dw), dw_bound(ConvAlgorithm::Winograd))
+          << "threads " << threads << " block_tiles " << block_tiles;
+      EXPECT_LT(relative_error(db.data(), ref_db), 1e-5)
+          << "threads " << threads << " block_tiles " << block_tiles;
+    }
+  omp_set_num_threads(before);
 }
 
 TEST(Winograd, TransformOfDeltaKernelIsIdentityOnTiles) {
