@@ -2,8 +2,18 @@
 //   y = gamma_c (x - mu_g) / sqrt(var_g + eps) + beta_c   (biased variance over C/G*H*W).
 // Same in training and inference (no running statistics).
 // x must stay alive and unchanged until backward (xhat is recomputed from it).
-// Fast path: Eigen + OpenMP over (n, g); set_use_reference(true) runs the plain loops of
-// nn/reference/groupnorm_ref.h instead (default: fast).
+//
+// Fused epilogue (ResNet's norm + ReLU and norm + shortcut + ReLU in one pass over the
+// data after the statistics; off by default):
+//   set_relu(true):   y = ReLU(GN(x))
+//   forward(x, r):    y = GN(x) + r, or ReLU(GN(x) + r) with relu on; r: (N, C, H, W),
+//                     read in forward only.
+// backward(dy) then masks dy by y > 0 (relu), runs GN's backward on the masked dy, and
+// keeps the masked dy as residual_grad() = dL/dr when the last forward had a residual.
+//
+// Fast path: OpenMP over the N*C rows (n, c) of H*W values, vectorised with Eigen; row
+// statistics combine into group statistics in double. set_use_reference(true) runs the
+// plain loops of nn/reference/groupnorm_ref.h instead (default: fast).
 #pragma once
 
 #include "nn/layer.h"
@@ -18,13 +28,23 @@ class GroupNorm : public Layer {
   static GroupNorm with_channels_per_group(int64_t channels_per_group, int64_t channels,
                                            float eps = 1e-5f);
 
+  // x: (N, C, H, W) -> y: (N, C, H, W), y = GN(x) (ReLU'd with relu on).
   const Tensor& forward(const Tensor& x) override;
+  // y = GN(x) + r (ReLU'd with relu on); r must have x's shape (else ShapeError).
+  const Tensor& forward(const Tensor& x, const Tensor& residual);
+  // dL/dx (overwritten); adds dL/dgamma and dL/dbeta into the parameters' grads.
   const Tensor& backward(const Tensor& dy) override;
+  // dL/dr of the last backward, (N, C, H, W): dy masked by y > 0 (relu) or dy. Only after
+  // a backward that followed forward(x, r) (else std::logic_error).
+  const Tensor& residual_grad() const;
   void collect(const std::string& prefix, std::vector<NamedTensor>& out) override;
 
   int64_t groups() const { return groups_; }
   int64_t channels() const { return channels_; }
   float eps() const { return eps_; }
+
+  void set_relu(bool on) { relu_ = on; }
+  bool relu() const { return relu_; }
 
   void set_use_reference(bool on) { use_reference_ = on; }
   bool use_reference() const { return use_reference_; }
@@ -33,15 +53,25 @@ class GroupNorm : public Layer {
   Parameter bias;    // beta (C), init 0
 
  private:
-  void forward_fast(const Tensor& x);
+  const Tensor& forward_impl(const Tensor& x, const Tensor* residual);
+  void forward_fast(const Tensor& x, const Tensor* residual);
   void backward_fast(const Tensor& dy);
+  std::string name() const;  // "GroupNorm(G, C)", for error messages
 
   int64_t groups_, channels_;
   float eps_;
+  bool relu_ = false;
   bool use_reference_ = false;
   const Tensor* x_ = nullptr;
-  Tensor y_, dx_, mean_, inv_std_;  // mean_, inv_std_: (N, G)
-  Tensor sum_dy_, sum_dy_xhat_;     // (N, C): per-channel sums of the fast backward
+  bool had_residual_ = false;  // the last forward was forward(x, r)
+  bool have_dr_ = false;       // dr_ holds dL/dr of the last backward
+  Tensor y_, dx_, dr_;
+  Tensor mean_, inv_std_;  // (N, G)
+  // (N, C) per-row sums: forward: float mean m, sum (x - m), sum (x - m)^2 (see
+  // forward_fast); backward: sum g, sum g xhat.
+  Tensor row_a_, row_b_, row_c_;
+  Tensor coef_b_, coef_d_;  // (N, G): the fast backward's per-group dx coefficients
+  Tensor g_;                // (N, C, H, W): masked dy of the reference backward
 };
 
 }  // namespace cullnet::nn

@@ -1,11 +1,22 @@
 #include "nn/models/cullnet_resnet.h"
 
+// GCC 12 reports false -W(maybe-)uninitialized inside its own AVX-512 intrinsics when
+// inlining Eigen's vector code (-O3, and -O1 in the sanitizer build); the warning is about
+// the compiler's header, not ours.
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"
+
+#include <Eigen/Core>
 #include <cmath>
+#include <cstdlib>
 #include <random>
 #include <stdexcept>
+#include <string>
 
+#include "nn/layers/parallel.h"
 #include "nn/models/init.h"
 #include "nn/models/network_file.h"
+#include "nn/reference/merge_ref.h"
 
 namespace cullnet::nn::models {
 
@@ -54,10 +65,28 @@ void init_gn(GroupNorm& gn) {
   gn.bias.value.zero();
 }
 
-void add_into(const Tensor& a, const Tensor& b, Tensor& out) {
-  require_same_shape(a, b, "Bottleneck gradient sum");
+// out = a + b: the bottleneck's dL/dx from its main path and its shortcut.
+void add_into(const Tensor& a, const Tensor& b, Tensor& out, bool use_reference) {
+  if (a.shape() != b.shape()) require_same_shape(a, b, "Bottleneck gradient sum");
   out.resize(a.shape());
-  for (int64_t i = 0; i < a.numel(); ++i) out[i] = a[i] + b[i];
+  if (use_reference) {
+    reference::add_forward(a.data(), b.data(), a.numel(), out.data());
+    return;
+  }
+  detail::parallel_ranges(a.numel(), [&](int64_t begin, int64_t end) {
+    using ConstMap = Eigen::Map<const Eigen::ArrayXf>;
+    Eigen::Map<Eigen::ArrayXf>(out.data() + begin, end - begin) =
+        ConstMap(a.data() + begin, end - begin) + ConstMap(b.data() + begin, end - begin);
+  });
+}
+
+bool parse_fused_norm_environment() {
+  const char* env = std::getenv("CULLNET_FUSED_NORM");
+  if (!env || !*env) return true;
+  const std::string v = env;
+  if (v == "on") return true;
+  if (v == "off") return false;
+  throw std::invalid_argument("CULLNET_FUSED_NORM: unknown value '" + v + "' (expected on or off)");
 }
 
 }  // namespace
@@ -80,6 +109,12 @@ Bottleneck::Bottleneck(int64_t in_channels, int64_t planes, int64_t stride,
 }
 
 const Tensor& Bottleneck::forward(const Tensor& x) {
+  if (fused_) {
+    const Tensor& h1 = gn1_.forward(conv1_.forward(x));  // ReLU in gn1's epilogue
+    const Tensor& h2 = gn2_.forward(conv2_.forward(h1));
+    const Tensor& shortcut = down_conv_ ? down_gn_->forward(down_conv_->forward(x)) : x;
+    return gn3_.forward(conv3_.forward(h2), shortcut);  // ReLU(gn3(.) + shortcut)
+  }
   const Tensor& h1 = relu1_.forward(gn1_.forward(conv1_.forward(x)));
   const Tensor& h2 = relu2_.forward(gn2_.forward(conv2_.forward(h1)));
   const Tensor& h3 = gn3_.forward(conv3_.forward(h2));
@@ -88,11 +123,20 @@ const Tensor& Bottleneck::forward(const Tensor& x) {
 }
 
 const Tensor& Bottleneck::backward(const Tensor& dy) {
+  if (fused_) {
+    const Tensor& d3 = gn3_.backward(dy);
+    const Tensor& ds = gn3_.residual_grad();  // dy masked by the block's ReLU
+    const Tensor& d_main =
+        conv1_.backward(gn1_.backward(conv2_.backward(gn2_.backward(conv3_.backward(d3)))));
+    const Tensor& d_short = down_conv_ ? down_conv_->backward(down_gn_->backward(ds)) : ds;
+    add_into(d_main, d_short, dx_, use_reference_);
+    return dx_;
+  }
   const Tensor& ds = add_.backward(relu3_.backward(dy));  // dL/d(h3) == dL/d(shortcut)
   const Tensor& d_main = conv1_.backward(gn1_.backward(relu1_.backward(
       conv2_.backward(gn2_.backward(relu2_.backward(conv3_.backward(gn3_.backward(ds))))))));
   const Tensor& d_short = down_conv_ ? down_conv_->backward(down_gn_->backward(ds)) : ds;
-  add_into(d_main, d_short, dx_);
+  add_into(d_main, d_short, dx_, use_reference_);
   return dx_;
 }
 
@@ -126,10 +170,16 @@ void Bottleneck::set_use_reference(bool on) {
   for (GroupNorm* g : {&gn1_, &gn2_, &gn3_}) g->set_use_reference(on);
   for (ReLU* r : {&relu1_, &relu2_, &relu3_}) r->set_use_reference(on);
   add_.set_use_reference(on);
+  use_reference_ = on;
   if (down_conv_) {
     down_conv_->set_algorithm(a);
     down_gn_->set_use_reference(on);
   }
+}
+
+void Bottleneck::set_fused_norm(bool on) {
+  fused_ = on;
+  for (GroupNorm* g : {&gn1_, &gn2_, &gn3_}) g->set_relu(on);
 }
 
 void Bottleneck::init(std::mt19937_64& rng) {
@@ -172,6 +222,20 @@ CullNetResNet::CullNetResNet(const CullNetConfig& config)
     }
   }
   init(0);
+  set_fused_norm(fused_norm_default());
+}
+
+bool CullNetResNet::fused_norm_default() {
+  static const bool on = parse_fused_norm_environment();
+  return on;
+}
+
+void CullNetResNet::set_fused_norm(bool on) {
+  fused_norm_ = on;
+  logits_ = nullptr;
+  gn1_.set_relu(on);
+  for (auto& layer : layers_)
+    for (auto& block : layer) block->set_fused_norm(on);
 }
 
 void CullNetResNet::init(uint64_t seed) {
@@ -189,7 +253,8 @@ const Tensor& CullNetResNet::forward(const Tensor& x) {
   if (x.rank() != 4 || x.c() != config_.in_channels || x.h() < 32 || x.w() < 32)
     throw ShapeError("CullNetResNet: input (N, " + std::to_string(config_.in_channels) +
                      ", H, W) with H, W >= 32 expected, got " + x.shape().str());
-  const Tensor* h = &maxpool_.forward(relu_.forward(gn1_.forward(conv1_.forward(x))));
+  const Tensor& stem = gn1_.forward(conv1_.forward(x));  // fused: ReLU(gn1(.))
+  const Tensor* h = &maxpool_.forward(fused_norm_ ? stem : relu_.forward(stem));
   for (auto& layer : layers_)
     for (auto& block : layer) h = &block->forward(*h);
   logits_ = &fc_.forward(avgpool_.forward(*h));
@@ -207,7 +272,8 @@ const Tensor& CullNetResNet::backward_logits(const Tensor& dlogit) {
   const Tensor* d = &avgpool_.backward(fc_.backward(dlogit));  // fc: dx shaped as x
   for (auto l = layers_.rbegin(); l != layers_.rend(); ++l)
     for (auto b = l->rbegin(); b != l->rend(); ++b) d = &(*b)->backward(*d);
-  return conv1_.backward(gn1_.backward(relu_.backward(maxpool_.backward(*d))));
+  const Tensor& d_stem = maxpool_.backward(*d);
+  return conv1_.backward(gn1_.backward(fused_norm_ ? d_stem : relu_.backward(d_stem)));
 }
 
 std::vector<NamedTensor> CullNetResNet::collect() {

@@ -52,6 +52,9 @@ struct CullNetConfig {
 // torchvision's Bottleneck with GroupNorm:
 //   y = ReLU(gn3(conv3(ReLU(gn2(conv2(ReLU(gn1(conv1(x))))))) + shortcut(x)),
 //   shortcut = downsample (1x1 stride-s conv + gn) or identity.
+// Fused (default, see CullNetResNet::set_fused_norm): gn1 and gn2 apply their ReLU, gn3
+// adds the shortcut and applies ReLU, each in its own output pass (GroupNorm's epilogue);
+// unfused: separate GroupNorm, ReLU and Add layers. Same parameters either way.
 class Bottleneck : public Layer {
  public:
   Bottleneck(int64_t in_channels, int64_t planes, int64_t stride, const CullNetConfig& config);
@@ -61,6 +64,7 @@ class Bottleneck : public Layer {
   void collect(const std::string& prefix, std::vector<NamedTensor>& out) override;
   void set_training(bool training) override;
   void set_use_reference(bool on);  // see CullNetResNet::set_use_reference
+  void set_fused_norm(bool on);     // see CullNetResNet::set_fused_norm
   void init(std::mt19937_64& rng);
   double flops(const Shape& input, Shape& output) const;
 
@@ -71,6 +75,8 @@ class Bottleneck : public Layer {
   std::unique_ptr<Conv2d> down_conv_;
   std::unique_ptr<GroupNorm> down_gn_;
   Add add_;
+  bool fused_ = false;
+  bool use_reference_ = false;
   Tensor dx_;
 };
 
@@ -96,6 +102,16 @@ class CullNetResNet {
   // true: every layer runs its plain reference loops (conv: ConvAlgorithm::Reference);
   // false (default): the fast kernels.
   void set_use_reference(bool on);
+  // true: every GroupNorm that a ReLU (and in a bottleneck's last norm, the shortcut add)
+  // follows applies them in its own output pass and backward (GroupNorm's fused epilogue);
+  // false: separate GroupNorm, ReLU and Add layers. Same results up to rounding, same
+  // tensor names. Default: fused_norm_default(). A switch discards the last forward:
+  // backward before the next forward throws std::logic_error.
+  void set_fused_norm(bool on);
+  bool fused_norm() const { return fused_norm_; }
+  // Process-wide default, read once from the environment: CULLNET_FUSED_NORM=on|off
+  // (unset or empty: on; another value throws std::invalid_argument naming it).
+  static bool fused_norm_default();
   // torchvision's init: conv kaiming_normal(fan_out, relu), GN gamma 1 / beta 0,
   // fc U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weight and bias. Seeded.
   void init(uint64_t seed);
@@ -109,6 +125,7 @@ class CullNetResNet {
  private:
   CullNetConfig config_;
   bool training_ = true;
+  bool fused_norm_ = false;
   Conv2d conv1_;
   GroupNorm gn1_;
   ReLU relu_;

@@ -5,6 +5,9 @@
 //   mu = 1/M sum x,  var = 1/M sum (x - mu)^2  (M = C/G*H*W),
 //   xhat = (x - mu) / sqrt(var + eps),  y = gamma_c xhat + beta_c.
 // Sums accumulate in double, so that the float instantiation is an accurate yardstick.
+// The fused epilogue (GroupNorm::set_relu, forward(x, r)) is groupnorm_forward followed
+// by groupnorm_epilogue_forward; its backward is groupnorm_epilogue_backward followed by
+// groupnorm_backward on the masked dy.
 #pragma once
 
 #include <cmath>
@@ -73,6 +76,23 @@ void groupnorm_backward(const T* x, const T* dy, int64_t N, int64_t C, int64_t H
           dx[k] = rstd * (gamma[c] * dy[k] - sum_dxhat / M - xhat * sum_dxhat_xhat / M);
         }
     }
+}
+
+// Fused epilogue, in place on y = GN(x): y = ReLU(y + r) (relu), or y + r; r may be null
+// (no residual). n elements of (N, C, H, W).
+template <class T>
+void groupnorm_epilogue_forward(const T* r, bool relu, int64_t n, T* y) {
+  for (int64_t i = 0; i < n; ++i) {
+    const T z = r ? y[i] + r[i] : y[i];
+    y[i] = relu && !(z > 0) ? T(0) : z;
+  }
+}
+
+// g = dy where y > 0, else 0 (relu; y is the epilogue's output, the gradient at 0 is 0 as
+// in PyTorch), or g = dy (no relu). g is both dL/dr and the dy of groupnorm_backward.
+template <class T>
+void groupnorm_epilogue_backward(const T* y, const T* dy, bool relu, int64_t n, T* g) {
+  for (int64_t i = 0; i < n; ++i) g[i] = relu && !(y[i] > 0) ? T(0) : dy[i];
 }
 
 }  // namespace cullnet::nn::reference

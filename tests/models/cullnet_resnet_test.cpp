@@ -94,6 +94,51 @@ TEST(CullNet, FullWidthForwardOnce) {
   EXPECT_THROW(net.backward(y), std::logic_error);  // inference mode
 }
 
+// Fused GroupNorm epilogues (norm + ReLU, norm + shortcut + ReLU) against the separate
+// GroupNorm, ReLU and Add layers, on the whole network at a small width: scores in both
+// modes, dL/dx and every parameter gradient of a training step. Both use the fast kernels,
+// so only the wiring and the epilogue differ.
+TEST(CullNet, FusedNormMatchesSeparateLayers) {
+  CullNetConfig c;
+  c.width = 0.125;  // stem GroupNorm (6, 8, 32, 32) runs the parallel kernel
+  c.channels_per_group = 4;
+  c.input_size = 64;
+  CullNetResNet fused(c), plain(c);
+  fused.init(7);
+  plain.init(7);
+  fused.set_fused_norm(true);
+  plain.set_fused_norm(false);
+  EXPECT_TRUE(fused.fused_norm());
+  EXPECT_FALSE(plain.fused_norm());
+  Tensor x({6, 4, 64, 64}), dy({6, 1});
+  test::fill_uniform(x, 8, 0, 1);
+  test::fill_uniform(dy, 9);
+  for (bool training : {false, true}) {
+    fused.set_training(training);
+    plain.set_training(training);
+    const Tensor& yf = fused.forward(x);
+    const Tensor& yp = plain.forward(x);
+    EXPECT_LE(test::max_relative_error(yf, yp), 1e-5) << "scores, training " << training;
+    EXPECT_LE(test::max_relative_error(fused.logits(), plain.logits()), 1e-5);
+  }
+  // The logits' spread says the scores are not saturated, so dL/dx reaches every layer.
+  EXPECT_GT(test::max_abs(fused.logits()), 1e-3f);
+  const Tensor& dxf = fused.backward(dy);
+  const Tensor& dxp = plain.backward(dy);
+  EXPECT_GT(test::max_abs(dxp), 0.f);
+  EXPECT_LE(test::max_relative_error(dxf, dxp), 1e-4) << "dL/dx";
+  const std::vector<NamedTensor> tf = fused.collect(), tp = plain.collect();
+  ASSERT_EQ(tf.size(), tp.size());
+  for (size_t i = 0; i < tf.size(); ++i) {
+    ASSERT_EQ(tf[i].name, tp[i].name);
+    EXPECT_GT(test::max_abs(tp[i].param->grad), 0.f) << tp[i].name;
+    EXPECT_LE(test::max_relative_error(tf[i].param->grad, tp[i].param->grad), 1e-4) << tf[i].name;
+  }
+  // A switch discards the forward: backward would otherwise run the other path's masks.
+  fused.set_fused_norm(false);
+  EXPECT_THROW(fused.backward(dy), std::logic_error);
+}
+
 TEST(CullNet, OddInputSizeAndBatch) {
   CullNetConfig c;
   c.width = 0.0625;

@@ -2,8 +2,12 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
 
+#include "nn/layers/activation.h"
+#include "nn/layers/merge.h"
 #include "nn/reference/groupnorm_ref.h"
 #include "tests/nn/layer_test_util.h"
 
@@ -30,9 +34,23 @@ const GnCase kCases[] = {
     {"G=2 1x1 spatial 3x8x1x1", 2, {3, 8, 1, 1}},
 };
 
+// Above the OpenMP threshold (32768 elements): the fast path's three parallel phases.
 const GnCase kLargeCases[] = {
-    {"G=4 parallel 2x32x23x25", 4, {2, 32, 23, 25}},  // above the OpenMP threshold
+    {"G=4 parallel 2x32x23x25", 4, {2, 32, 23, 25}},
+    {"G=1 parallel 3x64x13x17", 1, {3, 64, 13, 17}},
+    {"G=C parallel 2x40x21x21", 40, {2, 40, 21, 21}},
+    {"G=64 4x4 spatial 6x512x4x4 (ResNet layer4)", 64, {6, 512, 4, 4}},
 };
+
+// The fused epilogue's four forms: y = GN(x), ReLU(GN(x)), GN(x) + r, ReLU(GN(x) + r).
+struct Epilogue {
+  bool relu, residual;
+  std::string str() const {
+    return std::string(relu ? " relu" : "") + (residual ? " +r" : "") +
+           (!relu && !residual ? " plain" : "");
+  }
+};
+const Epilogue kEpilogues[] = {{false, false}, {true, false}, {false, true}, {true, true}};
 
 void randomise(GroupNorm& gn, uint32_t seed) {
   gn.weight.value = random_tensor({gn.channels()}, seed, 0.5f, 1.5f);
@@ -63,6 +81,69 @@ TEST(GroupNorm, FastMatchesReferenceOnShapeTable) {
     expect_close(fast.weight.grad, ref.weight.grad, 2e-6, std::string(c.name) + " dgamma");
     expect_close(fast.bias.grad, ref.bias.grad, 2e-6, std::string(c.name) + " dbeta");
   }
+}
+
+// Fast fused epilogue against the reference layer (plain GN loops + plain epilogue loops):
+// y, dx, dgamma, dbeta and dL/dr on every shape x epilogue.
+TEST(GroupNorm, FusedFastMatchesReferenceOnShapeTable) {
+  std::vector<GnCase> cases(std::begin(kCases), std::end(kCases));
+  cases.insert(cases.end(), std::begin(kLargeCases), std::end(kLargeCases));
+  for (const GnCase& c : cases)
+    for (const Epilogue& e : kEpilogues) {
+      const std::string name = std::string(c.name) + e.str();
+      GroupNorm fast(c.groups, c.shape[1]), ref(c.groups, c.shape[1]);
+      for (GroupNorm* gn : {&fast, &ref}) {
+        randomise(*gn, 41);
+        gn->set_relu(e.relu);
+      }
+      ref.set_use_reference(true);
+      const Tensor x = input(c.shape, 42), r = random_tensor(c.shape, 43),
+                   dy = random_tensor(c.shape, 44);
+      const Tensor& yf = e.residual ? fast.forward(x, r) : fast.forward(x);
+      const Tensor& yr = e.residual ? ref.forward(x, r) : ref.forward(x);
+      expect_close(yf, yr, 2e-6, name + " y");
+      if (e.relu) {  // the mask is not trivial
+        int64_t zeros = 0;
+        for (int64_t i = 0; i < yr.numel(); ++i) zeros += yr[i] == 0.f;
+        EXPECT_GT(zeros, yr.numel() / 10) << name;
+        EXPECT_LT(zeros, yr.numel() * 9 / 10) << name;
+      }
+      expect_close(fast.backward(dy), ref.backward(dy), 2e-6, name + " dx");
+      expect_close(fast.weight.grad, ref.weight.grad, 2e-6, name + " dgamma");
+      expect_close(fast.bias.grad, ref.bias.grad, 2e-6, name + " dbeta");
+      if (e.residual) {
+        expect_close(fast.residual_grad(), ref.residual_grad(), 0.0, name + " dr");
+      } else {
+        EXPECT_THROW(fast.residual_grad(), std::logic_error) << name;
+        EXPECT_THROW(ref.residual_grad(), std::logic_error) << name;
+      }
+    }
+}
+
+// The fused layer against the composition it replaces: GroupNorm, then Add, then ReLU
+// layers (fast paths), forward and every gradient (dL/dr is what Add hands the shortcut).
+TEST(GroupNorm, FusedMatchesSeparateLayers) {
+  for (const GnCase& c : kLargeCases)
+    for (const Epilogue& e : kEpilogues) {
+      const std::string name = std::string(c.name) + e.str();
+      GroupNorm fused(c.groups, c.shape[1]), plain(c.groups, c.shape[1]);
+      randomise(fused, 51);
+      randomise(plain, 51);
+      fused.set_relu(e.relu);
+      Add add;
+      ReLU relu;
+      const Tensor x = input(c.shape, 52), r = random_tensor(c.shape, 53),
+                   dy = random_tensor(c.shape, 54);
+      const Tensor* y = &plain.forward(x);
+      if (e.residual) y = &add.forward(*y, r);
+      if (e.relu) y = &relu.forward(*y);
+      expect_close(e.residual ? fused.forward(x, r) : fused.forward(x), *y, 1e-6, name + " y");
+      const Tensor& g = e.relu ? relu.backward(dy) : dy;  // == dL/dr
+      expect_close(fused.backward(dy), plain.backward(add.backward(g)), 1e-6, name + " dx");
+      expect_close(fused.weight.grad, plain.weight.grad, 1e-6, name + " dgamma");
+      expect_close(fused.bias.grad, plain.bias.grad, 1e-6, name + " dbeta");
+      if (e.residual) expect_close(fused.residual_grad(), g, 0.0, name + " dr");
+    }
 }
 
 // L = sum(r * y): float backward (fast and reference paths) against central differences of
@@ -102,6 +183,90 @@ TEST(GroupNorm, GradientCheck) {
           to_vector(gn.bias.grad), kTol);
     }
   }
+}
+
+// The fused op y = ReLU(GN(x) + r) (and its relu / residual subsets) in double: dx, dgamma,
+// dbeta and dr of the float backward against central differences of the double reference
+// (groupnorm_forward + groupnorm_epilogue_forward). A point is skipped when its +-h
+// perturbation moves any pre-activation z = GN(x) + r across the ReLU kink at 0 (every z of
+// a group depends on every x of it); the test checks that few points are skipped.
+TEST(GroupNorm, FusedGradientCheck) {
+  constexpr double kTol = 1e-5, kH = 1e-4;
+  for (const GnCase& c : kCases)
+    for (const Epilogue& e : kEpilogues) {
+      if (!e.relu && !e.residual) continue;  // GradientCheck above
+      for (bool use_reference : {false, true}) {
+        const std::string name = std::string("GroupNorm fused ") + c.name + e.str() +
+                                 (use_reference ? " [ref]" : " [fast]");
+        GroupNorm gn(c.groups, c.shape[1]);
+        randomise(gn, 61);
+        gn.set_relu(e.relu);
+        gn.set_use_reference(use_reference);
+        const Tensor x = input(c.shape, 62), res = random_tensor(c.shape, 63),
+                     w = random_tensor(c.shape, 64);
+        if (e.residual)
+          gn.forward(x, res);
+        else
+          gn.forward(x);
+        const std::vector<float> dx = to_vector(gn.backward(w));
+        const std::vector<float> dr = e.residual ? to_vector(gn.residual_grad()) : dx;
+
+        const int64_t N = c.shape[0], C = c.shape[1], HW = c.shape[2] * c.shape[3], G = c.groups;
+        const std::vector<float> ws = to_vector(w);
+        // Inputs of the double function, in one struct so that each check varies one.
+        struct Args {
+          std::vector<double> x, gamma, beta, r;
+        };
+        const Args base{to_double(x), to_double(gn.weight.value), to_double(gn.bias.value),
+                        to_double(res)};
+        // z = GN(x) + r, before the ReLU.
+        auto pre_activation = [&](const Args& a) {
+          std::vector<double> z(a.x.size()), mean(N * G), inv_std(N * G);
+          reference::groupnorm_forward(a.x.data(), N, C, HW, G, a.gamma.data(), a.beta.data(), 1e-5,
+                                       z.data(), mean.data(), inv_std.data());
+          reference::groupnorm_epilogue_forward(e.residual ? a.r.data() : nullptr, false,
+                                                static_cast<int64_t>(z.size()), z.data());
+          return z;
+        };
+        auto loss = [&](const Args& a) {
+          std::vector<double> y = pre_activation(a);
+          if (e.relu)
+            for (double& v : y) v = std::max(v, 0.0);
+          return test::weighted_sum(y, ws);
+        };
+        size_t points = 0, skipped = 0;
+        // member: which input of Args is perturbed.
+        auto check = [&](const std::string& what, std::vector<double> Args::*member,
+                         const std::vector<float>& analytic) {
+          auto f = [&](const std::vector<double>& t) {
+            Args a = base;
+            a.*member = t;
+            return loss(a);
+          };
+          auto kink = [&](size_t i) {
+            if (!e.relu) return false;
+            Args plus = base, minus = base;
+            (plus.*member)[i] += kH;
+            (minus.*member)[i] -= kH;
+            const std::vector<double> zp = pre_activation(plus), zm = pre_activation(minus);
+            ++points;
+            for (size_t j = 0; j < zp.size(); ++j)
+              if ((zp[j] > 0) != (zm[j] > 0)) return ++skipped, true;
+            return false;
+          };
+          expect_gradient(name + what, f, base.*member, analytic, kTol, kink);
+        };
+        check(" dx", &Args::x, dx);
+        check(" dgamma", &Args::gamma, to_vector(gn.weight.grad));
+        check(" dbeta", &Args::beta, to_vector(gn.bias.grad));
+        if (e.residual) check(" dr", &Args::r, dr);
+        if (e.relu)
+          std::printf("[gradcheck] %s: %zu of %zu points at the kink\n", name.c_str(), skipped,
+                      points);
+        EXPECT_LE(skipped * 10, points)
+            << name << ": " << skipped << " of " << points << " points skipped at the ReLU kink";
+      }
+    }
 }
 
 // x: (2, 4, 1, 2), 2 groups of 2 channels. Sample 0: group 0 holds 1, 3, 5, 7 (mean 4,
@@ -180,6 +345,9 @@ TEST(GroupNorm, ShapeErrors) {
   const Tensor x({2, 4, 3, 3});
   gn.forward(x);
   EXPECT_THROW(gn.backward(Tensor({1, 4, 3, 3})), ShapeError);
+  EXPECT_THROW(gn.forward(x, Tensor({2, 4, 3, 2})), ShapeError);
+  gn.backward(x);
+  EXPECT_THROW(gn.residual_grad(), std::logic_error);  // last forward had no residual
 }
 
 }  // namespace
