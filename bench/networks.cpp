@@ -42,6 +42,13 @@ void fill(Tensor& t, uint32_t seed) {
   for (int64_t i = 0; i < t.numel(); ++i) t[i] = u(rng);
 }
 
+// Calls before the timed loop: the first touches every buffer; the second is needed too,
+// because glibc's malloc raises its mmap threshold only when the first large block is
+// freed, so Eigen's per-product packing buffers still come fresh from the kernel (and
+// fault) in the second call (measured on kpn_train_step: about 500 faults each in the
+// second forward and backward, none from the third on).
+constexpr int kWarmUpSteps = 2;
+
 long minor_faults() {
   rusage u{};
   getrusage(RUSAGE_SELF, &u);
@@ -63,7 +70,7 @@ void kpn_forward(benchmark::State& state) {
   net.set_training(false);
   Tensor x({1, 3, 416, 416});
   fill(x, 2);
-  net.forward(x);  // warm-up: first touch of every buffer
+  for (int i = 0; i < kWarmUpSteps; ++i) net.forward(x);  // warm-up
   const long faults0 = minor_faults();
   for (auto _ : state) benchmark::DoNotOptimize(net.forward(x)[2]->data());
   report(state, net.flops(1), faults0);
@@ -81,7 +88,11 @@ void kpn_train_step(benchmark::State& state) {
     fill(r[k], 10 + k);
   }
   const auto tensors = net.collect();
-  net.backward(r[0], r[1], r[2]);  // warm-up: first touch of every buffer
+  net.backward(r[0], r[1], r[2]);
+  for (int i = 1; i < kWarmUpSteps; ++i) {  // warm-up
+    net.forward(x);
+    net.backward(r[0], r[1], r[2]);
+  }
   const long faults0 = minor_faults();
   for (auto _ : state) {
     zero_grad(tensors);
@@ -98,7 +109,7 @@ void cullnet_forward(benchmark::State& state) {
   const int64_t batch = state.range(0);
   Tensor x({batch, 4, 112, 112});
   fill(x, 3);
-  net.forward(x);  // warm-up: first touch of every buffer
+  for (int i = 0; i < kWarmUpSteps; ++i) net.forward(x);  // warm-up
   const long faults0 = minor_faults();
   for (auto _ : state) benchmark::DoNotOptimize(net.forward(x).data());
   report(state, net.flops(batch), faults0);
@@ -112,8 +123,10 @@ void cullnet_train_step(benchmark::State& state) {
   Tensor r({8, 1});
   fill(r, 4);
   const auto tensors = net.collect();
-  net.forward(x);
-  net.backward(r);  // warm-up: first touch of every buffer
+  for (int i = 0; i < kWarmUpSteps; ++i) {  // warm-up
+    net.forward(x);
+    net.backward(r);
+  }
   const long faults0 = minor_faults();
   for (auto _ : state) {
     zero_grad(tensors);
