@@ -39,6 +39,14 @@ BatchNorm2d::BatchNorm2d(int64_t channels, float eps, float momentum)
   inv_std_.resize({channels});
 }
 
+void BatchNorm2d::set_fused_leaky_relu(float slope) {
+  if (!(slope > 0))
+    throw std::invalid_argument("BatchNorm2d: a fused LeakyReLU needs a slope > 0, got " +
+                                std::to_string(slope));
+  fused_leaky_ = true;
+  slope_ = slope;
+}
+
 void BatchNorm2d::collect(const std::string& prefix, std::vector<NamedTensor>& out) {
   out.push_back({prefix + "weight", &weight.value, &weight});
   out.push_back({prefix + "bias", &bias.value, &bias});
@@ -76,6 +84,8 @@ const Tensor& BatchNorm2d::forward(const Tensor& x) {
       reference::batchnorm2d_forward_infer(x.data(), N, C, HW, weight.value.data(),
                                            bias.value.data(), mean_.data(), var_.data(), eps_,
                                            y_.data());
+    if (fused_leaky_)
+      for (int64_t i = 0; i < y_.numel(); ++i) y_[i] = y_[i] > 0 ? y_[i] : slope_ * y_[i];
   } else {
     forward_fast(x);
   }
@@ -114,9 +124,14 @@ void BatchNorm2d::forward_fast(const Tensor& x) {
       var_[c] = var;
     }
     const float scale = weight.value[c] * inv_std, beta = bias.value[c];
-    for (int64_t n = 0; n < N; ++n)
-      ArrayMap(y_.data() + (n * C + c) * HW, HW) =
-          (ConstArrayMap(x.data() + (n * C + c) * HW, HW) - mu) * scale + beta;
+    for (int64_t n = 0; n < N; ++n) {
+      ArrayMap y(y_.data() + (n * C + c) * HW, HW);
+      const auto z = (ConstArrayMap(x.data() + (n * C + c) * HW, HW) - mu) * scale + beta;
+      if (fused_leaky_)
+        y = (z > 0.f).select(z, slope_ * z);
+      else
+        y = z;
+    }
   }
 }
 
@@ -127,7 +142,13 @@ const Tensor& BatchNorm2d::backward(const Tensor& dy) {
   dx_.resize(dy.shape());
   if (use_reference_) {
     const int64_t HW = dy.h() * dy.w();
-    reference::batchnorm2d_backward(x_->data(), dy.data(), dy.n(), channels_, HW,
+    const Tensor* g = &dy;
+    if (fused_leaky_) {  // dL/d(BN output) = dy LeakyReLU'(.), with y > 0 iff BN(x) > 0
+      masked_dy_.resize(dy.shape());
+      for (int64_t i = 0; i < dy.numel(); ++i) masked_dy_[i] = y_[i] > 0 ? dy[i] : slope_ * dy[i];
+      g = &masked_dy_;
+    }
+    reference::batchnorm2d_backward(x_->data(), g->data(), dy.n(), channels_, HW,
                                     weight.value.data(), mean_.data(), var_.data(), eps_,
                                     batch_stats_, dx_.data(), weight.grad.data(), bias.grad.data());
   } else {
@@ -136,7 +157,8 @@ const Tensor& BatchNorm2d::backward(const Tensor& dy) {
   return dx_;
 }
 
-// With xhat = (x - mu) inv_std, S1 = sum dy, S2 = sum dy xhat over (N, H, W):
+// With xhat = (x - mu) inv_std, S1 = sum dy, S2 = sum dy xhat over (N, H, W) (dy: dL/d(BN
+// output), with a fused activation dy LeakyReLU'(y), recomputed in both passes):
 //   dgamma += S2, dbeta += S1,
 //   dx = gamma inv_std (dy - S1/M - xhat S2/M)      (batch statistics)
 //      = a dy + b (x - mu) + d,  a = gamma inv_std, b = -a inv_std S2/M, d = -a S1/M;
@@ -150,9 +172,16 @@ void BatchNorm2d::backward_fast(const Tensor& dy) {
     const float mu = mean_[c], inv_std = inv_std_[c];
     double s1 = 0, s2 = 0;
     for (int64_t n = 0; n < N; ++n) {
-      const ConstArrayMap g(dy.data() + (n * C + c) * HW, HW);
-      s1 += g.sum();
-      s2 += (g * (ConstArrayMap(x.data() + (n * C + c) * HW, HW) - mu)).sum();
+      const int64_t at = (n * C + c) * HW;
+      const ConstArrayMap dyp(dy.data() + at, HW), xp(x.data() + at, HW);
+      if (fused_leaky_) {
+        const auto g = (ConstArrayMap(y_.data() + at, HW) > 0.f).select(dyp, slope_ * dyp);
+        s1 += g.sum();
+        s2 += (g * (xp - mu)).sum();
+      } else {
+        s1 += dyp.sum();
+        s2 += (dyp * (xp - mu)).sum();
+      }
     }
     s2 *= inv_std;
     weight.grad[c] += static_cast<float>(s2);
@@ -160,10 +189,16 @@ void BatchNorm2d::backward_fast(const Tensor& dy) {
     const float a = weight.value[c] * inv_std;
     const float b = batch_stats_ ? static_cast<float>(-a * inv_std * s2 / M) : 0.f;
     const float d = batch_stats_ ? static_cast<float>(-a * s1 / M) : 0.f;
-    for (int64_t n = 0; n < N; ++n)
-      ArrayMap(dx_.data() + (n * C + c) * HW, HW) =
-          a * ConstArrayMap(dy.data() + (n * C + c) * HW, HW) +
-          b * (ConstArrayMap(x.data() + (n * C + c) * HW, HW) - mu) + d;
+    for (int64_t n = 0; n < N; ++n) {
+      const int64_t at = (n * C + c) * HW;
+      const ConstArrayMap dyp(dy.data() + at, HW), xp(x.data() + at, HW);
+      ArrayMap dx(dx_.data() + at, HW);
+      if (fused_leaky_)
+        dx = a * (ConstArrayMap(y_.data() + at, HW) > 0.f).select(dyp, slope_ * dyp) +
+             b * (xp - mu) + d;
+      else
+        dx = a * dyp + b * (xp - mu) + d;
+    }
   }
 }
 

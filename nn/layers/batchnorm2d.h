@@ -9,6 +9,10 @@
 // x must stay alive and unchanged until backward (xhat is recomputed from it).
 // Fast path: Eigen + OpenMP over channels; set_use_reference(true) runs the plain loops
 // of nn/reference/batchnorm2d_ref.h instead (default: fast).
+// A fused LeakyReLU (set_fused_leaky_relu) makes the layer y = LeakyReLU(BN(x)) in one
+// output pass, and its backward takes dL/dy of that: the activation's derivative (1 where
+// y > 0, else the slope) is applied to dy on the fly, so Darknet's training block needs
+// no separate activation layer and no pass of its own over the data.
 #pragma once
 
 #include "nn/layer.h"
@@ -27,6 +31,11 @@ class BatchNorm2d : public Layer {
   float eps() const { return eps_; }
   float momentum() const { return momentum_; }
 
+  // slope > 0; a slope of 0 would lose the sign information backward needs from y.
+  void set_fused_leaky_relu(float slope);
+  void clear_fused_activation() { fused_leaky_ = false; }
+  bool fused_leaky_relu() const { return fused_leaky_; }
+
   void set_use_reference(bool on) { use_reference_ = on; }
   bool use_reference() const { return use_reference_; }
 
@@ -42,11 +51,14 @@ class BatchNorm2d : public Layer {
   int64_t channels_;
   float eps_, momentum_;
   bool use_reference_ = false;
+  bool fused_leaky_ = false;
+  float slope_ = 0.1f;
   const Tensor* x_ = nullptr;
   bool batch_stats_ = false;  // whether the last forward used batch statistics
   // Statistics the last forward normalised with, (C) each: batch or running ones.
   Tensor mean_, var_, inv_std_;
   Tensor y_, dx_;
+  Tensor masked_dy_;  // the reference path's dL/d(BN output) when the activation is fused
 };
 
 }  // namespace cullnet::nn

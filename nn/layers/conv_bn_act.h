@@ -2,9 +2,11 @@
 // LeakyReLU(0.1) (or no activation).
 //   x: (N, Cin, H, W) -> y: (N, Cout, Ho, Wo)
 //
-// Training mode runs the three layers in sequence (BatchNorm with batch statistics) and
-// backward goes back through them. Inference mode runs ONE fused convolution: BatchNorm
-// folded into the conv's weights and bias,
+// Training mode runs the conv and then BatchNorm (batch statistics) with the LeakyReLU
+// fused into BatchNorm's output pass and backward (BatchNorm2d::set_fused_leaky_relu);
+// set_fused_activation(false) runs the three layers in sequence instead (the plain path
+// the tests compare against). Backward goes back through them. Inference mode runs ONE fused
+// convolution: BatchNorm folded into the conv's weights and bias,
 //   W'(co) = W(co) gamma(co) / sqrt(var(co) + eps),  b'(co) = beta(co) - mean(co) gamma(co) /
 //   sqrt(var(co) + eps)
 // (running statistics), with the activation applied in the conv's output pass.
@@ -47,6 +49,9 @@ class ConvBnAct : public Layer {
   void prepare_inference();
   // Kernel choice for both the training conv and the folded one.
   void set_algorithm(ConvAlgorithm a);
+  // Training: LeakyReLU fused into BatchNorm (default true) or a layer of its own.
+  void set_fused_activation(bool on);
+  bool fused_activation() const { return fused_activation_; }
 
   const ConvBnActOptions& options() const { return options_; }
   Shape output_shape(const Shape& input) const { return conv.output_shape(input); }
@@ -61,6 +66,7 @@ class ConvBnAct : public Layer {
 
   ConvBnActOptions options_;
   Conv2d folded_;  // inference: W', b', fused activation
+  bool fused_activation_ = true;
   bool folded_valid_ = false;
   double folded_fingerprint_ = 0;
 };

@@ -72,11 +72,14 @@ ConvBnAct make_block(const BlockCase& c) {
   return block;
 }
 
-class ConvBnActTraining : public ::testing::TestWithParam<BlockCase> {};
+// (case, fused): the activation fused into BatchNorm (the default) or a layer of its own.
+class ConvBnActTraining : public ::testing::TestWithParam<std::tuple<BlockCase, bool>> {};
 
 TEST_P(ConvBnActTraining, ForwardAndGradientsMatchDoubleComposition) {
-  const BlockCase c = GetParam();
+  const auto [c, fused] = GetParam();
   ConvBnAct block = make_block(c);
+  block.set_fused_activation(fused);
+  EXPECT_EQ(block.bn.fused_leaky_relu(), fused && c.leaky);
   Tensor x({c.N, c.Cin, c.H, c.W});
   fill(x, 54);
   const Tensor& y = block.forward(x);
@@ -121,10 +124,42 @@ TEST_P(ConvBnActTraining, ForwardAndGradientsMatchDoubleComposition) {
   EXPECT_LT(gb.relative(), kTol) << c.name << " dL/dbeta";
 }
 
-INSTANTIATE_TEST_SUITE_P(Table, ConvBnActTraining, ::testing::ValuesIn(kBlockCases),
-                         [](const ::testing::TestParamInfo<BlockCase>& i) {
-                           return std::string(i.param.name);
+INSTANTIATE_TEST_SUITE_P(Table, ConvBnActTraining,
+                         ::testing::Combine(::testing::ValuesIn(kBlockCases), ::testing::Bool()),
+                         [](const ::testing::TestParamInfo<std::tuple<BlockCase, bool>>& i) {
+                           return std::string(std::get<0>(i.param).name) +
+                                  (std::get<1>(i.param) ? "_fused" : "_layers");
                          });
+
+TEST(ConvBnAct, FusedActivationMatchesSeparateLayersInBothPaths) {
+  // The fused BatchNorm + LeakyReLU against BatchNorm and LeakyReLU run one after the
+  // other, for the fast and the reference BatchNorm, forward and every gradient.
+  const BlockCase c{"odd", 3, 4, 5, 7, 6, 3, 1, 1, true};
+  for (bool reference : {false, true}) {
+    std::vector<std::vector<float>> results[2];
+    for (bool fused : {false, true}) {
+      ConvBnAct block = make_block(c);
+      block.set_fused_activation(fused);
+      block.bn.set_use_reference(reference);
+      block.act.set_use_reference(reference);
+      Tensor x({c.N, c.Cin, c.H, c.W});
+      fill(x, 71);
+      const Tensor& y = block.forward(x);
+      Tensor dy(y.shape());
+      fill(dy, 72);
+      results[fused] = {values(y), values(block.backward(dy)), values(block.conv.weight.grad),
+                        values(block.bn.weight.grad), values(block.bn.bias.grad)};
+    }
+    const char* what[] = {"y", "dx", "dW", "dgamma", "dbeta"};
+    for (int k = 0; k < 5; ++k) {
+      const std::vector<double> ref(results[0][k].begin(), results[0][k].end());
+      EXPECT_LT(relative_error(results[1][k].data(), ref), 1e-5)
+          << what[k] << (reference ? " reference" : " fast");
+    }
+  }
+  nn::BatchNorm2d bn(3);
+  EXPECT_THROW(bn.set_fused_leaky_relu(0.f), std::invalid_argument);
+}
 
 TEST(ConvBnAct, InferenceFoldsBatchNormAndFusesActivation) {
   for (const BlockCase& c : kBlockCases)
@@ -141,6 +176,7 @@ TEST(ConvBnAct, InferenceFoldsBatchNormAndFusesActivation) {
       Tensor x({c.N, c.Cin, c.H, c.W});
       fill(x, 58);
       // Unfused: the same layers one after the other, in inference mode.
+      block.set_fused_activation(false);
       block.conv.set_training(false);
       block.bn.set_training(false);
       block.act.set_training(false);
