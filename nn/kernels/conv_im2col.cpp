@@ -26,8 +26,11 @@ constexpr int64_t kBatchImagesBelow = 128;
 constexpr int64_t kBatchedColumnFloats = int64_t{8} << 20;
 // Backward-weights rewrites its dW block once per band: at least this many columns.
 constexpr int64_t kMinWeightBandColumns = 512;
-// Backward-weights keeps a private dW per thread up to this size (4 MiB).
+// Backward-weights keeps a private dW per thread up to this size (4 MiB), when there are
+// at least this many bands per thread (measured on the 1x1 layers at 13x13, one band:
+// the private path ran on one thread, 107 GFLOP/s).
 constexpr int64_t kPrivateWeightFloats = int64_t{1} << 20;
+constexpr int64_t kMinTasksPerThread = 2;
 
 // Output rows per band so that a band holds about `max_floats` column-matrix floats.
 int64_t band_rows(const ConvGeometry& g, int64_t rows_per_column, int64_t max_floats) {
@@ -311,13 +314,16 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
     return;
   }
 
-  if (g.Cout * K <= kPrivateWeightFloats) {
-    // Small dW: each thread accumulates whole bands into its own dW copy (no barriers
-    // inside the loop), then the copies are summed.
-    const int threads = omp_get_max_threads();
+  const int threads = omp_get_max_threads();
+  const int64_t private_rows = band_rows(g, K, kPrivateBandFloats);
+  const int64_t private_bands = (g.Ho + private_rows - 1) / private_rows;
+  if (g.Cout * K <= kPrivateWeightFloats && g.N * private_bands >= kMinTasksPerThread * threads) {
+    // Small dW and enough bands: each thread accumulates whole bands into its own dW copy
+    // (no barriers inside the loop), then the copies are summed. With fewer bands than
+    // that (a 13x13 or 26x26 image is one or two bands) a thread would idle or the halves
+    // would be uneven: the shared path below splits dW's rows instead.
     const int64_t dw_floats = g.Cout * K;
-    const int64_t rows = band_rows(g, K, kPrivateBandFloats);
-    const int64_t bands = (g.Ho + rows - 1) / rows, band_floats = K * rows * g.Wo;
+    const int64_t rows = private_rows, bands = private_bands, band_floats = K * rows * g.Wo;
     float* partial = ws.reserve_private(Workspace::kPartial, dw_floats, threads);
     float* cols =
         g.is_pointwise() ? nullptr : ws.reserve_private(Workspace::kColumns, band_floats, threads);

@@ -55,6 +55,10 @@ const ConvCase kNetworkCases[] = {
     // (N P <= 2 Cout), Cout not a multiple of 8; 3x3 and pointwise.
     {"im2col_batched_images_3x3", 2, 24, 5, 5, 60, 3, 1, 1, true},
     {"im2col_batched_images_1x1", 3, 20, 4, 5, 44, 1, 1, 0, true},
+    // Backward-weights with a private dW per thread (>= 2 bands per thread: 4 images of
+    // one band each), and a pointwise layer of one band (shared path: dW's rows split).
+    {"im2col_private_dw_per_thread", 4, 3, 24, 20, 8, 3, 1, 1, true},
+    {"im2col_one_band_pointwise_dw", 1, 96, 13, 13, 40, 1, 1, 0, true},
 };
 
 // Runs fn with the process-wide GEMM kernel set to k, restoring the previous one after.
