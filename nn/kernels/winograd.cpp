@@ -89,11 +89,6 @@ Tiling make_tiling(const ConvGeometry& g) {
   return t;
 }
 
-// Scratch floats one thread needs for either transform of a segment of <= tw tiles.
-int64_t scratch_floats(const Tiling& t) {
-  return 64 * (t.tw + 1);
-}
-
 // A run of tiles inside one tile row: image n, tile row tr, tile columns [tc0, tc0 + count),
 // at offset `offset` inside its block.
 struct Segment {
@@ -111,114 +106,158 @@ void for_each_segment(const Tiling& t, int64_t b0, int64_t b1, Fn&& fn) {
   }
 }
 
-// V(xi, ., j) = (B^T d B)(xi) for tiles j of `seg` of one channel plane x_c (H, W), written
-// at v + xi v_stride + j. scratch: 48 (count + 1) floats.
-void input_transform_segment(const ConvGeometry& g, const float* x_c, const Segment& seg, float* v,
-                             int64_t v_stride, float* scratch) {
-  const int64_t L = seg.count + 1;  // lane j holds tile column tc0 + j (the last: columns 4, 5)
-  float* q = scratch;  // q[(k 4 + phase) L + j] = x(4 tr - p + k, 4 (tc0 + j) + phase - p)
-  float* bt = scratch + 24 * L;  // bt[(r 4 + phase) L + j] = sum_k B^T(r, k) q[k, phase, j]
-  for (int k = 0; k < 6; ++k) {
-    const int64_t ih = kWinogradTile * seg.tr - g.pad + k;
-    const bool row_inside = ih >= 0 && ih < g.H;
-    const float* src = x_c + (row_inside ? ih : 0) * g.W;
-    for (int phase = 0; phase < 4; ++phase) {
-      float* dst = q + (k * 4 + phase) * L;
-      for (int64_t j = 0; j < L; ++j) {
-        const int64_t iw = kWinogradTile * (seg.tc0 + j) + phase - g.pad;
-        dst[j] = row_inside && iw >= 0 && iw < g.W ? src[iw] : 0.f;
+// A block of T consecutive tiles: its tile-row segments. The transforms below work on a
+// whole block of one channel at a time, so that their arithmetic runs over vectors of T
+// lanes (T >= 64 with enough tiles) rather than over the few tiles of one tile row.
+struct Block {
+  const Segment* segments;
+  int64_t count;  // segments
+  int64_t T;      // tiles
+};
+
+// Fills `segments` with the segments of block [b0, b1); storage reused across calls.
+Block make_block(const Tiling& t, int64_t b0, int64_t b1, std::vector<Segment>& segments) {
+  segments.clear();
+  for_each_segment(t, b0, b1, [&](const Segment& s) { segments.push_back(s); });
+  return {segments.data(), static_cast<int64_t>(segments.size()), b1 - b0};
+}
+
+// Scratch floats one thread needs for any of the block transforms.
+int64_t scratch_floats(int64_t T) {
+  return 72 * T;
+}
+
+// Tile columns j in [lo, hi) of segment s whose column 4 (tc0 + j) + offset lies in [0, width).
+void inside_range(const Segment& s, int64_t offset, int64_t width, int64_t& lo, int64_t& hi) {
+  lo = 0;
+  hi = s.count;
+  while (lo < hi && kWinogradTile * (s.tc0 + lo) + offset < 0) ++lo;
+  while (hi > lo && kWinogradTile * (s.tc0 + hi - 1) + offset >= width) --hi;
+}
+
+// V(xi, ., t) = (B^T d B)(xi) for the tiles t of block b of input channel c, with d the
+// tile's 6x6 input (zero outside the image), written at v + xi v_stride + t.
+// x: (N, Cin, H, W). scratch: scratch_floats(b.T).
+void input_transform_block(const ConvGeometry& g, const float* x, int64_t c, const Block& b,
+                           float* v, int64_t v_stride, float* scratch) {
+  const int64_t T = b.T;
+  float* q = scratch;            // q[(k 6 + m) T + t] = d_t(k, m)
+  float* bt = scratch + 36 * T;  // bt[(r 6 + m) T + t] = sum_k B^T(r, k) d_t(k, m)
+  for (int64_t i = 0; i < b.count; ++i) {
+    const Segment& s = b.segments[i];
+    const float* x_c = x + (s.n * g.Cin + c) * g.H * g.W;
+    for (int k = 0; k < 6; ++k) {
+      const int64_t ih = kWinogradTile * s.tr - g.pad + k;
+      const bool row_inside = ih >= 0 && ih < g.H;
+      const float* row = x_c + (row_inside ? ih : 0) * g.W;
+      for (int m = 0; m < 6; ++m) {
+        float* dst = q + (k * 6 + m) * T + s.offset;
+        int64_t lo = 0, hi = 0;  // row outside the image: all zero
+        if (row_inside) inside_range(s, m - g.pad, g.W, lo, hi);
+        const int64_t col0 = kWinogradTile * s.tc0 + m - g.pad;  // column of tile j: col0 + 4 j
+        for (int64_t j = 0; j < lo; ++j) dst[j] = 0.f;
+        for (int64_t j = lo; j < hi; ++j) dst[j] = row[col0 + kWinogradTile * j];
+        for (int64_t j = hi; j < s.count; ++j) dst[j] = 0.f;
       }
     }
   }
-  for (int phase = 0; phase < 4; ++phase) {  // B^T over the tile's rows
+  for (int m = 0; m < 6; ++m) {  // B^T over the tiles' rows
     const float* d[6];
     float* o[6];
-    for (int k = 0; k < 6; ++k) d[k] = q + (k * 4 + phase) * L;
-    for (int r = 0; r < 6; ++r) o[r] = bt + (r * 4 + phase) * L;
-    apply_bt(d, o, L);
+    for (int k = 0; k < 6; ++k) d[k] = q + (k * 6 + m) * T;
+    for (int r = 0; r < 6; ++r) o[r] = bt + (r * 6 + m) * T;
+    apply_bt(d, o, T);
   }
-  for (int r = 0; r < 6; ++r) {  // B over the tile's columns: column m = 4 j + m
+  for (int r = 0; r < 6; ++r) {  // B over the tiles' columns
     const float* d[6];
     float* o[6];
-    for (int m = 0; m < 6; ++m) d[m] = bt + (r * 4 + m % 4) * L + m / 4;
-    for (int c = 0; c < 6; ++c) o[c] = v + (r * 6 + c) * v_stride;
-    apply_bt(d, o, seg.count);
+    for (int m = 0; m < 6; ++m) d[m] = bt + (r * 6 + m) * T;
+    for (int col = 0; col < 6; ++col) o[col] = v + (r * 6 + col) * v_stride;
+    apply_bt(d, o, T);
   }
 }
 
-// The output rows of the tiles of `seg` for output channel co, from M(xi, co, j) at
-// m + xi m_stride + j, plus the epilogue; y_c: (Ho, Wo) plane of channel co of image seg.n.
-// scratch: 44 count floats.
-void output_transform_segment(const ConvGeometry& g, const float* m, int64_t m_stride,
-                              const Segment& seg, int64_t co, const ConvEpilogue& epilogue,
-                              float* y_c, float* scratch) {
-  const int64_t n = seg.count;
-  float* s = scratch;           // s[(r 4 + q) n + j] = sum_c A^T(q, c) M(6 r + c)
-  float* o = scratch + 24 * n;  // o[(p 4 + q) n + j] = sum_r A^T(p, r) s[r, q]
-  float* row = o + 16 * n;      // one output row of the segment, 4 n wide
+// The 4x4 output tiles of block b for output channel co, A^T M A from M(xi, co, t) at
+// m + xi m_stride + t, plus the epilogue; y: (N, Cout, Ho, Wo), clipped at the image's
+// last row and column. scratch: scratch_floats(b.T).
+void output_transform_block(const ConvGeometry& g, const float* m, int64_t m_stride, const Block& b,
+                            int64_t co, const ConvEpilogue& epilogue, float* y, float* scratch) {
+  const int64_t T = b.T;
+  float* s = scratch;           // s[(r 4 + q) T + t] = sum_c A^T(q, c) M(6 r + c)
+  float* o = scratch + 24 * T;  // o[(p 4 + q) T + t] = sum_r A^T(p, r) s[r, q]
   for (int r = 0; r < 6; ++r) {
     const float* mr[6];
     float* out[4];
     for (int c = 0; c < 6; ++c) mr[c] = m + (r * 6 + c) * m_stride;
-    for (int q = 0; q < 4; ++q) out[q] = s + (r * 4 + q) * n;
-    apply_at(mr, out, n);
+    for (int q = 0; q < 4; ++q) out[q] = s + (r * 4 + q) * T;
+    apply_at(mr, out, T);
   }
   for (int q = 0; q < 4; ++q) {
     const float* mr[6];
     float* out[4];
-    for (int r = 0; r < 6; ++r) mr[r] = s + (r * 4 + q) * n;
-    for (int p = 0; p < 4; ++p) out[p] = o + (p * 4 + q) * n;
-    apply_at(mr, out, n);
+    for (int r = 0; r < 6; ++r) mr[r] = s + (r * 4 + q) * T;
+    for (int p = 0; p < 4; ++p) out[p] = o + (p * 4 + q) * T;
+    apply_at(mr, out, T);
   }
-  const int64_t ow0 = kWinogradTile * seg.tc0;
-  const int64_t width = std::min(kWinogradTile * n, g.Wo - ow0);
-  for (int p = 0; p < 4; ++p) {
-    const int64_t oh = kWinogradTile * seg.tr + p;
-    if (oh >= g.Ho) break;
-    float* dst = y_c + oh * g.Wo + ow0;
-    float* out = width == kWinogradTile * n ? dst : row;  // the image's last tile: clip
-    for (int q = 0; q < 4; ++q) {
-      const float* src = o + (p * 4 + q) * n;
-      for (int64_t j = 0; j < n; ++j) out[4 * j + q] = src[j];
+  for (int64_t i = 0; i < b.count; ++i) {
+    const Segment& sg = b.segments[i];
+    const int64_t ow0 = kWinogradTile * sg.tc0;
+    const int64_t width = std::min(kWinogradTile * sg.count, g.Wo - ow0);
+    const int64_t full = width / kWinogradTile;  // tiles that fit whole
+    float* y_c = y + (sg.n * g.Cout + co) * g.P();
+    for (int p = 0; p < 4; ++p) {
+      const int64_t oh = kWinogradTile * sg.tr + p;
+      if (oh >= g.Ho) break;
+      float* dst = y_c + oh * g.Wo + ow0;
+      for (int q = 0; q < 4; ++q) {
+        const float* src = o + (p * 4 + q) * T + sg.offset;
+        for (int64_t j = 0; j < full; ++j) dst[kWinogradTile * j + q] = src[j];
+        if (kWinogradTile * full + q < width) dst[kWinogradTile * full + q] = src[full];
+      }
+      epilogue.apply(dst, co, co + 1, width, g.Wo);
     }
-    if (out == row) std::copy(row, row + width, dst);
-    epilogue.apply(dst, co, co + 1, width, g.Wo);
   }
 }
 
-// D(xi, ., j) = (A dY A^T)(xi) for tiles j of `seg` of one output-gradient plane dy_c
-// (Ho, Wo), written at d + xi d_stride + j; dY is zero past the image's last row and column
-// (those outputs do not exist). scratch: 40 count floats.
-void output_gradient_transform_segment(const ConvGeometry& g, const float* dy_c, const Segment& seg,
-                                       float* d, int64_t d_stride, float* scratch) {
-  const int64_t n = seg.count;
-  float* q = scratch;           // q[(p 4 + phase) n + j] = dY(4 tr + p, 4 (tc0 + j) + phase)
-  float* s = scratch + 16 * n;  // s[(r 4 + phase) n + j] = sum_p A(r, p) q[p, phase, j]
-  for (int p = 0; p < 4; ++p) {
-    const int64_t oh = kWinogradTile * seg.tr + p;
-    const bool row_inside = oh < g.Ho;
-    const float* src = dy_c + (row_inside ? oh : 0) * g.Wo;
-    for (int phase = 0; phase < 4; ++phase) {
-      float* dst = q + (p * 4 + phase) * n;
-      for (int64_t j = 0; j < n; ++j) {
-        const int64_t ow = kWinogradTile * (seg.tc0 + j) + phase;
-        dst[j] = row_inside && ow < g.Wo ? src[ow] : 0.f;
+// D(xi, ., t) = (A dY A^T)(xi) for the tiles t of block b of output channel co, with dY
+// the tile's 4x4 output gradient (zero past the image's last row and column: those
+// outputs do not exist), written at d + xi d_stride + t. dy: (N, Cout, Ho, Wo).
+// scratch: scratch_floats(b.T).
+void output_gradient_transform_block(const ConvGeometry& g, const float* dy, int64_t co,
+                                     const Block& b, float* d, int64_t d_stride, float* scratch) {
+  const int64_t T = b.T;
+  float* q = scratch;           // q[(p 4 + phase) T + t] = dY_t(p, phase)
+  float* s = scratch + 16 * T;  // s[(r 4 + phase) T + t] = sum_p A(r, p) dY_t(p, phase)
+  for (int64_t i = 0; i < b.count; ++i) {
+    const Segment& sg = b.segments[i];
+    const float* dy_c = dy + (sg.n * g.Cout + co) * g.P();
+    for (int p = 0; p < 4; ++p) {
+      const int64_t oh = kWinogradTile * sg.tr + p;
+      const bool row_inside = oh < g.Ho;
+      const float* row = dy_c + (row_inside ? oh : 0) * g.Wo;
+      for (int phase = 0; phase < 4; ++phase) {
+        float* dst = q + (p * 4 + phase) * T + sg.offset;
+        int64_t lo = 0, hi = 0;  // lo stays 0: columns only run out at the right
+        if (row_inside) inside_range(sg, phase, g.Wo, lo, hi);
+        const int64_t col0 = kWinogradTile * sg.tc0 + phase;
+        for (int64_t j = lo; j < hi; ++j) dst[j] = row[col0 + kWinogradTile * j];
+        for (int64_t j = hi; j < sg.count; ++j) dst[j] = 0.f;
       }
     }
   }
-  for (int phase = 0; phase < 4; ++phase) {  // A over the tile's rows
+  for (int phase = 0; phase < 4; ++phase) {  // A over the tiles' rows
     const float* in[4];
     float* out[6];
-    for (int p = 0; p < 4; ++p) in[p] = q + (p * 4 + phase) * n;
-    for (int r = 0; r < 6; ++r) out[r] = s + (r * 4 + phase) * n;
-    apply_a(in, out, n);
+    for (int p = 0; p < 4; ++p) in[p] = q + (p * 4 + phase) * T;
+    for (int r = 0; r < 6; ++r) out[r] = s + (r * 4 + phase) * T;
+    apply_a(in, out, T);
   }
-  for (int r = 0; r < 6; ++r) {  // A^T over the tile's columns
+  for (int r = 0; r < 6; ++r) {  // A^T over the tiles' columns
     const float* in[4];
     float* out[6];
-    for (int phase = 0; phase < 4; ++phase) in[phase] = s + (r * 4 + phase) * n;
+    for (int phase = 0; phase < 4; ++phase) in[phase] = s + (r * 4 + phase) * T;
     for (int c = 0; c < 6; ++c) out[c] = d + (r * 6 + c) * d_stride;
-    apply_a(in, out, n);
+    apply_a(in, out, T);
   }
 }
 
@@ -315,19 +354,19 @@ void tile_gemms(const ConvGeometry& g, const PreparedU& U, const float* V, float
 // Block [b0, b1) of tiles, all three stages on this thread.
 void forward_block(const ConvGeometry& g, const Tiling& t, const float* x, const PreparedU& U,
                    const ConvEpilogue& epilogue, float* y, int64_t b0, int64_t b1, float* V,
-                   float* M, float* scratch) {
-  const int64_t T = b1 - b0, plane = g.H * g.W;
-  for_each_segment(t, b0, b1, [&](const Segment& s) {
-    for (int64_t c = 0; c < g.Cin; ++c)
-      input_transform_segment(g, x + (s.n * g.Cin + c) * plane, s, V + c * T + s.offset, g.Cin * T,
-                              scratch);
-  });
-  tile_gemms(g, U, V, M, T, 0, kWinogradPositions);
-  for_each_segment(t, b0, b1, [&](const Segment& s) {
-    for (int64_t co = 0; co < g.Cout; ++co)
-      output_transform_segment(g, M + co * T + s.offset, g.Cout * T, s, co, epilogue,
-                               y + (s.n * g.Cout + co) * g.P(), scratch);
-  });
+                   float* M, float* scratch, std::vector<Segment>& segments) {
+  const Block b = make_block(t, b0, b1, segments);
+  for (int64_t c = 0; c < g.Cin; ++c)
+    input_transform_block(g, x, c, b, V + c * b.T, g.Cin * b.T, scratch);
+  tile_gemms(g, U, V, M, b.T, 0, kWinogradPositions);
+  for (int64_t co = 0; co < g.Cout; ++co)
+    output_transform_block(g, M + co * b.T, g.Cout * b.T, b, co, epilogue, y, scratch);
+}
+
+// Each thread's segment list, kept across calls (no allocation once shapes are stable).
+std::vector<Segment>& thread_segments() {
+  thread_local std::vector<Segment> segments;
+  return segments;
 }
 
 }  // namespace
@@ -340,7 +379,7 @@ void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u
   const int64_t T = b.tiles_per_block;
   const int64_t v_floats = kWinogradPositions * g.Cin * T,
                 m_floats = kWinogradPositions * g.Cout * T;
-  const int64_t s_floats = scratch_floats(t);
+  const int64_t s_floats = scratch_floats(T);
   Workspace& ws = Workspace::for_this_thread();
   float* scratch = ws.reserve_private(Workspace::kPartial, s_floats, threads);
   // U(xi) packed once per call for the GEMM kernel, read by every block.
@@ -362,40 +401,29 @@ void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u
       forward_block(g, t, x, U, epilogue, y, i * T, std::min(t.tiles, (i + 1) * T),
                     V + Workspace::slice_stride(v_floats) * me,
                     M + Workspace::slice_stride(m_floats) * me,
-                    scratch + Workspace::slice_stride(s_floats) * me);
+                    scratch + Workspace::slice_stride(s_floats) * me, thread_segments());
     }
     return;
   }
 
   // Few tiles (small images), large U: all threads share each block so that U is read
-  // once per block. The transforms split (segment, channel) pairs, the GEMMs split xi.
+  // once per block. The transforms split the channels, the GEMMs split xi.
   float* V = ws.get(Workspace::kWinogradInput, v_floats);
   float* M = ws.get(Workspace::kWinogradOutput, m_floats);
-  std::vector<Segment> segments;
+  std::vector<Segment>& segments = thread_segments();
   for (int64_t i = 0; i < b.blocks; ++i) {
-    const int64_t b0 = i * T, b1 = std::min(t.tiles, (i + 1) * T), Tb = b1 - b0;
-    segments.clear();
-    for_each_segment(t, b0, b1, [&](const Segment& s) { segments.push_back(s); });
-    const int64_t nseg = static_cast<int64_t>(segments.size());
+    const Block blk = make_block(t, i * T, std::min(t.tiles, (i + 1) * T), segments);
 #pragma omp parallel
     {
       float* mine = scratch + Workspace::slice_stride(s_floats) * omp_get_thread_num();
 #pragma omp for schedule(static)
-      for (int64_t task = 0; task < g.Cin * nseg; ++task) {
-        const Segment& s = segments[task % nseg];
-        const int64_t c = task / nseg;
-        input_transform_segment(g, x + (s.n * g.Cin + c) * g.H * g.W, s, V + c * Tb + s.offset,
-                                g.Cin * Tb, mine);
-      }
+      for (int64_t c = 0; c < g.Cin; ++c)
+        input_transform_block(g, x, c, blk, V + c * blk.T, g.Cin * blk.T, mine);
 #pragma omp for schedule(static)
-      for (int64_t xi = 0; xi < kWinogradPositions; ++xi) tile_gemms(g, U, V, M, Tb, xi, xi + 1);
+      for (int64_t xi = 0; xi < kWinogradPositions; ++xi) tile_gemms(g, U, V, M, blk.T, xi, xi + 1);
 #pragma omp for schedule(static)
-      for (int64_t task = 0; task < g.Cout * nseg; ++task) {
-        const Segment& s = segments[task % nseg];
-        const int64_t co = task / nseg;
-        output_transform_segment(g, M + co * Tb + s.offset, g.Cout * Tb, s, co, epilogue,
-                                 y + (s.n * g.Cout + co) * g.P(), mine);
-      }
+      for (int64_t co = 0; co < g.Cout; ++co)
+        output_transform_block(g, M + co * blk.T, g.Cout * blk.T, blk, co, epilogue, y, mine);
     }
   }
 }
@@ -455,45 +483,32 @@ void winograd_conv_backward_weights(const ConvGeometry& g, const float* x, const
   // One block at a time, all threads on it (Z has one owner per xi, so no reduction):
   // blocks as large as the forward's, since here T is the GEMMs' inner dimension.
   const int64_t per_tile = kWinogradPositions * (g.Cin + g.Cout);
-  const int64_t target =
-      block_tiles > 0
-          ? block_tiles
-          : std::clamp<int64_t>(kBlockFloats / per_tile, kMinBlockTiles, kMaxBlockTiles);
+  const int64_t target = block_tiles > 0 ? block_tiles
+                                         : std::clamp<int64_t>(kBlockFloats / per_tile,
+                                                               kMinBlockTiles, kMaxBlockTiles);
   const int64_t blocks = (t.tiles + target - 1) / target;
   const int64_t T = (t.tiles + blocks - 1) / blocks;
-  const int64_t s_floats = scratch_floats(t);
+  const int64_t s_floats = scratch_floats(T);
   Workspace& ws = Workspace::for_this_thread();
   float* scratch = ws.reserve_private(Workspace::kPartial, s_floats, threads);
   float* V = ws.get(Workspace::kWinogradInput, kWinogradPositions * g.Cin * T);
   float* D = ws.get(Workspace::kWinogradOutput, kWinogradPositions * g.Cout * T);
   float* Z = ws.get(Workspace::kWinogradWeights, kWinogradPositions * g.Cout * g.Cin);
-  std::vector<Segment> segments;
-  std::vector<int64_t> first_segment(blocks + 1);  // block i: segments [first[i], first[i+1])
+  std::vector<Segment>& segments = thread_segments();
   for (int64_t i = 0; i < blocks; ++i) {
-    first_segment[i] = static_cast<int64_t>(segments.size());
-    for_each_segment(t, i * T, std::min(t.tiles, (i + 1) * T),
-                     [&](const Segment& s) { segments.push_back(s); });
-  }
-  first_segment[blocks] = static_cast<int64_t>(segments.size());
-  const int64_t plane = g.H * g.W;
+    const Block blk = make_block(t, i * T, std::min(t.tiles, (i + 1) * T), segments);
+    const int64_t Tb = blk.T;
 #pragma omp parallel
-  {
-    float* mine = scratch + Workspace::slice_stride(s_floats) * omp_get_thread_num();
-    for (int64_t i = 0; i < blocks; ++i) {
-      const int64_t Tb = std::min(t.tiles, (i + 1) * T) - i * T;
-      const Segment* seg = segments.data() + first_segment[i];
-      const int64_t nseg = first_segment[i + 1] - first_segment[i];
+    {
+      float* mine = scratch + Workspace::slice_stride(s_floats) * omp_get_thread_num();
       // V = B^T d B of the input tiles, D = A dY A^T of the output-gradient tiles.
 #pragma omp for schedule(static)
-      for (int64_t task = 0; task < (g.Cin + g.Cout) * nseg; ++task) {
-        const Segment& s = seg[task % nseg];
-        const int64_t c = task / nseg;
+      for (int64_t c = 0; c < g.Cin + g.Cout; ++c) {
         if (c < g.Cin)
-          input_transform_segment(g, x + (s.n * g.Cin + c) * plane, s, V + c * Tb + s.offset,
-                                  g.Cin * Tb, mine);
+          input_transform_block(g, x, c, blk, V + c * Tb, g.Cin * Tb, mine);
         else
-          output_gradient_transform_segment(g, dy + (s.n * g.Cout + c - g.Cin) * g.P(), s,
-                                            D + (c - g.Cin) * Tb + s.offset, g.Cout * Tb, mine);
+          output_gradient_transform_block(g, dy, c - g.Cin, blk, D + (c - g.Cin) * Tb, g.Cout * Tb,
+                                          mine);
       }
       // Z(xi) (Cout, Cin) += D(xi) (Cout, Tb) V(xi)^T (Tb, Cin); static: each thread keeps
       // its xi (and their Z) across blocks.
@@ -503,20 +518,20 @@ void winograd_conv_backward_weights(const ConvGeometry& g, const float* x, const
              MatrixView::transposed(V + xi * g.Cin * Tb, Tb), Z + xi * g.Cout * g.Cin, g.Cin,
              i > 0);
     }
-#pragma omp for schedule(static)
-    for (int64_t co = 0; co < g.Cout; ++co) {
-      weight_gradient_transform(Z, g.Cout, g.Cin, co, co + 1, dw);
-      if (db) {
-        double sum = 0;
-        for (int64_t n = 0; n < g.N; ++n) {
-          const float* row = dy + (n * g.Cout + co) * g.P();
-          float s = 0;
+  }
+#pragma omp parallel for schedule(static)
+  for (int64_t co = 0; co < g.Cout; ++co) {
+    weight_gradient_transform(Z, g.Cout, g.Cin, co, co + 1, dw);
+    if (db) {
+      double sum = 0;
+      for (int64_t n = 0; n < g.N; ++n) {
+        const float* row = dy + (n * g.Cout + co) * g.P();
+        float s = 0;
 #pragma omp simd reduction(+ : s)
-          for (int64_t p = 0; p < g.P(); ++p) s += row[p];
-          sum += s;
-        }
-        db[co] += static_cast<float>(sum);
+        for (int64_t p = 0; p < g.P(); ++p) s += row[p];
+        sum += s;
       }
+      db[co] += static_cast<float>(sum);
     }
   }
 }
