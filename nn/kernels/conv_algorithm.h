@@ -8,9 +8,9 @@
 //              Im2col.
 //   Auto       Winograd where it measured faster (winograd_pays_off: in inference every
 //              3x3 stride-1 layer with >= 16 channels whose transform is <= 32 MiB; in
-//              training, which rebuilds the transform every call, only outputs >= 20x20
-//              with >= 64 channels; backward-weights: outputs >= 20x20 with >= 16
-//              channels, winograd_backward_weights_pays_off), else Im2col.
+//              training, which rebuilds the transform every call, and for backward-
+//              weights: >= 16 channels and >= 32 output tiles of 4x4 in the batch), else
+//              Im2col.
 //
 // The process-wide default is Auto unless the environment variable CULLNET_CONV_ALGO
 // names another ("reference", "im2col", "winograd", "auto"; read once, on first use; any

@@ -266,11 +266,11 @@ void output_gradient_transform_block(const ConvGeometry& g, const float* dy, int
 bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call) {
   if (g.Cin < 16 || g.Cout < 16) return false;
   if (!transform_per_call) return kWinogradPositions * g.Cin * g.Cout <= kMaxCachedTransformFloats;
-  return std::min(g.Ho, g.Wo) >= 20 && std::min(g.Cin, g.Cout) >= 64;
+  return make_tiling(g).tiles >= kMinTilesPerCall;
 }
 
 bool winograd_backward_weights_pays_off(const ConvGeometry& g) {
-  return g.Cin >= 16 && g.Cout >= 16 && std::min(g.Ho, g.Wo) >= 20;
+  return winograd_pays_off(g, true);
 }
 
 void winograd_transform_weights(const float* w, int64_t Cout, int64_t Cin, bool flip, float* u) {

@@ -62,17 +62,19 @@ inline bool winograd_backward_data_applicable(const ConvGeometry& g) {
 //     243 vs 215 at 2 threads; ResNet 4, 512 -> 512: 38 MB, 107 vs 105) and stay
 //     im2col, as does the stem (Cin 3: 29 vs 81).
 //   transform per call (training forward, backward-data): U must be rebuilt from W each
-//     time, which only the larger images amortise: Winograd for outputs >= 20x20
-//     (Darknet 104: 163 vs 146, 52: 197 vs 147, 26: 151 vs 125; ResNet 28: 136 vs 119),
-//     im2col below (Darknet 13: 29 vs 53; ResNet 14: 106 vs 116, 7: 102 vs 112,
-//     4: 43 vs 102). Darknet 208 (32 -> 64) is a tie (117 vs 126): im2col.
+//     time, which needs enough tiles to amortise: Winograd for Cin, Cout >= 16 and at
+//     least kMinTilesPerCall tiles in the batch (bench_conv, 2 threads, wall, effective
+//     GFLOP/s of backward-data Winograd vs im2col, machine under some load, with the
+//     block-wide transforms: Darknet 208: 303 vs 182, 104: 454 vs 233, 52: 484 vs 247;
+//     ResNet at batch 8, 14 (128 tiles): 264 vs 197, 7 (32 tiles): 237 vs 195), im2col
+//     below (ResNet 4, 8 tiles: 108 vs 193; Darknet 13, 16 tiles of 512 x 1024
+//     channels: about 100 vs 220).
 // Backward-weights needs no weight transform per call (only G^T Z G at the end), but its
 // GEMMs' inner dimension is the tile count, and Z (36 Cout Cin floats) is read and written
-// once per block: small images have too few tiles for it. Winograd for outputs >= 20x20
-// with Cin, Cout >= 16 (bench_conv, 2 threads, effective GFLOP/s Winograd vs im2col,
-// machine under load: Darknet 208: 232 vs 198, 104: 358 vs 245, 52: 454 vs 228, 26: 393 vs
-// 252, 13: 95 vs 120; ResNet at batch 8, 28: 224 vs 186, 14: 131 vs 152, 7: 156 vs 174,
-// 4: 126 vs 216; the stem (Cin 3): 38 vs 94).
+// once per block: it has the same rule (Darknet 208: 322 vs 221, 104: 472 vs 256, 52:
+// 525 vs 228; ResNet 14: 251 vs 216, 7: 226 vs 209; ResNet 4: 148 vs 202, Darknet 13:
+// 158 vs 260).
+constexpr int64_t kMinTilesPerCall = 32;
 bool winograd_backward_weights_pays_off(const ConvGeometry& g);
 constexpr int64_t kMaxCachedTransformFloats = int64_t{8} << 20;  // 32 MiB
 bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call);

@@ -9,7 +9,8 @@
 // their backward-weights (nn/kernels/winograd.h). set_algorithm()
 // picks per layer; Default follows the process-wide default (env CULLNET_CONV_ALGO).
 // Auto's choice depends on the mode: inference keeps the Winograd transform, training
-// rebuilds it every call, so fewer layers run Winograd in training (winograd_pays_off).
+// rebuilds it every call, so small batches of small images run im2col in training
+// (winograd_pays_off).
 //
 // Weights start at zero: the network that owns the layer initialises them.
 //

@@ -206,11 +206,18 @@ TEST(ConvAlgorithm, ParsesNamesAndDefaults) {
   EXPECT_EQ(wide_pad.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
   EXPECT_EQ(wide_pad.backward_data_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
   EXPECT_EQ(wide_pad.backward_weights_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
-  // Auto's backward-weights rule (winograd.h): outputs >= 20x20, channels >= 16.
+  // Auto's training rule (winograd.h): channels >= 16, >= 32 output tiles in the batch
+  // (2 x 4 x 4 tiles at 13x16 -- the last tile row clipped -- and 2 x 3 x 4 at 12x16).
   Conv2d mid({16, 16, 3, 1, 1, false});
   mid.set_algorithm(ConvAlgorithm::Auto);
-  EXPECT_EQ(mid.backward_weights_algorithm({2, 16, 20, 24}), ConvAlgorithm::Winograd);
-  EXPECT_EQ(mid.backward_weights_algorithm({2, 16, 14, 24}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(mid.backward_weights_algorithm({2, 16, 13, 16}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(mid.backward_data_algorithm({2, 16, 13, 16}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(mid.forward_algorithm({2, 16, 13, 16}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(mid.backward_weights_algorithm({2, 16, 12, 16}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(mid.backward_data_algorithm({2, 16, 12, 16}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(mid.forward_algorithm({2, 16, 12, 16}), ConvAlgorithm::Im2col);  // training
+  mid.set_training(false);  // inference keeps the transform: Winograd on any image
+  EXPECT_EQ(mid.forward_algorithm({2, 16, 12, 16}), ConvAlgorithm::Winograd);
   Conv2d narrow({8, 16, 3, 1, 1, false});
   narrow.set_algorithm(ConvAlgorithm::Auto);
   EXPECT_EQ(narrow.backward_weights_algorithm({2, 8, 32, 32}), ConvAlgorithm::Im2col);
