@@ -1,5 +1,6 @@
 // The two networks at width 1.0 on random weights: forward (inference mode) and one
-// training step (train-mode forward + backward of L = sum(r * y); no optimiser update),
+// training step (train-mode forward + backward of L = sum(r * y); no optimiser update, no
+// dL/d(image): the first conv skips backward-data, as in training and in PyTorch),
 // at the shapes the pipeline runs them:
 //   kpn_forward          (1, 3, 416, 416)
 //   cullnet_forward/6    (6, 4, 112, 112)   six pose hypotheses (and /1: one patch)
@@ -79,6 +80,7 @@ void kpn_forward(benchmark::State& state) {
 void kpn_train_step(benchmark::State& state) {
   KeypointProposalNet net(KpnConfig{});
   net.init(1);
+  net.set_input_gradient(false);  // as training does, and PyTorch for an image input
   Tensor x({1, 3, 416, 416});
   fill(x, 2);
   auto out = net.forward(x);

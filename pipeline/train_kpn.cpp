@@ -78,6 +78,7 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   net.init(o.seed);
   if (!o.init_backbone.empty() && !o.resume) nn::models::load_kpn_backbone(o.init_backbone, net);
   net.set_training(true);
+  net.set_input_gradient(false);  // only the parameters learn
   std::vector<nn::NamedTensor> tensors = net.collect();
 
   nn::SgdOptions so;

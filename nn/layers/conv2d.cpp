@@ -150,17 +150,18 @@ const Tensor& Conv2d::backward(const Tensor& dy) {
     throw std::logic_error("Conv2d::backward: a fused activation is for inference only");
   const ConvGeometry g = geometry(x_->shape());
   require_shape(dy, {g.N, g.Cout, g.Ho, g.Wo}, "Conv2d::backward dy");
-  dx_.resize(x_->shape());
+  dx_.resize(input_gradient_ ? x_->shape() : Shape{0});
   float* db = options_.bias ? bias.grad.data() : nullptr;
   if (resolve(g, true) == ConvAlgorithm::Reference) {
-    reference::conv2d_backward_data<float>(g, dy.data(), weight.value.data(), dx_.data());
+    if (input_gradient_)
+      reference::conv2d_backward_data<float>(g, dy.data(), weight.value.data(), dx_.data());
     reference::conv2d_backward_weights<float>(g, x_->data(), dy.data(), weight.grad.data());
     if (db) reference::conv2d_backward_bias<float>(g, dy.data(), db);
     return dx_;
   }
-  if (resolve(g, true) == ConvAlgorithm::Winograd)
+  if (input_gradient_ && resolve(g, true) == ConvAlgorithm::Winograd)
     winograd_conv_backward_data(g, dy.data(), prepare_winograd(true).data(), dx_.data());
-  else
+  else if (input_gradient_)
     im2col_conv_backward_data(g, dy.data(), weight.value.data(), dx_.data());
   if (backward_weights_algorithm(x_->shape()) == ConvAlgorithm::Winograd)
     winograd_conv_backward_weights(g, x_->data(), dy.data(), weight.grad.data(), db);

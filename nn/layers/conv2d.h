@@ -71,6 +71,12 @@ class Conv2d : public Layer {
   // Drops cached weight transforms; see the rule at the top of this file.
   void invalidate_weights();
 
+  // Whether backward computes dL/dx (default true). A network's first layer needs none in
+  // training -- its input is the image -- and skips the backward-data pass; backward then
+  // returns an empty tensor of shape (0).
+  void set_input_gradient(bool on) { input_gradient_ = on; }
+  bool input_gradient() const { return input_gradient_; }
+
   Parameter weight;  // (Cout, Cin, k, k), decay on
   Parameter bias;    // (Cout), decay off; empty when options.bias is false
 
@@ -82,6 +88,7 @@ class Conv2d : public Layer {
   ConvAlgorithm algorithm_ = ConvAlgorithm::Default;
   bool fused_leaky_ = false;
   float fused_slope_ = 0.1f;
+  bool input_gradient_ = true;
   const Tensor* x_ = nullptr;
   Tensor y_, dx_;
 

@@ -4,6 +4,7 @@
 #include <random>
 #include <stdexcept>
 
+#include "nn/layers/parallel.h"
 #include "nn/models/network_file.h"
 
 namespace cullnet::nn::models {
@@ -34,7 +35,10 @@ void add_into(const Tensor& a, const Tensor& b, Tensor& out) {
   const float* pa = a.data();
   const float* pb = b.data();
   float* po = out.data();
-  for (int64_t i = 0; i < a.numel(); ++i) po[i] = pa[i] + pb[i];
+  detail::parallel_ranges(a.numel(), [&](int64_t begin, int64_t end) {
+#pragma omp simd
+    for (int64_t i = begin; i < end; ++i) po[i] = pa[i] + pb[i];
+  });
 }
 
 }  // namespace
@@ -196,6 +200,10 @@ const Tensor& KeypointProposalNet::backward(const Tensor& d_out0, const Tensor& 
   const Tensor& d4 = stage_backward(stages_[1], d11);
   const Tensor& d0 = stage_backward(stages_[0], d4);
   return conv(0).backward(d0);
+}
+
+void KeypointProposalNet::set_input_gradient(bool on) {
+  conv(0).conv().set_input_gradient(on);
 }
 
 double KeypointProposalNet::flops(int64_t batch) const {

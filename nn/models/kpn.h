@@ -67,8 +67,12 @@ class KeypointProposalNet {
   // owned by the network and overwritten by the next forward.
   std::array<const Tensor*, 3> forward(const Tensor& x);
   // d_out*: dL/d(output *), shapes as returned by forward. Adds dL/dtheta to every
-  // parameter's grad and returns dL/dx (N, 3, H, W). Training mode only.
+  // parameter's grad and returns dL/dx (N, 3, H, W), or an empty tensor after
+  // set_input_gradient(false). Training mode only.
   const Tensor& backward(const Tensor& d_out0, const Tensor& d_out1, const Tensor& d_out2);
+  // Whether backward computes dL/dx (default true); training needs only the parameter
+  // gradients, and without dL/dx the first conv skips its backward-data pass.
+  void set_input_gradient(bool on);
 
   // Parameters and BatchNorm buffers under their stable names, in cfg order.
   std::vector<NamedTensor> collect();

@@ -132,6 +132,33 @@ TEST(Conv2d, BackwardAccumulatesParameterGradients) {
   for (size_t i = 0; i < once_b.size(); ++i) EXPECT_NEAR(conv.bias.grad[i], 2 * once_b[i], 1e-4);
 }
 
+TEST(Conv2d, WithoutInputGradientOnlyParametersLearn) {
+  // set_input_gradient(false): the same dW and db on every path, and an empty dL/dx.
+  const ConvCase c{"no_dx", 2, 4, 9, 8, 16, 3, 1, 1, true};
+  for (ConvAlgorithm a :
+       {ConvAlgorithm::Reference, ConvAlgorithm::Im2col, ConvAlgorithm::Winograd}) {
+    std::vector<float> grads[2];
+    for (bool input_gradient : {true, false}) {
+      Conv2d conv(c.options());
+      conv.set_algorithm(a);
+      conv.set_input_gradient(input_gradient);
+      fill(conv.weight.value, 15);
+      fill(conv.bias.value, 16);
+      Tensor x(c.input_shape());
+      fill(x, 17);
+      Tensor dy(conv.output_shape(x.shape()));
+      fill(dy, 18);
+      conv.forward(x);
+      const Tensor& dx = conv.backward(dy);
+      EXPECT_EQ(dx.numel(), input_gradient ? x.numel() : 0) << nn::to_string(a);
+      grads[input_gradient] = values(conv.weight.grad);
+      grads[input_gradient].insert(grads[input_gradient].end(), conv.bias.grad.data(),
+                                   conv.bias.grad.data() + c.Cout);
+    }
+    EXPECT_EQ(grads[0], grads[1]) << nn::to_string(a);
+  }
+}
+
 TEST(Conv2d, ReusesOutputBuffersAcrossCalls) {
   Conv2d conv({3, 8, 3, 1, 1, true});
   Tensor x({2, 3, 10, 10});
