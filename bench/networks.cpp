@@ -1,5 +1,6 @@
 // The two networks at width 1.0 on random weights: forward (inference mode) and one
-// training step (train-mode forward + backward of L = sum(r * y); no optimiser update),
+// training step (train-mode forward + backward of L = sum(r * y); no optimiser update, no
+// dL/d(image): the first conv skips backward-data, as in training and in PyTorch),
 // at the shapes the pipeline runs them:
 //   kpn_forward          (1, 3, 416, 416)
 //   cullnet_forward/6    (6, 4, 112, 112)   six pose hypotheses (and /1: one patch)
@@ -42,6 +43,13 @@ void fill(Tensor& t, uint32_t seed) {
   for (int64_t i = 0; i < t.numel(); ++i) t[i] = u(rng);
 }
 
+// Calls before the timed loop: the first touches every buffer; the second is needed too,
+// because glibc's malloc raises its mmap threshold only when the first large block is
+// freed, so Eigen's per-product packing buffers still come fresh from the kernel (and
+// fault) in the second call (measured on kpn_train_step: about 500 faults each in the
+// second forward and backward, none from the third on).
+constexpr int kWarmUpSteps = 2;
+
 long minor_faults() {
   rusage u{};
   getrusage(RUSAGE_SELF, &u);
@@ -63,7 +71,7 @@ void kpn_forward(benchmark::State& state) {
   net.set_training(false);
   Tensor x({1, 3, 416, 416});
   fill(x, 2);
-  net.forward(x);  // warm-up: first touch of every buffer
+  for (int i = 0; i < kWarmUpSteps; ++i) net.forward(x);  // warm-up
   const long faults0 = minor_faults();
   for (auto _ : state) benchmark::DoNotOptimize(net.forward(x)[2]->data());
   report(state, net.flops(1), faults0);
@@ -72,6 +80,7 @@ void kpn_forward(benchmark::State& state) {
 void kpn_train_step(benchmark::State& state) {
   KeypointProposalNet net(KpnConfig{});
   net.init(1);
+  net.set_input_gradient(false);  // as training does, and PyTorch for an image input
   Tensor x({1, 3, 416, 416});
   fill(x, 2);
   auto out = net.forward(x);
@@ -81,7 +90,11 @@ void kpn_train_step(benchmark::State& state) {
     fill(r[k], 10 + k);
   }
   const auto tensors = net.collect();
-  net.backward(r[0], r[1], r[2]);  // warm-up: first touch of every buffer
+  net.backward(r[0], r[1], r[2]);
+  for (int i = 1; i < kWarmUpSteps; ++i) {  // warm-up
+    net.forward(x);
+    net.backward(r[0], r[1], r[2]);
+  }
   const long faults0 = minor_faults();
   for (auto _ : state) {
     zero_grad(tensors);
@@ -98,7 +111,7 @@ void cullnet_forward(benchmark::State& state) {
   const int64_t batch = state.range(0);
   Tensor x({batch, 4, 112, 112});
   fill(x, 3);
-  net.forward(x);  // warm-up: first touch of every buffer
+  for (int i = 0; i < kWarmUpSteps; ++i) net.forward(x);  // warm-up
   const long faults0 = minor_faults();
   for (auto _ : state) benchmark::DoNotOptimize(net.forward(x).data());
   report(state, net.flops(batch), faults0);
@@ -112,8 +125,10 @@ void cullnet_train_step(benchmark::State& state) {
   Tensor r({8, 1});
   fill(r, 4);
   const auto tensors = net.collect();
-  net.forward(x);
-  net.backward(r);  // warm-up: first touch of every buffer
+  for (int i = 0; i < kWarmUpSteps; ++i) {  // warm-up
+    net.forward(x);
+    net.backward(r);
+  }
   const long faults0 = minor_faults();
   for (auto _ : state) {
     zero_grad(tensors);

@@ -132,6 +132,33 @@ TEST(Conv2d, BackwardAccumulatesParameterGradients) {
   for (size_t i = 0; i < once_b.size(); ++i) EXPECT_NEAR(conv.bias.grad[i], 2 * once_b[i], 1e-4);
 }
 
+TEST(Conv2d, WithoutInputGradientOnlyParametersLearn) {
+  // set_input_gradient(false): the same dW and db on every path, and an empty dL/dx.
+  const ConvCase c{"no_dx", 2, 4, 9, 8, 16, 3, 1, 1, true};
+  for (ConvAlgorithm a :
+       {ConvAlgorithm::Reference, ConvAlgorithm::Im2col, ConvAlgorithm::Winograd}) {
+    std::vector<float> grads[2];
+    for (bool input_gradient : {true, false}) {
+      Conv2d conv(c.options());
+      conv.set_algorithm(a);
+      conv.set_input_gradient(input_gradient);
+      fill(conv.weight.value, 15);
+      fill(conv.bias.value, 16);
+      Tensor x(c.input_shape());
+      fill(x, 17);
+      Tensor dy(conv.output_shape(x.shape()));
+      fill(dy, 18);
+      conv.forward(x);
+      const Tensor& dx = conv.backward(dy);
+      EXPECT_EQ(dx.numel(), input_gradient ? x.numel() : 0) << nn::to_string(a);
+      grads[input_gradient] = values(conv.weight.grad);
+      grads[input_gradient].insert(grads[input_gradient].end(), conv.bias.grad.data(),
+                                   conv.bias.grad.data() + c.Cout);
+    }
+    EXPECT_EQ(grads[0], grads[1]) << nn::to_string(a);
+  }
+}
+
 TEST(Conv2d, ReusesOutputBuffersAcrossCalls) {
   Conv2d conv({3, 8, 3, 1, 1, true});
   Tensor x({2, 3, 10, 10});
@@ -206,11 +233,18 @@ TEST(ConvAlgorithm, ParsesNamesAndDefaults) {
   EXPECT_EQ(wide_pad.forward_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
   EXPECT_EQ(wide_pad.backward_data_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
   EXPECT_EQ(wide_pad.backward_weights_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
-  // Auto's backward-weights rule (winograd.h): outputs >= 20x20, channels >= 16.
+  // Auto's training rule (winograd.h): channels >= 16, >= 32 output tiles in the batch
+  // (2 x 4 x 4 tiles at 13x16 -- the last tile row clipped -- and 2 x 3 x 4 at 12x16).
   Conv2d mid({16, 16, 3, 1, 1, false});
   mid.set_algorithm(ConvAlgorithm::Auto);
-  EXPECT_EQ(mid.backward_weights_algorithm({2, 16, 20, 24}), ConvAlgorithm::Winograd);
-  EXPECT_EQ(mid.backward_weights_algorithm({2, 16, 14, 24}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(mid.backward_weights_algorithm({2, 16, 13, 16}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(mid.backward_data_algorithm({2, 16, 13, 16}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(mid.forward_algorithm({2, 16, 13, 16}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(mid.backward_weights_algorithm({2, 16, 12, 16}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(mid.backward_data_algorithm({2, 16, 12, 16}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(mid.forward_algorithm({2, 16, 12, 16}), ConvAlgorithm::Im2col);  // training
+  mid.set_training(false);  // inference keeps the transform: Winograd on any image
+  EXPECT_EQ(mid.forward_algorithm({2, 16, 12, 16}), ConvAlgorithm::Winograd);
   Conv2d narrow({8, 16, 3, 1, 1, false});
   narrow.set_algorithm(ConvAlgorithm::Auto);
   EXPECT_EQ(narrow.backward_weights_algorithm({2, 8, 32, 32}), ConvAlgorithm::Im2col);
