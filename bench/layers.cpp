@@ -4,6 +4,10 @@
 //   bn_train_*     KPN (Darknet-53 at 416): BatchNorm2d training forward + backward
 //   bn_infer_*     KPN inference forward (before BN folding into the conv)
 //   gn_train_*     CullNet (ResNet-50-GN, 8 patches of 112x112): forward + backward
+//   gn_relu_*, gn_add_relu_*: CullNet's ReLU(GN(x)) and ReLU(GN(x) + r) (32 channels per
+//                  group), arg 0: GroupNorm's fused epilogue, arg 1: separate GroupNorm,
+//                  Add and ReLU layers (both fast paths); second arg 0: inference forward,
+//                  1: forward + backward
 //   leaky_*, maxpool_stem, upsample_*, concat_*, add_*: single ops at their network shapes
 #include <benchmark/benchmark.h>
 
@@ -89,6 +93,56 @@ void add(benchmark::State& state, Shape s) {
   for (auto _ : state) benchmark::DoNotOptimize(a.forward(x, y).data());
   set_bytes(state, 12.0 * x.numel());
 }
+
+void gn_epilogue(benchmark::State& state, Shape s, bool residual) {
+  const bool separate = state.range(0) != 0, with_backward = state.range(1) != 0;
+  GroupNorm gn(s[1] / 32, s[1]);
+  gn.set_relu(!separate);
+  ReLU relu;
+  Add add;
+  const Tensor x = random_tensor(s, 1), r = random_tensor(s, 2), dy = random_tensor(s, 3);
+  auto step = [&] {
+    const Tensor* y;
+    if (separate) {
+      y = &gn.forward(x);
+      if (residual) y = &add.forward(*y, r);
+      y = &relu.forward(*y);
+    } else {
+      y = residual ? &gn.forward(x, r) : &gn.forward(x);
+    }
+    benchmark::DoNotOptimize(y->data());
+    if (with_backward) {
+      // dL/dr: the fused layer's residual_grad(), or the ReLU's dx that Add hands on.
+      const Tensor& dx = separate ? gn.backward(add.backward(relu.backward(dy))) : gn.backward(dy);
+      benchmark::DoNotOptimize(dx.data());
+    }
+  };
+  step();  // first touch of every buffer
+  for (auto _ : state) step();
+  const double n = static_cast<double>(x.numel());
+  // Minimal traffic: forward reads x (and r), writes y; backward reads x, y, dy, writes dx
+  // (and dL/dr).
+  const double fwd = 4.0 * n * (residual ? 3 : 2), bwd = 4.0 * n * (residual ? 5 : 4);
+  set_bytes(state, with_backward ? fwd + bwd : fwd);
+}
+void gn_relu(benchmark::State& state, Shape s) {
+  gn_epilogue(state, s, false);
+}
+void gn_add_relu(benchmark::State& state, Shape s) {
+  gn_epilogue(state, s, true);
+}
+
+#define EPILOGUE_BENCH(fn, name, shape)    \
+  BENCHMARK_CAPTURE(fn, name, shape)       \
+      ->ArgsProduct({{0, 1}, {0, 1}})      \
+      ->ArgNames({"separate", "backward"}) \
+      ->Unit(benchmark::kMillisecond)
+
+EPILOGUE_BENCH(gn_relu, cullnet_stem_6x64x56x56, (Shape{6, 64, 56, 56}));
+EPILOGUE_BENCH(gn_relu, cullnet_8x64x28x28, (Shape{8, 64, 28, 28}));
+EPILOGUE_BENCH(gn_add_relu, cullnet_8x256x28x28, (Shape{8, 256, 28, 28}));
+EPILOGUE_BENCH(gn_add_relu, cullnet_6x1024x7x7, (Shape{6, 1024, 7, 7}));
+EPILOGUE_BENCH(gn_add_relu, cullnet_8x2048x4x4, (Shape{8, 2048, 4, 4}));
 
 #define LAYER_BENCH(fn, name, ...) \
   BENCHMARK_CAPTURE(fn, name, __VA_ARGS__)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)

@@ -11,9 +11,11 @@
 // backward(dy) then masks dy by y > 0 (relu), runs GN's backward on the masked dy, and
 // keeps the masked dy as residual_grad() = dL/dr when the last forward had a residual.
 //
-// Fast path: OpenMP over the N*C rows (n, c) of H*W values, vectorised with Eigen; row
-// statistics combine into group statistics in double. set_use_reference(true) runs the
-// plain loops of nn/reference/groupnorm_ref.h instead (default: fast).
+// Fast path: OpenMP over the groups (n, g) (each group's statistics and output pass on one
+// thread, while its values are in cache), or over the rows (n, c) of H*W values when there
+// are too few groups for the threads; vectorised with Eigen; row statistics combine into
+// group statistics in double. set_use_reference(true) runs the plain loops of
+// nn/reference/groupnorm_ref.h instead (default: fast).
 #pragma once
 
 #include "nn/layer.h"
@@ -67,11 +69,10 @@ class GroupNorm : public Layer {
   bool have_dr_ = false;       // dr_ holds dL/dr of the last backward
   Tensor y_, dx_, dr_;
   Tensor mean_, inv_std_;  // (N, G)
-  // (N, C) per-row sums: forward: float mean m, sum (x - m), sum (x - m)^2 (see
-  // forward_fast); backward: sum g, sum g xhat.
-  Tensor row_a_, row_b_, row_c_;
-  Tensor coef_b_, coef_d_;  // (N, G): the fast backward's per-group dx coefficients
-  Tensor g_;                // (N, C, H, W): masked dy of the reference backward
+  // Scratch of the fast path: forward: (3, N*C) per-row sums (row split only); backward:
+  // (2, N*C) per-row sum g and sum g xhat, (2, N*G) per-group dx coefficients b and d.
+  Tensor row_sums_, coef_;
+  Tensor g_;  // (N, C, H, W): masked dy of the reference backward
 };
 
 }  // namespace cullnet::nn
