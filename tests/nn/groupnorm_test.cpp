@@ -1,6 +1,7 @@
 #include "nn/layers/groupnorm.h"
 
 #include <gtest/gtest.h>
+#include <omp.h>
 
 #include <algorithm>
 #include <cmath>
@@ -40,6 +41,7 @@ const GnCase kLargeCases[] = {
     {"G=1 parallel 3x64x13x17", 1, {3, 64, 13, 17}},
     {"G=C parallel 2x40x21x21", 40, {2, 40, 21, 21}},
     {"G=64 4x4 spatial 6x512x4x4 (ResNet layer4)", 64, {6, 512, 4, 4}},
+    {"G=3 1 sample 1x48x29x31", 3, {1, 48, 29, 31}},
 };
 
 // The fused epilogue's four forms: y = GN(x), ReLU(GN(x)), GN(x) + r, ReLU(GN(x) + r).
@@ -118,6 +120,35 @@ TEST(GroupNorm, FusedFastMatchesReferenceOnShapeTable) {
         EXPECT_THROW(ref.residual_grad(), std::logic_error) << name;
       }
     }
+}
+
+// The fast path splits work over whole groups when N*G balances the threads, else over
+// rows (n, c): at 1, 2 and 3 threads the large cases take both splits (e.g. N*G = 3 and 8
+// at 2 and 3 threads), and every split must match the reference.
+TEST(GroupNorm, FusedFastMatchesReferenceAtEveryThreadCount) {
+  const int saved = omp_get_max_threads();
+  for (int threads : {1, 2, 3}) {
+    omp_set_num_threads(threads);
+    for (const GnCase& c : kLargeCases)
+      for (const Epilogue& e : {kEpilogues[0], kEpilogues[3]}) {
+        const std::string name =
+            std::string(c.name) + e.str() + " threads " + std::to_string(threads);
+        GroupNorm fast(c.groups, c.shape[1]), ref(c.groups, c.shape[1]);
+        for (GroupNorm* gn : {&fast, &ref}) {
+          randomise(*gn, 71);
+          gn->set_relu(e.relu);
+        }
+        ref.set_use_reference(true);
+        const Tensor x = input(c.shape, 72), r = random_tensor(c.shape, 73),
+                     dy = random_tensor(c.shape, 74);
+        expect_close(e.residual ? fast.forward(x, r) : fast.forward(x),
+                     e.residual ? ref.forward(x, r) : ref.forward(x), 2e-6, name + " y");
+        expect_close(fast.backward(dy), ref.backward(dy), 2e-6, name + " dx");
+        expect_close(fast.weight.grad, ref.weight.grad, 2e-6, name + " dgamma");
+        expect_close(fast.bias.grad, ref.bias.grad, 2e-6, name + " dbeta");
+      }
+  }
+  omp_set_num_threads(saved);
 }
 
 // The fused layer against the composition it replaces: GroupNorm, then Add, then ReLU
