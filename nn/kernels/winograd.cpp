@@ -75,6 +75,30 @@ void apply_a(const float* const d[4], float* const out[6], int64_t n) {
   }
 }
 
+// A separable tile transform over T lanes, out = P x P^T for the kIn x kIn tiles x of T
+// tiles, where apply(in[kIn], out[kOut], T) computes out_r = sum_i P(r, i) in_i element-wise:
+// first down each column of the tiles, into mid (kOut x kIn per tile), then along each row.
+// x(i, j) is at in + (i kIn + j) in_stride, mid(r, j) at mid + (r kIn + j) T, and
+// out(r, c) is written at out + (r kOut + c) out_stride.
+template <int kIn, int kOut, class Apply>
+void transform_tiles(Apply apply, const float* in, int64_t in_stride, float* mid, float* out,
+                     int64_t out_stride, int64_t T) {
+  for (int j = 0; j < kIn; ++j) {
+    const float* d[kIn];
+    float* o[kOut];
+    for (int i = 0; i < kIn; ++i) d[i] = in + (i * kIn + j) * in_stride;
+    for (int r = 0; r < kOut; ++r) o[r] = mid + (r * kIn + j) * T;
+    apply(d, o, T);
+  }
+  for (int r = 0; r < kOut; ++r) {
+    const float* d[kIn];
+    float* o[kOut];
+    for (int j = 0; j < kIn; ++j) d[j] = mid + (r * kIn + j) * T;
+    for (int c = 0; c < kOut; ++c) o[c] = out + (r * kOut + c) * out_stride;
+    apply(d, o, T);
+  }
+}
+
 // The tiles of one forward: th x tw per image, numbered t = (n th + tr) tw + tc over the
 // whole batch, so that a block of consecutive tiles may span tile rows and images.
 struct Tiling {
@@ -141,8 +165,8 @@ void inside_range(const Segment& s, int64_t offset, int64_t width, int64_t& lo, 
 void input_transform_block(const ConvGeometry& g, const float* x, int64_t c, const Block& b,
                            float* v, int64_t v_stride, float* scratch) {
   const int64_t T = b.T;
-  float* q = scratch;            // q[(k 6 + m) T + t] = d_t(k, m)
-  float* bt = scratch + 36 * T;  // bt[(r 6 + m) T + t] = sum_k B^T(r, k) d_t(k, m)
+  float* q = scratch;             // q[(k 6 + m) T + t] = d_t(k, m)
+  float* mid = scratch + 36 * T;  // (B^T d)(r, m) of each tile
   for (int64_t i = 0; i < b.count; ++i) {
     const Segment& s = b.segments[i];
     const float* x_c = x + (s.n * g.Cin + c) * g.H * g.W;
@@ -161,20 +185,7 @@ void input_transform_block(const ConvGeometry& g, const float* x, int64_t c, con
       }
     }
   }
-  for (int m = 0; m < 6; ++m) {  // B^T over the tiles' rows
-    const float* d[6];
-    float* o[6];
-    for (int k = 0; k < 6; ++k) d[k] = q + (k * 6 + m) * T;
-    for (int r = 0; r < 6; ++r) o[r] = bt + (r * 6 + m) * T;
-    apply_bt(d, o, T);
-  }
-  for (int r = 0; r < 6; ++r) {  // B over the tiles' columns
-    const float* d[6];
-    float* o[6];
-    for (int m = 0; m < 6; ++m) d[m] = bt + (r * 6 + m) * T;
-    for (int col = 0; col < 6; ++col) o[col] = v + (r * 6 + col) * v_stride;
-    apply_bt(d, o, T);
-  }
+  transform_tiles<6, 6>(apply_bt, q, T, mid, v, v_stride, T);  // B^T d B
 }
 
 // The 4x4 output tiles of block b for output channel co, A^T M A from M(xi, co, t) at
@@ -183,22 +194,9 @@ void input_transform_block(const ConvGeometry& g, const float* x, int64_t c, con
 void output_transform_block(const ConvGeometry& g, const float* m, int64_t m_stride, const Block& b,
                             int64_t co, const ConvEpilogue& epilogue, float* y, float* scratch) {
   const int64_t T = b.T;
-  float* s = scratch;           // s[(r 4 + q) T + t] = sum_c A^T(q, c) M(6 r + c)
-  float* o = scratch + 24 * T;  // o[(p 4 + q) T + t] = sum_r A^T(p, r) s[r, q]
-  for (int r = 0; r < 6; ++r) {
-    const float* mr[6];
-    float* out[4];
-    for (int c = 0; c < 6; ++c) mr[c] = m + (r * 6 + c) * m_stride;
-    for (int q = 0; q < 4; ++q) out[q] = s + (r * 4 + q) * T;
-    apply_at(mr, out, T);
-  }
-  for (int q = 0; q < 4; ++q) {
-    const float* mr[6];
-    float* out[4];
-    for (int r = 0; r < 6; ++r) mr[r] = s + (r * 4 + q) * T;
-    for (int p = 0; p < 4; ++p) out[p] = o + (p * 4 + q) * T;
-    apply_at(mr, out, T);
-  }
+  float* mid = scratch;         // (A^T M)(p, c) of each tile
+  float* o = scratch + 24 * T;  // o[(p 4 + q) T + t] = (A^T M A)_t(p, q)
+  transform_tiles<6, 4>(apply_at, m, m_stride, mid, o, T, T);
   for (int64_t i = 0; i < b.count; ++i) {
     const Segment& sg = b.segments[i];
     const int64_t ow0 = kWinogradTile * sg.tc0;
@@ -226,8 +224,8 @@ void output_transform_block(const ConvGeometry& g, const float* m, int64_t m_str
 void output_gradient_transform_block(const ConvGeometry& g, const float* dy, int64_t co,
                                      const Block& b, float* d, int64_t d_stride, float* scratch) {
   const int64_t T = b.T;
-  float* q = scratch;           // q[(p 4 + phase) T + t] = dY_t(p, phase)
-  float* s = scratch + 16 * T;  // s[(r 4 + phase) T + t] = sum_p A(r, p) dY_t(p, phase)
+  float* q = scratch;             // q[(p 4 + phase) T + t] = dY_t(p, phase)
+  float* mid = scratch + 16 * T;  // (A dY)(r, phase) of each tile
   for (int64_t i = 0; i < b.count; ++i) {
     const Segment& sg = b.segments[i];
     const float* dy_c = dy + (sg.n * g.Cout + co) * g.P();
@@ -245,20 +243,7 @@ void output_gradient_transform_block(const ConvGeometry& g, const float* dy, int
       }
     }
   }
-  for (int phase = 0; phase < 4; ++phase) {  // A over the tiles' rows
-    const float* in[4];
-    float* out[6];
-    for (int p = 0; p < 4; ++p) in[p] = q + (p * 4 + phase) * T;
-    for (int r = 0; r < 6; ++r) out[r] = s + (r * 4 + phase) * T;
-    apply_a(in, out, T);
-  }
-  for (int r = 0; r < 6; ++r) {  // A^T over the tiles' columns
-    const float* in[4];
-    float* out[6];
-    for (int phase = 0; phase < 4; ++phase) in[phase] = s + (r * 4 + phase) * T;
-    for (int c = 0; c < 6; ++c) out[c] = d + (r * 6 + c) * d_stride;
-    apply_a(in, out, T);
-  }
+  transform_tiles<4, 6>(apply_a, q, T, mid, d, d_stride, T);  // A dY A^T
 }
 
 }  // namespace
