@@ -30,7 +30,10 @@
 // each Z(xi) has one owner and needs no reduction.
 //
 // Error: the transforms' constants (1/4, 1/6, 1/24, 8, ...) cost about two decimal digits
-// against direct float convolution; the tests bound the error (see winograd_test.cpp).
+// against direct float convolution; the tests bound the error (see winograd_test.cpp):
+// 5e-4 of the largest output for forward and backward-data, 1e-4 for backward-weights
+// (measured at most 1.1e-5 on full-size Darknet and ResNet layers: its sum over all
+// tiles averages the rounding).
 #pragma once
 
 #include "nn/kernels/conv_epilogue.h"

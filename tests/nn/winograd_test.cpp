@@ -6,6 +6,7 @@
 // Error bounds, as max |fast - ref| / max |ref| over the whole output/gradient:
 //   Reference, Im2col   1e-5  (float accumulation over K <= 4608)
 //   Winograd F(4x4,3x3) 5e-4  (the transforms' constants lose about two digits)
+//   Winograd F(3x3,4x4) 1e-4  (backward-weights: the sum over tiles averages the rounding)
 #include "nn/kernels/winograd.h"
 
 #include <gtest/gtest.h>
