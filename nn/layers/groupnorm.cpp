@@ -305,12 +305,10 @@ void GroupNorm::backward_fast(const Tensor& dy) {
         a += g;
         b += g * (xr[i] - mu);
       }
-    } else {
-#pragma omp simd reduction(+ : a, b)
-      for (int64_t i = 0; i < HW; ++i) {
-        a += d[i];
-        b += d[i] * (xr[i] - mu);
-      }
+    } else {  // no mask: Eigen's reductions (several accumulators)
+      const ConstArrayMap dm(d, HW);
+      a = dm.sum();
+      b = (dm * (ConstArrayMap(xr, HW) - mu)).sum();
     }
     s1[row] = a;
     s2[row] = b * inv_std[ng];
