@@ -120,6 +120,7 @@ void cullnet_forward(benchmark::State& state) {
 void cullnet_train_step(benchmark::State& state) {
   CullNetResNet net(CullNetConfig{});
   net.init(1);
+  net.set_input_gradient(false);  // as training does, and PyTorch for an image input
   Tensor x({8, 4, 112, 112});
   fill(x, 3);
   Tensor r({8, 1});

@@ -83,6 +83,7 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
   nn::models::CullNetResNet net(cfg);
   net.init(o.seed);
   net.set_training(true);
+  net.set_input_gradient(false);  // only the parameters learn
   std::vector<nn::NamedTensor> tensors = net.collect();
   nn::SgdOptions so;
   so.momentum = o.momentum;

@@ -91,10 +91,14 @@ class CullNetResNet {
   const Tensor& forward(const Tensor& x);
   // The pre-sigmoid logits (N, 1) of the last forward (for a numerically stable loss).
   const Tensor& logits() const { return *logits_; }
-  // dy: dL/dscore (N, 1). Adds dL/dtheta to every parameter's grad, returns dL/dx.
+  // dy: dL/dscore (N, 1). Adds dL/dtheta to every parameter's grad, returns dL/dx, or an
+  // empty tensor after set_input_gradient(false).
   const Tensor& backward(const Tensor& dy);
   // As backward, but dy is dL/dlogit (N, 1) (skips the sigmoid).
   const Tensor& backward_logits(const Tensor& dlogit);
+  // Whether backward computes dL/dx (default true); training needs only the parameter
+  // gradients, and without dL/dx the stem conv skips its backward-data pass.
+  void set_input_gradient(bool on) { conv1_.set_input_gradient(on); }
 
   std::vector<NamedTensor> collect();
   void set_training(bool training);

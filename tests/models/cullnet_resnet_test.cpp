@@ -139,6 +139,28 @@ TEST(CullNet, FusedNormMatchesSeparateLayers) {
   EXPECT_THROW(fused.backward(dy), std::logic_error);
 }
 
+TEST(CullNet, WithoutInputGradientTheParametersGetTheSameGradients) {
+  CullNetConfig c;
+  c.width = 0.0625;
+  c.channels_per_group = 4;
+  c.input_size = 32;
+  CullNetResNet with(c), without(c);
+  with.init(3);
+  without.init(3);
+  without.set_input_gradient(false);
+  Tensor x({2, 4, 32, 32}), dy({2, 1});
+  test::fill_uniform(x, 4, 0, 1);
+  test::fill_uniform(dy, 5);
+  with.forward(x);
+  without.forward(x);
+  EXPECT_EQ(with.backward(dy).numel(), x.numel());
+  EXPECT_EQ(without.backward(dy).numel(), 0);
+  const std::vector<NamedTensor> a = with.collect(), b = without.collect();
+  ASSERT_EQ(a.size(), b.size());
+  for (size_t i = 0; i < a.size(); ++i)
+    EXPECT_LE(test::max_relative_error(a[i].param->grad, b[i].param->grad), 0) << a[i].name;
+}
+
 TEST(CullNet, OddInputSizeAndBatch) {
   CullNetConfig c;
   c.width = 0.0625;

@@ -101,6 +101,31 @@ TEST(Kpn, OutputShapesAndBadInput) {
   EXPECT_THROW(net.backward(*out[0], *out[1], *out[2]), std::logic_error);  // inference mode
 }
 
+TEST(Kpn, WithoutInputGradientTheParametersGetTheSameGradients) {
+  KeypointProposalNet with(small()), without(small());
+  with.init(3);
+  without.init(3);
+  without.set_input_gradient(false);
+  Tensor x({1, 3, 64, 64});
+  test::fill_uniform(x, 2);
+  const auto out = with.forward(x);
+  without.forward(x);
+  std::array<Tensor, 3> d;
+  for (int k = 0; k < 3; ++k) {
+    d[k] = Tensor(out[k]->shape());
+    test::fill_uniform(d[k], 10 + k);
+  }
+  EXPECT_EQ(with.backward(d[0], d[1], d[2]).numel(), x.numel());
+  EXPECT_EQ(without.backward(d[0], d[1], d[2]).numel(), 0);
+  const auto a = with.collect(), b = without.collect();
+  ASSERT_EQ(a.size(), b.size());
+  for (size_t i = 0; i < a.size(); ++i) {
+    if (a[i].param) {
+      EXPECT_LE(test::max_relative_error(a[i].param->grad, b[i].param->grad), 0) << a[i].name;
+    }
+  }
+}
+
 TEST(Kpn, InitIsSeeded) {
   KeypointProposalNet a(small()), b(small());
   a.init(5);
