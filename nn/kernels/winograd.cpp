@@ -250,8 +250,15 @@ void output_gradient_transform_block(const ConvGeometry& g, const float* dy, int
 
 bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call) {
   if (g.Cin < 16 || g.Cout < 16) return false;
-  if (!transform_per_call) return kWinogradPositions * g.Cin * g.Cout <= kMaxCachedTransformFloats;
-  return make_tiling(g).tiles >= kMinTilesPerCall;
+  const Tiling t = make_tiling(g);
+  // The share of the computed 4x4 tile outputs that are outputs of the image.
+  const double used = static_cast<double>(g.Ho * g.Wo) /
+                      static_cast<double>(kWinogradTile * kWinogradTile * t.th * t.tw);
+  if (!transform_per_call)
+    return kWinogradPositions * g.Cin * g.Cout <= kMaxCachedTransformFloats &&
+           used >= kMinUsedInference && g.Cin * g.Cout * t.tiles >= kMinInferenceWork;
+  return t.tiles >= kMinTilesPerCall && used >= kMinUsedPerCall &&
+         g.Cin * g.Cout * t.tiles >= kMinWorkPerCall;
 }
 
 bool winograd_backward_weights_pays_off(const ConvGeometry& g) {

@@ -55,32 +55,50 @@ inline bool winograd_backward_data_applicable(const ConvGeometry& g) {
   return winograd_forward_applicable(g) && g.pad <= 2;
 }
 
-// Auto's choice: whether Winograd measured faster than im2col on this shape (bench_conv,
-// 1 thread, CPU time, effective GFLOP/s Winograd vs im2col; ResNet at batch 8):
+// Auto's choice: whether Winograd measured faster than im2col on this shape. "Used" is
+// the share of the computed 4x4 tile outputs that are outputs of the image (1 at 52x52,
+// 0.86 at 26, 0.77 at 14 and 7, 0.69 at 10, 0.66 at 13, 0.39 at 5): below it Winograd's
+// 4x fewer multiplications shrink to 4 x used.
 //   weights transformed once (inference forward): Winograd on every 3x3 stride-1 layer
 //     with Cin, Cout >= 16 whose cached transform (36 Cin Cout floats, 4x the weights)
-//     is at most 32 MiB: Darknet 208: 138 vs 112, 104: 200 vs 133, 52: 260 vs 144,
-//     26: 241 vs 125; ResNet 28: 133 vs 112, 14: 121 vs 115, 7: 143 vs 116. The two
-//     larger ones gain little for their memory (Darknet 13, 512 -> 1024: 75 MB each,
-//     243 vs 215 at 2 threads; ResNet 4, 512 -> 512: 38 MB, 107 vs 105) and stay
-//     im2col, as does the stem (Cin 3: 29 vs 81).
+//     is at most 32 MiB, with used >= 0.6 and Cin Cout tiles >= 2^16 (bench_conv,
+//     1 thread, CPU time, effective GFLOP/s Winograd vs im2col; ResNet at batch 8:
+//     Darknet 208: 138 vs 112, 104: 200 vs 133, 52: 260 vs 144, 26: 241 vs 125;
+//     ResNet 28: 133 vs 112, 14: 121 vs 115, 7: 143 vs 116). The two larger ones gain
+//     little for their memory (Darknet 13, 512 -> 1024: 75 MB each, 243 vs 215 at 2
+//     threads; ResNet 4, 512 -> 512: 38 MB, 107 vs 105) and stay im2col, as does the
+//     stem (Cin 3: 29 vs 81). The small networks' layers (2 threads, wall, microseconds
+//     per call, im2col vs Winograd): 64 -> 128 at 5x5 (used 0.39), batch 8: 223 vs 263,
+//     batch 1: 45 vs 90; 32 -> 64 at 10x10, batch 1 (9 tiles): 37 vs 53; 16 -> 32 at
+//     20x20, batch 1: 33 vs 44; but 64 -> 64 at 7x7, batch 6: 195 vs 167 and 128 -> 256
+//     at 13x13, batch 1: 476 vs 417.
 //   transform per call (training forward, backward-data): U must be rebuilt from W each
-//     time, which needs enough tiles to amortise: Winograd for Cin, Cout >= 16 and at
-//     least kMinTilesPerCall tiles in the batch (bench_conv, 2 threads, wall, effective
-//     GFLOP/s of backward-data Winograd vs im2col, machine under some load, with the
-//     block-wide transforms: Darknet 208: 303 vs 182, 104: 454 vs 233, 52: 484 vs 247;
-//     ResNet at batch 8, 14 (128 tiles): 264 vs 197, 7 (32 tiles): 237 vs 195), im2col
-//     below (ResNet 4, 8 tiles: 108 vs 193; Darknet 13, 16 tiles of 512 x 1024
-//     channels: about 100 vs 220).
+//     time, which needs enough tiles to amortise: Winograd for Cin, Cout >= 16, at
+//     least kMinTilesPerCall tiles in the batch, Cin Cout tiles >= 3 2^16 and used >=
+//     0.75 (forward + backward in microseconds, im2col vs Winograd: 16 -> 32 at 20x20,
+//     batch 8, 102k: 804 vs 923; 16 -> 16 at 40x40, 205k: 1573 vs 1359; the width-0.125
+//     CullNet at batch 32, whose 3x3 layers are all 131k: 73 vs 77 ms per training step;
+//     bench_conv, 2 threads,
+//     wall, effective GFLOP/s of backward-data Winograd vs im2col, machine under some
+//     load, with the block-wide transforms: Darknet 208: 303 vs 182, 104: 454 vs 233,
+//     52: 484 vs 247; ResNet at batch 8, 14 (128 tiles): 264 vs 197, 7 (32 tiles): 237
+//     vs 195), im2col otherwise (ResNet 4, 8 tiles: 108 vs 193; Darknet 13, used 0.66:
+//     about 100 vs 220; the width-0.125 KPN at 160, batch 8, forward + backward in
+//     microseconds, im2col vs Winograd: 32 -> 64 at 10x10: 684 vs 847, 64 -> 128 at 5x5:
+//     653 vs 1311, which made the whole training step 50 vs 61 ms).
 // Backward-weights needs no weight transform per call (only G^T Z G at the end), but its
 // GEMMs' inner dimension is the tile count, and Z (36 Cout Cin floats) is read and written
 // once per block: it has the same rule (Darknet 208: 322 vs 221, 104: 472 vs 256, 52:
 // 525 vs 228; ResNet 14: 251 vs 216, 7: 226 vs 209; ResNet 4: 148 vs 202, Darknet 13:
 // 158 vs 260).
 constexpr int64_t kMinTilesPerCall = 32;
-bool winograd_backward_weights_pays_off(const ConvGeometry& g);
+constexpr double kMinUsedPerCall = 0.75;
+constexpr double kMinUsedInference = 0.6;
+constexpr int64_t kMinInferenceWork = int64_t{1} << 16;          // Cin Cout tiles
+constexpr int64_t kMinWorkPerCall = int64_t{3} << 16;            // Cin Cout tiles
 constexpr int64_t kMaxCachedTransformFloats = int64_t{8} << 20;  // 32 MiB
 bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call);
+bool winograd_backward_weights_pays_off(const ConvGeometry& g);
 
 // w: (Cout, Cin, 3, 3). Writes u: (36, Cout, Cin), or with flip the backward-data
 // transform (36, Cin, Cout) of the flipped kernel.

@@ -234,17 +234,34 @@ TEST(ConvAlgorithm, ParsesNamesAndDefaults) {
   EXPECT_EQ(wide_pad.backward_data_algorithm({1, 4, 8, 8}), ConvAlgorithm::Im2col);
   EXPECT_EQ(wide_pad.backward_weights_algorithm({1, 4, 8, 8}), ConvAlgorithm::Winograd);
   // Auto's training rule (winograd.h): channels >= 16, >= 32 output tiles in the batch
-  // (2 x 4 x 4 tiles at 13x16 -- the last tile row clipped -- and 2 x 3 x 4 at 12x16).
-  Conv2d mid({16, 16, 3, 1, 1, false});
+  // (2 x 4 x 4 tiles at 13x16 -- the last tile row clipped -- and 2 x 3 x 4 at 12x16),
+  // Cin Cout tiles >= 3 2^16 (16 x 16 x 32 is not: a 16-channel layer needs 768 tiles).
+  Conv2d tiny({16, 16, 3, 1, 1, false});
+  tiny.set_algorithm(ConvAlgorithm::Auto);
+  EXPECT_EQ(tiny.backward_data_algorithm({2, 16, 13, 16}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(tiny.backward_data_algorithm({12, 16, 32, 32}), ConvAlgorithm::Winograd);
+  Conv2d mid({128, 128, 3, 1, 1, false});
   mid.set_algorithm(ConvAlgorithm::Auto);
-  EXPECT_EQ(mid.backward_weights_algorithm({2, 16, 13, 16}), ConvAlgorithm::Winograd);
-  EXPECT_EQ(mid.backward_data_algorithm({2, 16, 13, 16}), ConvAlgorithm::Winograd);
-  EXPECT_EQ(mid.forward_algorithm({2, 16, 13, 16}), ConvAlgorithm::Winograd);
-  EXPECT_EQ(mid.backward_weights_algorithm({2, 16, 12, 16}), ConvAlgorithm::Im2col);
-  EXPECT_EQ(mid.backward_data_algorithm({2, 16, 12, 16}), ConvAlgorithm::Im2col);
-  EXPECT_EQ(mid.forward_algorithm({2, 16, 12, 16}), ConvAlgorithm::Im2col);  // training
-  mid.set_training(false);  // inference keeps the transform: Winograd on any image
-  EXPECT_EQ(mid.forward_algorithm({2, 16, 12, 16}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(mid.backward_weights_algorithm({2, 128, 13, 16}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(mid.backward_data_algorithm({2, 128, 13, 16}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(mid.forward_algorithm({2, 128, 13, 16}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(mid.backward_weights_algorithm({2, 128, 12, 16}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(mid.backward_data_algorithm({2, 128, 12, 16}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(mid.forward_algorithm({2, 128, 12, 16}), ConvAlgorithm::Im2col);  // training
+  // Training also needs >= 75 % of the tiles' outputs inside the image: 10x10 uses 69 %.
+  Conv2d small({32, 64, 3, 1, 1, false});
+  small.set_algorithm(ConvAlgorithm::Auto);
+  EXPECT_EQ(small.backward_data_algorithm({16, 32, 10, 10}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(small.backward_weights_algorithm({16, 32, 10, 10}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(small.backward_data_algorithm({16, 32, 12, 12}), ConvAlgorithm::Winograd);
+  // Inference keeps the transform: fewer tiles do (Cin Cout tiles >= 2^16, >= 60 % used).
+  Conv2d wide({64, 64, 3, 1, 1, false});
+  wide.set_algorithm(ConvAlgorithm::Auto);
+  EXPECT_EQ(wide.forward_algorithm({1, 64, 16, 16}), ConvAlgorithm::Im2col);  // training
+  wide.set_training(false);
+  EXPECT_EQ(wide.forward_algorithm({1, 64, 16, 16}), ConvAlgorithm::Winograd);  // 16 tiles
+  EXPECT_EQ(wide.forward_algorithm({1, 64, 12, 12}), ConvAlgorithm::Im2col);    // 9 tiles
+  EXPECT_EQ(wide.forward_algorithm({8, 64, 5, 5}), ConvAlgorithm::Im2col);      // 39 % used
   Conv2d narrow({8, 16, 3, 1, 1, false});
   narrow.set_algorithm(ConvAlgorithm::Auto);
   EXPECT_EQ(narrow.backward_weights_algorithm({2, 8, 32, 32}), ConvAlgorithm::Im2col);
