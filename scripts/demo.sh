@@ -133,11 +133,13 @@ step "evaluate on the test split"
 
 step "cullnet infer on a few test images (JSON + overlays in $report/infer/)"
 camera=$(python3 -c "import json,sys; c=json.load(open(sys.argv[1])); print('%s,%s,%s,%s' % (c['fx'], c['fy'], c['cx'], c['cy']))" "$data/camera.json")
-images=$(ls "$data"/test/*/rgb/* | head -4)
-# shellcheck disable=SC2086
+# The first four test images (a glob, not `ls | head`: under pipefail, head closing the
+# pipe early can kill ls with SIGPIPE and end the script).
+test_images=("$data"/test/*/rgb/*)
 "$cullnet" infer --kpn "$out/kpn/kpn.cnt" --cull "$out/cull/cullnet.cnt" \
   --mesh "$data/models/obj_000001.ply" --mesh-scale 0.001 --camera "$camera" \
-  --bias "$out/bias.json" --overlay "$report/infer" --out "$report/infer" $images > /dev/null
+  --bias "$out/bias.json" --overlay "$report/infer" --out "$report/infer" \
+  "${test_images[@]:0:4}" > /dev/null
 
 step "done in $(( $(date +%s) - start )) s; report in $report/"
 cat "$report/metrics.md"
