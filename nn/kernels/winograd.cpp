@@ -261,10 +261,6 @@ bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call) {
          g.Cin * g.Cout * t.tiles >= kMinWorkPerCall;
 }
 
-bool winograd_backward_weights_pays_off(const ConvGeometry& g) {
-  return winograd_pays_off(g, true);
-}
-
 void winograd_transform_weights(const float* w, int64_t Cout, int64_t Cin, bool flip, float* u) {
   // u(xi, row, col) with (row, col) = (co, ci), or (ci, co) with flip. Each thread owns
   // rows; 16 columns at a time: gather their taps, then U = G g G^T over the 16 lanes

@@ -88,9 +88,9 @@ inline bool winograd_backward_data_applicable(const ConvGeometry& g) {
 //     653 vs 1311, which made the whole training step 50 vs 61 ms).
 // Backward-weights needs no weight transform per call (only G^T Z G at the end), but its
 // GEMMs' inner dimension is the tile count, and Z (36 Cout Cin floats) is read and written
-// once per block: it has the same rule (Darknet 208: 322 vs 221, 104: 472 vs 256, 52:
-// 525 vs 228; ResNet 14: 251 vs 216, 7: 226 vs 209; ResNet 4: 148 vs 202, Darknet 13:
-// 158 vs 260).
+// once per block: it has the same rule, winograd_pays_off(g, true) (Darknet 208: 322 vs
+// 221, 104: 472 vs 256, 52: 525 vs 228; ResNet 14: 251 vs 216, 7: 226 vs 209; ResNet 4:
+// 148 vs 202, Darknet 13: 158 vs 260).
 constexpr int64_t kMinTilesPerCall = 32;
 constexpr double kMinUsedPerCall = 0.75;
 constexpr double kMinUsedInference = 0.6;
@@ -98,7 +98,6 @@ constexpr int64_t kMinInferenceWork = int64_t{1} << 16;          // Cin Cout til
 constexpr int64_t kMinWorkPerCall = int64_t{3} << 16;            // Cin Cout tiles
 constexpr int64_t kMaxCachedTransformFloats = int64_t{8} << 20;  // 32 MiB
 bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call);
-bool winograd_backward_weights_pays_off(const ConvGeometry& g);
 
 // w: (Cout, Cin, 3, 3). Writes u: (36, Cout, Cin), or with flip the backward-data
 // transform (36, Cin, Cout) of the flipped kernel.

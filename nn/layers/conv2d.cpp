@@ -57,33 +57,29 @@ double Conv2d::flops(const Shape& input) const {
   return geometry(input).flops();
 }
 
-ConvAlgorithm Conv2d::resolve(const ConvGeometry& g, bool backward_data) const {
+ConvAlgorithm Conv2d::resolve(const ConvGeometry& g, Pass pass) const {
   const ConvAlgorithm a =
       algorithm_ == ConvAlgorithm::Default ? default_conv_algorithm() : algorithm_;
   if (a == ConvAlgorithm::Reference || a == ConvAlgorithm::Im2col) return a;
-  const bool applicable =
-      backward_data ? winograd_backward_data_applicable(g) : winograd_forward_applicable(g);
+  // Backward-weights runs wherever the forward can; backward-data needs padding <= 2.
+  const bool applicable = pass == Pass::BackwardData ? winograd_backward_data_applicable(g)
+                                                     : winograd_forward_applicable(g);
   if (!applicable) return ConvAlgorithm::Im2col;
   if (a == ConvAlgorithm::Winograd) return a;
-  // Training rebuilds the transform on every call, inference keeps it (conv2d.h).
-  return winograd_pays_off(g, backward_data || training_) ? ConvAlgorithm::Winograd
-                                                          : ConvAlgorithm::Im2col;
+  // Training rebuilds the transform on every call, inference keeps it (conv2d.h); the
+  // backward passes only run in training.
+  const bool per_call = pass != Pass::Forward || training_;
+  return winograd_pays_off(g, per_call) ? ConvAlgorithm::Winograd : ConvAlgorithm::Im2col;
 }
 
 ConvAlgorithm Conv2d::forward_algorithm(const Shape& input) const {
-  return resolve(geometry(input), false);
+  return resolve(geometry(input), Pass::Forward);
 }
 ConvAlgorithm Conv2d::backward_data_algorithm(const Shape& input) const {
-  return resolve(geometry(input), true);
+  return resolve(geometry(input), Pass::BackwardData);
 }
 ConvAlgorithm Conv2d::backward_weights_algorithm(const Shape& input) const {
-  const ConvGeometry g = geometry(input);
-  const ConvAlgorithm a =
-      algorithm_ == ConvAlgorithm::Default ? default_conv_algorithm() : algorithm_;
-  if (a == ConvAlgorithm::Reference || a == ConvAlgorithm::Im2col) return a;
-  if (!winograd_forward_applicable(g)) return ConvAlgorithm::Im2col;
-  if (a == ConvAlgorithm::Winograd) return a;
-  return winograd_backward_weights_pays_off(g) ? ConvAlgorithm::Winograd : ConvAlgorithm::Im2col;
+  return resolve(geometry(input), Pass::BackwardWeights);
 }
 
 void Conv2d::set_fused_leaky_relu(float slope) {
@@ -125,7 +121,7 @@ const Tensor& Conv2d::forward(const Tensor& x) {
   const ConvGeometry g = geometry(x.shape());
   y_.resize({g.N, g.Cout, g.Ho, g.Wo});
   const float* b = options_.bias ? bias.value.data() : nullptr;
-  const ConvAlgorithm a = resolve(g, false);
+  const ConvAlgorithm a = resolve(g, Pass::Forward);
   ConvEpilogue epilogue;
   epilogue.bias = b;
   epilogue.leaky_relu = fused_leaky_;
@@ -152,18 +148,19 @@ const Tensor& Conv2d::backward(const Tensor& dy) {
   require_shape(dy, {g.N, g.Cout, g.Ho, g.Wo}, "Conv2d::backward dy");
   dx_.resize(input_gradient_ ? x_->shape() : Shape{0});
   float* db = options_.bias ? bias.grad.data() : nullptr;
-  if (resolve(g, true) == ConvAlgorithm::Reference) {
+  const ConvAlgorithm data_algorithm = resolve(g, Pass::BackwardData);
+  if (data_algorithm == ConvAlgorithm::Reference) {
     if (input_gradient_)
       reference::conv2d_backward_data<float>(g, dy.data(), weight.value.data(), dx_.data());
     reference::conv2d_backward_weights<float>(g, x_->data(), dy.data(), weight.grad.data());
     if (db) reference::conv2d_backward_bias<float>(g, dy.data(), db);
     return dx_;
   }
-  if (input_gradient_ && resolve(g, true) == ConvAlgorithm::Winograd)
+  if (input_gradient_ && data_algorithm == ConvAlgorithm::Winograd)
     winograd_conv_backward_data(g, dy.data(), prepare_winograd(true).data(), dx_.data());
   else if (input_gradient_)
     im2col_conv_backward_data(g, dy.data(), weight.value.data(), dx_.data());
-  if (backward_weights_algorithm(x_->shape()) == ConvAlgorithm::Winograd)
+  if (resolve(g, Pass::BackwardWeights) == ConvAlgorithm::Winograd)
     winograd_conv_backward_weights(g, x_->data(), dy.data(), weight.grad.data(), db);
   else
     im2col_conv_backward_weights(g, x_->data(), dy.data(), weight.grad.data(), db);

@@ -81,7 +81,8 @@ class Conv2d : public Layer {
   Parameter bias;    // (Cout), decay off; empty when options.bias is false
 
  private:
-  ConvAlgorithm resolve(const ConvGeometry& g, bool backward_data) const;
+  enum class Pass { Forward, BackwardData, BackwardWeights };
+  ConvAlgorithm resolve(const ConvGeometry& g, Pass pass) const;
   const Tensor& prepare_winograd(bool backward_data);
 
   Conv2dOptions options_;
