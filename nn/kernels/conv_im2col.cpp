@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cstring>
+#include <stdexcept>
 
 #include "nn/kernels/gemm.h"
 #include "nn/kernels/im2col.h"
@@ -81,7 +82,7 @@ void batched_columns(const ConvGeometry& g, const float* x, int64_t c0, int64_t 
 }  // namespace
 
 void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
-                         const ConvEpilogue& epilogue, float* y) {
+                         const ConvEpilogue& epilogue, float* y, const PreparedA* prepared) {
   const int threads = omp_get_max_threads();
   const int64_t K = g.K(), P = g.P(), HW = g.H * g.W;
   Workspace& ws = Workspace::for_this_thread();
@@ -94,10 +95,16 @@ void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
     rows = (g.Ho + bands - 1) / bands;
     bands = (g.Ho + rows - 1) / rows;
   }
-  PreparedA W;  // packed once per call, read by every band
-  W.prepare(default_gemm_kernel(), g.Cout, K, rm(w, K),
-            ws.get(Workspace::kPackedA, PreparedA::packed_floats(g.Cout, K)),
-            by_channels ? g.N * P : rows * g.Wo);
+  PreparedA local;  // packed once per call, read by every band (by channels: once in all)
+  if (!prepared) {
+    local.prepare(default_gemm_kernel(), g.Cout, K, rm(w, K),
+                  ws.get(Workspace::kPackedA, PreparedA::packed_floats(g.Cout, K)),
+                  by_channels ? g.N * P : rows * g.Wo, by_channels ? 1 : g.N * bands);
+    prepared = &local;
+  } else if (prepared->rows() != g.Cout || prepared->depth() != K) {
+    throw std::invalid_argument("im2col_conv_forward: prepared W does not match the geometry");
+  }
+  const PreparedA& W = *prepared;
 
   if (by_channels) {
     // Small images: the columns of all N images side by side in one (K, N P) matrix, one
@@ -162,11 +169,14 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
   Workspace& ws = Workspace::for_this_thread();
   const int64_t NP = g.N * P;
   const bool batched = g.N > 1 && P < kBatchImagesBelow && K * NP <= kBatchedColumnFloats;
-  PreparedA Wt;  // W^T (K, Cout), packed once per call
-  Wt.prepare(default_gemm_kernel(), K, g.Cout, MatrixView::transposed(w, K),
-             ws.get(Workspace::kPackedA, PreparedA::packed_floats(K, g.Cout)), batched ? NP : P);
+  PreparedA Wt;  // W^T (K, Cout), packed once per call for all products of each path below
+  const auto prepare = [&](int64_t columns, int64_t uses) {
+    Wt.prepare(default_gemm_kernel(), K, g.Cout, MatrixView::transposed(w, K),
+               ws.get(Workspace::kPackedA, PreparedA::packed_floats(K, g.Cout)), columns, uses);
+  };
 
   if (batched) {
+    prepare(NP, 1);
     // Small images: dy of all images side by side (Cout, N P), one GEMM dcol (K, N P) =
     // W^T dy split over K rows, then col2im (or, pointwise, a copy) per image.
     float* dyc = ws.get(Workspace::kOutput, g.Cout * NP);
@@ -201,6 +211,7 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
 
   if (g.is_pointwise()) {  // dx(n) = W^T dy(n)
     if (split_output_channels(g.N * P, g.Cin)) {
+      prepare(P, g.N);
 #pragma omp parallel
       {
         int64_t c0, c1;
@@ -219,6 +230,7 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
       rows = (g.Ho + bands - 1) / bands;
       bands = (g.Ho + rows - 1) / rows;
     }
+    prepare(rows * g.Wo, g.N * bands);
 #pragma omp parallel for schedule(dynamic, 1)
     for (int64_t task = 0; task < g.N * bands; ++task) {
       const int64_t n = task / bands, oh0 = (task % bands) * rows;
@@ -234,6 +246,7 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
     const int64_t rows = band_rows(g, K, kPrivateBandFloats);
     const int64_t band_floats = K * rows * g.Wo;
     float* cols = ws.reserve_private(Workspace::kColumns, band_floats, threads);
+    prepare(rows * g.Wo, g.N * ((g.Ho + rows - 1) / rows));
 #pragma omp parallel for schedule(dynamic, 1)
     for (int64_t n = 0; n < g.N; ++n) {
       float* col = cols + Workspace::slice_stride(band_floats) * omp_get_thread_num();
@@ -250,6 +263,7 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
   // splits the input channels (each owns its dx planes).
   const int64_t rows = band_rows(g, K, kSharedBandFloats);
   float* col = ws.get(Workspace::kColumns, K * rows * g.Wo);
+  prepare(rows * g.Wo, g.N * ((g.Ho + rows - 1) / rows));
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();

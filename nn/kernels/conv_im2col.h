@@ -1,6 +1,7 @@
 // Convolution as im2col + GEMM (see im2col.h), partitioned over OpenMP threads by us;
-// every GEMM is single-threaded (gemm.h: our packed kernel, or Eigen with CULLNET_GEMM=eigen).
-// W (or W^T) is packed once per call for all bands. Small images: forward with the batch's
+// every GEMM is single-threaded (gemm.h: Eigen by default, our packed kernel with
+// CULLNET_GEMM=packed). W (or W^T) is packed once per call for all bands, or once per
+// weight update by the caller (inference). Small images: forward with the batch's
 // output columns <= 2 Cout runs all images as one GEMM split over output channels;
 // backward-data and backward-weights gather images with < 128 output columns into one
 // GEMM (columns of all images side by side).
@@ -15,12 +16,15 @@
 
 #include "nn/kernels/conv_epilogue.h"
 #include "nn/kernels/conv_geometry.h"
+#include "nn/kernels/gemm.h"
 
 namespace cullnet::nn {
 
-// y overwritten.
+// y overwritten. `prepared`: W (Cout, K) already prepared for the GEMM (inference,
+// conv2d.h), so the call skips packing it; null: packed here.
 void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
-                         const ConvEpilogue& epilogue, float* y);
+                         const ConvEpilogue& epilogue, float* y,
+                         const PreparedA* prepared = nullptr);
 // dx overwritten.
 void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const float* w, float* dx);
 // dw accumulated into; db (may be null) accumulated into.

@@ -12,6 +12,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <stdexcept>
+#include <type_traits>
 
 #if defined(__AVX512F__)
 #include <immintrin.h>
@@ -31,9 +32,10 @@ GemmKernel from_environment() {
   if (!env || !*env) return GemmKernel::Eigen;
   const std::string name = env;
   if (name == "eigen") return GemmKernel::Eigen;
+  if (name == "eigen_product") return GemmKernel::EigenProduct;
   if (name == "packed") return GemmKernel::Packed;
   throw std::invalid_argument("CULLNET_GEMM: unknown GEMM kernel '" + name +
-                              "' (expected eigen or packed)");
+                              "' (expected eigen, eigen_product or packed)");
 }
 
 std::atomic<int>& override_slot() {
@@ -275,10 +277,118 @@ void gemm_packed(int64_t M, int64_t N, int64_t K, const MatrixView& A, const flo
   }
 }
 
+// ---------------------------------------------------------------------------------------
+// Eigen's kernels under our blocking loop (GemmKernel::Eigen with a PreparedA)
+//
+// For the row-major C = A B, Eigen works on the column-major C^T = B^T A^T, as its product
+// expression does for a row-major destination: Eigen's "lhs" is B^T (N x K), its "rhs" A^T
+// (K x M). A prepared A is packed by gemm_pack_rhs once, block by block along K: block k2
+// (kc deep, the last one shorter) at storage + k2 M holds A^T(k2 : k2 + kc, 0 : M) in
+// Eigen's panels of nr columns, column j at offset j kc within the block, so rows [r, ...)
+// of A with r a multiple of nr start at storage + k2 M + r kc. Each product packs its B^T
+// block (gemm_pack_lhs, mc x kc) and runs gebp_kernel on it against the prepared panels.
+
+namespace ei = Eigen::internal;
+using EIndex = Eigen::Index;
+using Traits = ei::gebp_traits<float, float>;
+template <int Order>
+using EigenMapper = ei::const_blas_data_mapper<float, EIndex, Order>;
+using ResultMapper = ei::blas_data_mapper<float, EIndex, Eigen::ColMajor, Eigen::Unaligned, 1>;
+using Gebp = ei::gebp_kernel<float, float, EIndex, ResultMapper, Traits::mr, Traits::nr, false, false>;
+static_assert(8 % Traits::nr == 0, "PreparedA row ranges start at multiples of 8");
+
+// Calls fn(mapper) with the transpose of view v as an Eigen mapper of the storage order it
+// has: v (R x C) row-major with leading dimension ld is v^T column-major with the same ld.
+template <class Fn>
+void with_transposed_mapper(const MatrixView& v, Fn&& fn) {
+  if (v.cs == 1)
+    fn(EigenMapper<Eigen::ColMajor>(v.data, v.rs));
+  else if (v.rs == 1)
+    fn(EigenMapper<Eigen::RowMajor>(v.data, v.cs));
+  else
+    throw std::invalid_argument("gemm: a view needs unit row or column stride");
+}
+
+template <class Mapper>
+struct mapper_order;
+template <int Order>
+struct mapper_order<EigenMapper<Order>> {
+  static constexpr int value = Order;
+};
+
+// Eigen's cache blocking for (N x K) (K x M) on one thread: k (kc), m (mc), n (nc).
+void eigen_blocking(int64_t K, int64_t N, int64_t M, EIndex& k, EIndex& m, EIndex& n) {
+  k = std::max<int64_t>(K, 1);
+  m = std::max<int64_t>(N, 1);
+  n = std::max<int64_t>(M, 1);
+  ei::computeProductBlockingSizes<float, float>(k, m, n, EIndex{1});
+}
+
+// Packs A (M x K) as described above into storage, with K blocks of kc.
+void eigen_prepare(const MatrixView& A, int64_t M, int64_t K, int64_t kc, float* storage) {
+  constexpr int64_t kColumnsPerTask = 64;  // a multiple of nr
+  const int64_t blocks = (K + kc - 1) / kc, chunks = (M + kColumnsPerTask - 1) / kColumnsPerTask;
+  with_transposed_mapper(A, [&](const auto& rhs) {
+    constexpr int kOrder = mapper_order<std::decay_t<decltype(rhs)>>::value;
+    ei::gemm_pack_rhs<float, EIndex, EigenMapper<kOrder>, Traits::nr, kOrder> pack_rhs;
+#pragma omp parallel for schedule(static) if (!omp_in_parallel() && blocks * chunks > 1)
+    for (int64_t task = 0; task < blocks * chunks; ++task) {
+      const int64_t k2 = task / chunks * kc, j0 = task % chunks * kColumnsPerTask;
+      const int64_t akc = std::min(kc, K - k2), cols = std::min(kColumnsPerTask, M - j0);
+      pack_rhs(storage + k2 * M + j0 * akc, rhs.getSubMapper(k2, j0), akc, cols);
+    }
+  });
+}
+
+// C (rows, N) = or += A(row0 : row0 + rows, :) B with A prepared by eigen_prepare
+// (M rows in all, K blocks of kc).
+void gemm_eigen_prepared(const float* packed, int64_t M, int64_t K, int64_t kc, int64_t row0,
+                         int64_t rows, int64_t N, const MatrixView& B, float* C, int64_t ldc,
+                         bool accumulate) {
+  const auto zero = [&](int64_t j0, int64_t cols) {
+    for (int64_t i = 0; i < rows; ++i) std::fill(C + i * ldc + j0, C + i * ldc + j0 + cols, 0.f);
+  };
+  if (K == 0) {
+    if (!accumulate) zero(0, N);
+    return;
+  }
+  EIndex k, mc, nc;
+  eigen_blocking(kc, N, rows, k, mc, nc);
+  mc = std::min<EIndex>(mc, N);
+  nc = std::max<EIndex>(Traits::nr, nc / Traits::nr * Traits::nr);
+  PackBuffers& buf = pack_buffers();
+  float* block_b = buf.get(buf.a, kc * mc);  // B^T's block, Eigen's "blockA"
+  const ResultMapper result(C, ldc);
+  Gebp gebp;
+  with_transposed_mapper(B, [&](const auto& lhs) {
+    constexpr int kOrder = mapper_order<std::decay_t<decltype(lhs)>>::value;
+    ei::gemm_pack_lhs<float, EIndex, EigenMapper<kOrder>, Traits::mr, Traits::LhsProgress,
+                      typename Traits::LhsPacket4Packing, kOrder>
+        pack_lhs;
+    for (int64_t i2 = 0; i2 < N; i2 += mc) {
+      const int64_t amc = std::min<int64_t>(mc, N - i2);
+      if (!accumulate) zero(i2, amc);  // just before the kernel reads it: still in cache
+      for (int64_t k2 = 0; k2 < K; k2 += kc) {
+        const int64_t akc = std::min(kc, K - k2);
+        pack_lhs(block_b, lhs.getSubMapper(i2, k2), akc, amc);
+        const float* panels = packed + k2 * M + row0 * akc;
+        for (int64_t j2 = 0; j2 < rows; j2 += nc)
+          gebp(result.getSubMapper(i2, j2), block_b, panels + j2 * akc, amc, akc,
+               std::min<int64_t>(nc, rows - j2), 1.f);
+      }
+    }
+  });
+}
+
 }  // namespace
 
 std::string to_string(GemmKernel k) {
-  return k == GemmKernel::Eigen ? "eigen" : "packed";
+  switch (k) {
+    case GemmKernel::Eigen: return "eigen";
+    case GemmKernel::EigenProduct: return "eigen_product";
+    case GemmKernel::Packed: return "packed";
+  }
+  return "?";
 }
 
 GemmKernel default_gemm_kernel() {
@@ -299,7 +409,7 @@ void gemm(int64_t M, int64_t N, int64_t K, MatrixView A, MatrixView B, float* C,
 void gemm(GemmKernel kernel, int64_t M, int64_t N, int64_t K, MatrixView A, MatrixView B, float* C,
           int64_t ldc, bool accumulate) {
   if (M <= 0 || N <= 0) return;
-  if (kernel == GemmKernel::Eigen || N < kPackedMinColumns)
+  if (kernel != GemmKernel::Packed || N < kPackedMinColumns)
     gemm_eigen(M, N, K, A, B, C, ldc, accumulate);
   else
     gemm_packed(M, N, K, A, nullptr, 0, 0, B, C, ldc, accumulate);
@@ -310,15 +420,23 @@ int64_t PreparedA::packed_floats(int64_t M, int64_t K) {
 }
 
 void PreparedA::prepare(GemmKernel kernel, int64_t M, int64_t K, MatrixView A, float* storage,
-                        int64_t columns) {
+                        int64_t columns, int64_t uses) {
   if (kernel == GemmKernel::Packed && columns < kPackedMinColumns) kernel = GemmKernel::Eigen;
+  if (kernel == GemmKernel::Eigen && uses < 2) kernel = GemmKernel::EigenProduct;
   kernel_ = kernel;
   M_ = M;
   K_ = K;
   A_ = A;
   packed_ = nullptr;
-  if (kernel != GemmKernel::Packed) return;
+  if (kernel == GemmKernel::EigenProduct || uses < 2) return;  // Packed: packs per product
   packed_ = storage;
+  if (kernel == GemmKernel::Eigen) {
+    EIndex k, m, n;
+    eigen_blocking(K, columns, M, k, m, n);
+    kc_ = k;
+    if (K > 0) eigen_prepare(A, M, K, kc_, storage);
+    return;
+  }
   const int64_t mpad = (M + kMR - 1) / kMR * kMR, panels = mpad / kMR;
   const int64_t kb = block_k(K), blocks = (K + kb - 1) / kb;
   // The blocks along K hold pc mpad + (panel kMR) kc floats before them (see gemm_packed).
@@ -337,6 +455,10 @@ void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, MatrixView 
     throw std::invalid_argument("gemm: rows [" + std::to_string(row0) + ", " +
                                 std::to_string(row0 + rows) + ") of a prepared A with " +
                                 std::to_string(a.M_) + " rows (start a multiple of 8)");
+  if (a.kernel_ == GemmKernel::Eigen) {
+    gemm_eigen_prepared(a.packed_, a.M_, a.K_, a.kc_, row0, rows, N, B, C, ldc, accumulate);
+    return;
+  }
   if (!a.packed_ || N < kPackedMinColumns) {
     const MatrixView sub{a.A_.data + row0 * a.A_.rs, a.A_.rs, a.A_.cs};
     gemm(a.kernel_, rows, N, a.K_, sub, B, C, ldc, accumulate);

@@ -2,9 +2,18 @@
 // C += A B, with A and B given as strided views so that transposed operands need no copy.
 // C is row-major with leading dimension ldc. Callers partition work over threads.
 //
-// Two implementations behind one switch (GemmKernel):
-//   Eigen   Eigen's own product on Eigen::Map views (the reference the tests compare to).
-//   Packed  our blocked GEMM: A packed into 8-row panels, B into 48-column panels (zero
+// Three implementations behind one switch (GemmKernel):
+//   Eigen         Eigen's own packing routines and micro-kernel (gemm_pack_lhs/rhs,
+//                 gebp_kernel, with Eigen's cache blocking), driven by a blocking loop
+//                 of ours so that a PreparedA is packed once for all products with it:
+//                 Eigen's product expression packs both operands again in every product,
+//                 so a conv call repacked its weights once per image and band (at 14x14
+//                 and 7x7, 10 % of CullNet's forward on 6 patches, plus 5 % zeroing C
+//                 before the product). The default. Plain gemm() calls (no PreparedA) run
+//                 the product expression, as EigenProduct.
+//   EigenProduct  Eigen's product expression on Eigen::Map views: the plain version,
+//                 every operand packed per product; the reference the tests compare to.
+//   Packed        our blocked GEMM: A packed into 8-row panels, B into 48-column panels (zero
 //           padded), an 8 x 48 AVX-512 micro-kernel holding C in 24 registers; blocks of
 //           kc = 128 along K (192 and 256 measured 0-25 % slower; K <= 256 is one block),
 //           A blocks of mc = 128 rows (L2), B blocks of nc <= 3072 columns (L2). The
@@ -15,14 +24,12 @@
 //           measured 1.4-1.8x faster on them (1 thread, (512 x 256) x (256 x 49),
 //           (1024 x 512) x (512 x 16)); from N = 96 on the packed kernel is faster.
 // The process-wide choice is Eigen -- the design's "im2col GEMM on Eigen" -- unless the
-// environment variable CULLNET_GEMM says "packed" (read once; any other value than "eigen"
-// or "packed" is an error), or set_gemm_kernel() overrides it. Packed is faster on single
-// products (1 thread: 135-165 vs 110-140 GFLOP/s), but on the quiet 2-core machine the
-// Darknet-53 FPN conv sum at 416 took the same 234 ms with either (im2col only: 303 vs
-// 315 ms), so it stays opt-in.
+// environment variable CULLNET_GEMM says "eigen_product" or "packed" (read once; any other
+// value than these and "eigen" is an error), or set_gemm_kernel() overrides it. Packed is
+// opt-in: the design card binds the GEMM to Eigen.
 //
-// Error: both sum each C element over K in float; Packed sums in blocks of 128 along K,
-// so results differ from Eigen's in the last bits only (tests/nn/gemm_test.cpp: 1e-5
+// Error: all three sum each C element over K in float, in blocks along K (Eigen's kc,
+// Packed's 128), so results differ in the last bits only (tests/nn/gemm_test.cpp: 1e-5
 // relative to the largest |C| against a double triple loop, K <= 400; the conv tests
 // cover K up to 4608).
 #pragma once
@@ -42,7 +49,7 @@ struct MatrixView {
   static MatrixView transposed(const float* p, int64_t ld) { return {p, 1, ld}; }
 };
 
-enum class GemmKernel { Eigen, Packed };
+enum class GemmKernel { Eigen, EigenProduct, Packed };
 
 std::string to_string(GemmKernel k);
 // The process-wide kernel (see above). Thread-safe.
@@ -57,28 +64,39 @@ void gemm(GemmKernel kernel, int64_t M, int64_t N, int64_t K, MatrixView A, Matr
           int64_t ldc, bool accumulate);
 
 // A left operand prepared once for many products with it (all bands of one conv call, all
-// blocks of one Winograd call): with the Packed kernel A is packed whole into caller-owned
-// storage of packed_floats(M, K) floats (in parallel when called outside a parallel
-// region), so the products skip packing A; with Eigen it just keeps the view. The view's
-// memory and the storage must outlive the products.
+// blocks of one Winograd call): with Eigen and Packed, A is packed whole (in the kernel's
+// own panel layout) into caller-owned storage of packed_floats(M, K) floats, in parallel
+// when called outside a parallel region, so the products skip packing A; with
+// EigenProduct it just keeps the view. The view's memory and the storage must outlive the
+// products.
 class PreparedA {
  public:
   static int64_t packed_floats(int64_t M, int64_t K);
-  // `columns`: the N of the products that follow; below 64 A stays unpacked (they run on
-  // Eigen, see above).
+  // `columns`: the N of the products that follow (Eigen picks its blocking from it; with
+  // Packed, below 64 A stays unpacked and the products run on Eigen, see above).
+  // `uses`: how many products will read each row of A. Below 2, A stays a view and each
+  // product packs its rows itself, as EigenProduct does: packing all of A up front for
+  // one use is an extra pass over it (measured 5-13 % slower on ResNet's 3x3 layers at 14
+  // and 7, where Winograd runs one block per call).
   void prepare(GemmKernel kernel, int64_t M, int64_t K, MatrixView A, float* storage,
-               int64_t columns);
+               int64_t columns, int64_t uses);
+  int64_t rows() const { return M_; }
+  int64_t depth() const { return K_; }
+  // Whether the products read only the storage (Eigen with uses >= 2): then A's own
+  // memory may be released.
+  bool self_contained() const { return packed_ && kernel_ == GemmKernel::Eigen; }
 
  private:
   friend void gemm(const PreparedA&, int64_t, int64_t, int64_t, MatrixView, float*, int64_t, bool);
   GemmKernel kernel_ = GemmKernel::Eigen;
   int64_t M_ = 0, K_ = 0;
+  int64_t kc_ = 0;  // Eigen: the K block the packing used
   MatrixView A_{nullptr, 0, 0};
   const float* packed_ = nullptr;
 };
 
-// C (rows, N) = or += A(row0 : row0 + rows, :) B. With a packed A, row0 must be a multiple of
-// 8 (std::invalid_argument otherwise).
+// C (rows, N) = or += A(row0 : row0 + rows, :) B. With a packed A (Eigen, Packed), row0 must
+// be a multiple of 8 (std::invalid_argument otherwise).
 void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, MatrixView B, float* C,
           int64_t ldc, bool accumulate);
 

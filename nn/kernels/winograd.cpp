@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <array>
+#include <stdexcept>
 #include <vector>
 
 #include "nn/kernels/gemm.h"
@@ -329,8 +330,6 @@ Blocking make_blocking(const ConvGeometry& g, const Tiling& t, int threads) {
   return b;
 }
 
-using PreparedU = std::array<PreparedA, kWinogradPositions>;
-
 // M(xi) (Cout, T) = U(xi) (Cout, Cin) V(xi) (Cin, T) for xi in [xi0, xi1).
 void tile_gemms(const ConvGeometry& g, const PreparedU& U, const float* V, float* M, int64_t T,
                 int64_t xi0, int64_t xi1) {
@@ -359,8 +358,23 @@ std::vector<Segment>& thread_segments() {
 
 }  // namespace
 
+int64_t winograd_prepared_floats(const ConvGeometry& g) {
+  return kWinogradPositions * PreparedA::packed_floats(g.Cout, g.Cin);
+}
+
+void winograd_prepare_transforms(const ConvGeometry& g, GemmKernel kernel, const float* u,
+                                 float* storage, PreparedU& prepared) {
+  const int64_t T = make_blocking(g, make_tiling(g), omp_get_max_threads()).tiles_per_block;
+  const int64_t u_floats = PreparedA::packed_floats(g.Cout, g.Cin);
+#pragma omp parallel for schedule(static)
+  for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
+    prepared[xi].prepare(kernel, g.Cout, g.Cin,
+                         MatrixView::row_major(u + xi * g.Cout * g.Cin, g.Cin),
+                         storage + xi * u_floats, T, 2);
+}
+
 void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u,
-                           const ConvEpilogue& epilogue, float* y) {
+                           const ConvEpilogue& epilogue, float* y, const PreparedU* prepared) {
   const int threads = omp_get_max_threads();
   const Tiling t = make_tiling(g);
   const Blocking b = make_blocking(g, t, threads);
@@ -370,14 +384,22 @@ void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u
   const int64_t s_floats = scratch_floats(T);
   Workspace& ws = Workspace::for_this_thread();
   float* scratch = ws.reserve_private(Workspace::kPartial, s_floats, threads);
-  // U(xi) packed once per call for the GEMM kernel, read by every block.
-  const int64_t u_floats = PreparedA::packed_floats(g.Cout, g.Cin);
-  float* packed = ws.get(Workspace::kPackedA, kWinogradPositions * u_floats);
-  PreparedU U;  // one parallel region for all 36 (each packs serially inside it)
-#pragma omp parallel for schedule(static)
-  for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
-    U[xi].prepare(default_gemm_kernel(), g.Cout, g.Cin,
-                  MatrixView::row_major(u + xi * g.Cout * g.Cin, g.Cin), packed + xi * u_floats, T);
+  // U(xi) packed once per call for the GEMM kernel, read by every block (one block: each
+  // product packs its own, see PreparedA::prepare), unless the caller prepared it.
+  PreparedU local;
+  if (!prepared) {
+    const int64_t u_floats = PreparedA::packed_floats(g.Cout, g.Cin);
+    float* packed = ws.get(Workspace::kPackedA, kWinogradPositions * u_floats);
+#pragma omp parallel for schedule(static)  // one parallel region for all 36
+    for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
+      local[xi].prepare(default_gemm_kernel(), g.Cout, g.Cin,
+                        MatrixView::row_major(u + xi * g.Cout * g.Cin, g.Cin),
+                        packed + xi * u_floats, T, b.blocks);
+    prepared = &local;
+  } else if ((*prepared)[0].rows() != g.Cout || (*prepared)[0].depth() != g.Cin) {
+    throw std::invalid_argument("winograd_conv_forward: prepared U does not match the geometry");
+  }
+  const PreparedU& U = *prepared;
 
   if (!b.shared) {
     // Each thread runs whole blocks with private V and M: no barriers.

@@ -36,8 +36,11 @@
 // tiles averages the rounding).
 #pragma once
 
+#include <array>
+
 #include "nn/kernels/conv_epilogue.h"
 #include "nn/kernels/conv_geometry.h"
+#include "nn/kernels/gemm.h"
 
 namespace cullnet::nn {
 
@@ -103,10 +106,23 @@ bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call);
 // transform (36, Cin, Cout) of the flipped kernel.
 void winograd_transform_weights(const float* w, int64_t Cout, int64_t Cin, bool flip, float* u);
 
+// The 36 U(xi) (Cout, Cin) as GEMM operands.
+using PreparedU = std::array<PreparedA, kWinogradPositions>;
+
+// Floats of storage that winograd_prepare_transforms needs for g.
+int64_t winograd_prepared_floats(const ConvGeometry& g);
+// Packs u (36, g.Cout, g.Cin) for the GEMM kernel `kernel` into storage, for forwards on g
+// (any batch; the blocking only tunes it), so that forwards given `prepared` skip packing U
+// (inference: conv2d.h). With GemmKernel::Eigen the forwards then read only storage.
+void winograd_prepare_transforms(const ConvGeometry& g, GemmKernel kernel, const float* u,
+                                 float* storage, PreparedU& prepared);
+
 // y = conv(x) + epilogue for a 3x3 stride-1 geometry g, from u = transform of W
-// (36, g.Cout, g.Cin). x: (N, Cin, H, W); y: (N, Cout, Ho, Wo) overwritten.
+// (36, g.Cout, g.Cin), or from `prepared` (then u is not read and may be null).
+// x: (N, Cin, H, W); y: (N, Cout, Ho, Wo) overwritten.
 void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u,
-                           const ConvEpilogue& epilogue, float* y);
+                           const ConvEpilogue& epilogue, float* y,
+                           const PreparedU* prepared = nullptr);
 
 // dx of the 3x3 stride-1 geometry g from dy and u = flipped transform (36, Cin, Cout).
 // dx: (N, Cin, H, W) overwritten.

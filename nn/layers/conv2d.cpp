@@ -95,16 +95,21 @@ void Conv2d::set_training(bool training) {
 
 void Conv2d::invalidate_weights() {
   winograd_fwd_valid_ = winograd_bwd_valid_ = false;
+  packed_algorithm_ = ConvAlgorithm::Default;
+}
+
+void Conv2d::check_fingerprint() const {
+  if (sample_fingerprint(weight.value) != fingerprint_)
+    throw std::logic_error(
+        "Conv2d: weights changed in inference mode without invalidate_weights() (see "
+        "conv2d.h)");
 }
 
 const Tensor& Conv2d::prepare_winograd(bool backward_data) {
   Tensor& u = backward_data ? winograd_bwd_ : winograd_fwd_;
   bool& valid = backward_data ? winograd_bwd_valid_ : winograd_fwd_valid_;
   if (valid) {
-    if (sample_fingerprint(weight.value) != fingerprint_)
-      throw std::logic_error(
-          "Conv2d: weights changed in inference mode without invalidate_weights() (see "
-          "conv2d.h)");
+    check_fingerprint();
     return u;
   }
   const int64_t Cout = options_.out_channels, Cin = options_.in_channels;
@@ -115,6 +120,41 @@ const Tensor& Conv2d::prepare_winograd(bool backward_data) {
   valid = !training_;
   fingerprint_ = sample_fingerprint(weight.value);
   return u;
+}
+
+bool Conv2d::use_packed() const {
+  return !training_ && default_gemm_kernel() == GemmKernel::Eigen;
+}
+
+const PreparedA* Conv2d::packed_weights(const ConvGeometry& g) {
+  if (!use_packed()) return nullptr;
+  if (packed_algorithm_ == ConvAlgorithm::Im2col) {
+    check_fingerprint();
+    return &packed_w_;
+  }
+  const int64_t K = g.K();
+  packed_.resize({PreparedA::packed_floats(g.Cout, K)});
+  packed_w_.prepare(GemmKernel::Eigen, g.Cout, K, MatrixView::row_major(weight.value.data(), K),
+                    packed_.data(), g.N * g.P(), 2);
+  packed_algorithm_ = ConvAlgorithm::Im2col;
+  fingerprint_ = sample_fingerprint(weight.value);
+  return &packed_w_;
+}
+
+const PreparedU* Conv2d::packed_transforms(const ConvGeometry& g) {
+  if (!use_packed()) return nullptr;
+  if (packed_algorithm_ == ConvAlgorithm::Winograd) {
+    check_fingerprint();
+    return &packed_u_;
+  }
+  const Tensor& u = prepare_winograd(false);
+  packed_.resize({winograd_prepared_floats(g)});
+  winograd_prepare_transforms(g, GemmKernel::Eigen, u.data(), packed_.data(), packed_u_);
+  // The packed copy is all the forwards read (Eigen): release the plain one.
+  winograd_fwd_ = Tensor();
+  winograd_fwd_valid_ = false;
+  packed_algorithm_ = ConvAlgorithm::Winograd;
+  return &packed_u_;
 }
 
 const Tensor& Conv2d::forward(const Tensor& x) {
@@ -132,9 +172,12 @@ const Tensor& Conv2d::forward(const Tensor& x) {
       ConvEpilogue{nullptr, fused_leaky_, fused_slope_}.apply(y_.data() + n * g.Cout * g.P(), 0,
                                                               g.Cout, g.P(), g.P());
   } else if (a == ConvAlgorithm::Winograd) {
-    winograd_conv_forward(g, x.data(), prepare_winograd(false).data(), epilogue, y_.data());
+    const PreparedU* packed = packed_transforms(g);
+    winograd_conv_forward(g, x.data(), packed ? nullptr : prepare_winograd(false).data(),
+                          epilogue, y_.data(), packed);
   } else {
-    im2col_conv_forward(g, x.data(), weight.value.data(), epilogue, y_.data());
+    im2col_conv_forward(g, x.data(), weight.value.data(), epilogue, y_.data(),
+                        packed_weights(g));
   }
   x_ = training_ ? &x : nullptr;
   return y_;

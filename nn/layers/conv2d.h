@@ -21,12 +21,22 @@
 // in inference mode (a loader, BatchNorm folding) must call invalidate_weights(); a
 // forward that finds sampled weights changed since then throws std::logic_error.
 //
+// In inference mode with the Eigen GEMM (gemm.h, the default) the forward's GEMM operand
+// -- W for im2col, the 36 U(xi) for Winograd -- is kept packed in Eigen's panel layout
+// under the same rule, so a forward reads the weights once instead of packing them again
+// (a pass that read and wrote every weight, or every U, per call: perf put Eigen's
+// packing of them at 7-10 % of CullNet's forward on 6 patches). Winograd's plain
+// transform is released once packed; im2col's packed W is one more copy of the weights
+// (peak RSS of the full-width forwards: 1.57 -> 1.78 GiB).
+//
 // A fused output activation (set_fused_leaky_relu) is applied in the conv's output pass;
 // it is meant for inference (ConvBnAct) and backward() refuses to run with one.
 #pragma once
 
 #include "nn/kernels/conv_algorithm.h"
 #include "nn/kernels/conv_geometry.h"
+#include "nn/kernels/gemm.h"
+#include "nn/kernels/winograd.h"
 #include "nn/layer.h"
 
 namespace cullnet::nn {
@@ -43,6 +53,12 @@ struct Conv2dOptions {
 class Conv2d : public Layer {
  public:
   explicit Conv2d(const Conv2dOptions& options);
+  // Not copyable: the packed operands point into this layer's own tensors (moving keeps
+  // the buffers, so it is allowed).
+  Conv2d(const Conv2d&) = delete;
+  Conv2d& operator=(const Conv2d&) = delete;
+  Conv2d(Conv2d&&) = default;
+  Conv2d& operator=(Conv2d&&) = default;
 
   const Tensor& forward(const Tensor& x) override;
   const Tensor& backward(const Tensor& dy) override;
@@ -84,6 +100,12 @@ class Conv2d : public Layer {
   enum class Pass { Forward, BackwardData, BackwardWeights };
   ConvAlgorithm resolve(const ConvGeometry& g, Pass pass) const;
   const Tensor& prepare_winograd(bool backward_data);
+  // The packed forward operand for algorithm a (Im2col or Winograd) on g, built if need be;
+  // null outside inference or with another GEMM kernel than Eigen.
+  bool use_packed() const;
+  const PreparedA* packed_weights(const ConvGeometry& g);
+  const PreparedU* packed_transforms(const ConvGeometry& g);
+  void check_fingerprint() const;
 
   Conv2dOptions options_;
   ConvAlgorithm algorithm_ = ConvAlgorithm::Default;
@@ -99,6 +121,12 @@ class Conv2d : public Layer {
   Tensor winograd_fwd_, winograd_bwd_;
   bool winograd_fwd_valid_ = false, winograd_bwd_valid_ = false;
   double fingerprint_ = 0;
+  // The packed forward operand (see the top of this file): for packed_algorithm_ (Im2col:
+  // packed_w_, Winograd: packed_u_), none while it is Default.
+  Tensor packed_;
+  PreparedA packed_w_;
+  PreparedU packed_u_;
+  ConvAlgorithm packed_algorithm_ = ConvAlgorithm::Default;
 };
 
 }  // namespace cullnet::nn

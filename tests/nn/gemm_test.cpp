@@ -1,6 +1,8 @@
-// The conv GEMM (nn/kernels/gemm.h): both kernels against a double triple loop on shapes
-// that cross every blocking boundary of the packed kernel (8-row and 48-column
-// micro-tiles, kc = 128, mc = 128, nc = 3072, the N < 64 hand-over to Eigen), row-major
+// The conv GEMM (nn/kernels/gemm.h): all three kernels against a double triple loop on
+// shapes that cross every blocking boundary of the packed kernel (8-row and 48-column
+// micro-tiles, kc = 128, mc = 128, nc = 3072, the N < 64 hand-over to Eigen) and of Eigen's
+// blocking under our loop (its kc, mc and nc blocks: kc = 608 at K = 1300, mc = 432 at
+// N = 1000, nc = 20 at M = 130 on this machine's caches), row-major
 // and transposed views with leading dimensions larger than the width, C = AB and C += AB;
 // and PreparedA (packed once, products on row ranges).
 //
@@ -36,6 +38,7 @@ const GemmCase kCases[] = {
     {"n_64_packed", 16, 64, 5, false, false, false},
     {"mc_and_kc_blocks", 130, 100, 400, false, false, true},
     {"nc_block", 10, 3100, 20, false, false, false},
+    {"eigen_kc_and_mc_blocks", 41, 1000, 1300, false, true, true},
     {"a_transposed", 27, 70, 65, true, false, false},
     {"b_transposed", 24, 75, 90, false, true, true},
     {"both_transposed", 19, 130, 33, true, true, false},
@@ -98,14 +101,17 @@ TEST_P(GemmTable, PreparedAOnRowRanges) {
   const auto [c, kernel] = GetParam();
   const Operands o = make_operands(c);
   std::vector<float> storage(nn::PreparedA::packed_floats(c.M, c.K));
-  nn::PreparedA prepared;
-  prepared.prepare(kernel, c.M, c.K, o.A, storage.data(), c.N);
-  // Rows in two ranges split at a multiple of 8, as the conv kernels split them.
-  std::vector<float> C = o.c0;
-  const int64_t split = std::min<int64_t>(c.M, 8);
-  nn::gemm(prepared, 0, split, c.N, o.B, C.data(), o.ldc, c.accumulate);
-  nn::gemm(prepared, split, c.M - split, c.N, o.B, C.data() + split * o.ldc, o.ldc, c.accumulate);
-  EXPECT_LT(error(c, o, C), 1e-5) << c.name << " " << nn::to_string(kernel);
+  for (const int64_t uses : {1, 2}) {  // 1: A stays a view, each product packs it
+    nn::PreparedA prepared;
+    prepared.prepare(kernel, c.M, c.K, o.A, storage.data(), c.N, uses);
+    // Rows in two ranges split at a multiple of 8, as the conv kernels split them.
+    std::vector<float> C = o.c0;
+    const int64_t split = std::min<int64_t>(c.M, 8);
+    nn::gemm(prepared, 0, split, c.N, o.B, C.data(), o.ldc, c.accumulate);
+    nn::gemm(prepared, split, c.M - split, c.N, o.B, C.data() + split * o.ldc, o.ldc,
+             c.accumulate);
+    EXPECT_LT(error(c, o, C), 1e-5) << c.name << " " << nn::to_string(kernel) << " uses " << uses;
+  }
 }
 
 std::string case_name(const ::testing::TestParamInfo<std::tuple<GemmCase, GemmKernel>>& info) {
@@ -115,26 +121,31 @@ std::string case_name(const ::testing::TestParamInfo<std::tuple<GemmCase, GemmKe
 INSTANTIATE_TEST_SUITE_P(Shapes, GemmTable,
                          ::testing::Combine(::testing::ValuesIn(kCases),
                                             ::testing::Values(GemmKernel::Eigen,
+                                                              GemmKernel::EigenProduct,
                                                               GemmKernel::Packed)),
                          case_name);
 
 TEST(Gemm, PreparedARejectsUnalignedRowStart) {
   const std::vector<float> a = random_floats(20 * 10, 4), b = random_floats(10 * 80, 5);
   std::vector<float> storage(nn::PreparedA::packed_floats(20, 10)), c(20 * 80);
-  nn::PreparedA prepared;
-  prepared.prepare(GemmKernel::Packed, 20, 10, MatrixView::row_major(a.data(), 10), storage.data(),
-                   80);
-  EXPECT_THROW(
-      nn::gemm(prepared, 3, 5, 80, MatrixView::row_major(b.data(), 80), c.data(), 80, false),
-      std::invalid_argument);
-  EXPECT_THROW(
-      nn::gemm(prepared, 16, 8, 80, MatrixView::row_major(b.data(), 80), c.data(), 80, false),
-      std::invalid_argument);
+  for (const GemmKernel kernel : {GemmKernel::Eigen, GemmKernel::Packed}) {
+    nn::PreparedA prepared;
+    prepared.prepare(kernel, 20, 10, MatrixView::row_major(a.data(), 10), storage.data(), 80, 2);
+    EXPECT_THROW(
+        nn::gemm(prepared, 3, 5, 80, MatrixView::row_major(b.data(), 80), c.data(), 80, false),
+        std::invalid_argument)
+        << nn::to_string(kernel);
+    EXPECT_THROW(
+        nn::gemm(prepared, 16, 8, 80, MatrixView::row_major(b.data(), 80), c.data(), 80, false),
+        std::invalid_argument)
+        << nn::to_string(kernel);
+  }
 }
 
 TEST(Gemm, SwitchNamesAndOverride) {
   const GemmKernel before = nn::default_gemm_kernel();
   EXPECT_EQ(nn::to_string(GemmKernel::Eigen), "eigen");
+  EXPECT_EQ(nn::to_string(GemmKernel::EigenProduct), "eigen_product");
   EXPECT_EQ(nn::to_string(GemmKernel::Packed), "packed");
   nn::set_gemm_kernel(GemmKernel::Eigen);
   EXPECT_EQ(nn::default_gemm_kernel(), GemmKernel::Eigen);

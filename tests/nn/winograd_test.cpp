@@ -98,6 +98,12 @@ TEST_P(ConvNetworkShapes, ForwardAndGradientsMatchDoubleReference) {
     if (c.bias) {
       EXPECT_LT(relative_error(conv.bias.grad.data(), ref.db), 1e-5) << c.name << " dL/db";
     }
+    // Inference: the first forward packs the GEMM operand (Eigen: kept, conv2d.h), the
+    // second runs on the kept one.
+    conv.set_training(false);
+    for (int call = 0; call < 2; ++call)
+      EXPECT_LT(relative_error(conv.forward(x).data(), ref.y), tol)
+          << c.name << " inference forward, call " << call;
   });
 }
 
@@ -112,7 +118,8 @@ INSTANTIATE_TEST_SUITE_P(
     ::testing::Combine(::testing::ValuesIn(kNetworkCases),
                        ::testing::Values(ConvAlgorithm::Im2col, ConvAlgorithm::Winograd,
                                          ConvAlgorithm::Auto),
-                       ::testing::Values(nn::GemmKernel::Eigen, nn::GemmKernel::Packed)),
+                       ::testing::Values(nn::GemmKernel::Eigen, nn::GemmKernel::EigenProduct,
+                                         nn::GemmKernel::Packed)),
     case_name);
 
 TEST(Winograd, SameResultAtEveryThreadCount) {
@@ -180,25 +187,43 @@ TEST(Winograd, TransformOfDeltaKernelIsIdentityOnTiles) {
   for (int i = 0; i < 99; ++i) EXPECT_NEAR(y[i], x[i], 1e-5) << i;
 }
 
-TEST(Winograd, InferenceCachesTransformUntilInvalidated) {
-  Conv2d conv({8, 8, 3, 1, 1, true});
-  conv.set_algorithm(ConvAlgorithm::Winograd);
-  fill(conv.weight.value, 31);
-  conv.set_training(false);
-  Tensor x({1, 8, 12, 12});
-  fill(x, 32);
-  const std::vector<float> y1 = values(conv.forward(x));
-  // Writing the weights in inference mode without invalidating is caught.
-  for (int64_t i = 0; i < conv.weight.value.numel(); ++i) conv.weight.value[i] *= 2;
-  EXPECT_THROW(conv.forward(x), std::logic_error);
-  conv.invalidate_weights();
-  const Tensor& y2 = conv.forward(x);
-  for (size_t i = 0; i < y1.size(); ++i) EXPECT_NEAR(y2[i], 2 * y1[i], 1e-4);
-  // Training mode recomputes every call: changing weights just works.
-  conv.set_training(true);
-  for (int64_t i = 0; i < conv.weight.value.numel(); ++i) conv.weight.value[i] *= 0.5f;
-  const Tensor& y3 = conv.forward(x);
-  for (size_t i = 0; i < y1.size(); ++i) EXPECT_NEAR(y3[i], y1[i], 1e-4);
+// The rule of conv2d.h for what inference keeps (Winograd's transform; with Eigen, the
+// packed operand of either algorithm), on every GEMM kernel.
+TEST(Conv2d, InferenceKeepsWeightOperandsUntilInvalidated) {
+  for (const ConvAlgorithm a : {ConvAlgorithm::Im2col, ConvAlgorithm::Winograd})
+    for (const nn::GemmKernel k :
+         {nn::GemmKernel::Eigen, nn::GemmKernel::EigenProduct, nn::GemmKernel::Packed})
+      with_gemm(k, [&] {
+        const std::string what = nn::to_string(a) + " " + nn::to_string(k);
+        Conv2d conv({8, 8, 3, 1, 1, true});
+        conv.set_algorithm(a);
+        fill(conv.weight.value, 31);
+        conv.set_training(false);
+        Tensor x({1, 8, 12, 12});
+        fill(x, 32);
+        const std::vector<float> y1 = values(conv.forward(x));
+        const std::vector<float> again = values(conv.forward(x));
+        for (size_t i = 0; i < y1.size(); ++i) ASSERT_EQ(again[i], y1[i]) << what;
+        // Writing the weights in inference mode without invalidating is caught wherever
+        // something derived from them is kept.
+        for (int64_t i = 0; i < conv.weight.value.numel(); ++i) conv.weight.value[i] *= 2;
+        if (a == ConvAlgorithm::Winograd || k == nn::GemmKernel::Eigen) {
+          EXPECT_THROW(conv.forward(x), std::logic_error) << what;
+        }
+        conv.invalidate_weights();
+        const Tensor& y2 = conv.forward(x);
+        for (size_t i = 0; i < y1.size(); ++i) EXPECT_NEAR(y2[i], 2 * y1[i], 1e-4) << what;
+        // Training mode recomputes every call: changing weights just works.
+        conv.set_training(true);
+        for (int64_t i = 0; i < conv.weight.value.numel(); ++i) conv.weight.value[i] *= 0.5f;
+        const Tensor& y3 = conv.forward(x);
+        for (size_t i = 0; i < y1.size(); ++i) EXPECT_NEAR(y3[i], y1[i], 1e-4) << what;
+        // Back in inference after training changed the weights: rebuilt, not stale.
+        for (int64_t i = 0; i < conv.weight.value.numel(); ++i) conv.weight.value[i] *= 3;
+        conv.set_training(false);
+        const Tensor& y4 = conv.forward(x);
+        for (size_t i = 0; i < y1.size(); ++i) EXPECT_NEAR(y4[i], 3 * y1[i], 1e-4) << what;
+      });
 }
 
 TEST(Conv2d, FusedLeakyReluMatchesSeparateActivation) {
