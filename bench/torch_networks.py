@@ -14,6 +14,7 @@ time and process CPU time (all threads) of R runs after one warm-up, and the pea
 """
 import argparse
 import os
+import re
 import resource
 import statistics
 import sys
@@ -42,6 +43,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--filter", default="",
+                    help="regular expression: run only the cases whose name it matches "
+                         "(as bench_networks --benchmark_filter)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -77,6 +81,8 @@ def main():
              ("cullnet_train_step", train_step(cullnet, (8, 4, 112, 112)))]
     print("torch %s, %d threads" % (torch.__version__, args.threads))
     for name, fn in cases:
+        if not re.search(args.filter, name):
+            continue
         t, c = timed(fn, args.repeat)
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         print("%-20s %10.1f ms wall %10.1f ms cpu   peak_rss %.0f MiB" %
