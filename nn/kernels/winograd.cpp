@@ -257,6 +257,7 @@ bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call) {
                       static_cast<double>(kWinogradTile * kWinogradTile * t.th * t.tw);
   if (!transform_per_call)
     return kWinogradPositions * g.Cin * g.Cout <= kMaxCachedTransformFloats &&
+           t.tiles >= kMinTilesInference &&
            used >= kMinUsedInference && g.Cin * g.Cout * t.tiles >= kMinInferenceWork;
   return t.tiles >= kMinTilesPerCall && used >= kMinUsedPerCall &&
          g.Cin * g.Cout * t.tiles >= kMinWorkPerCall;

@@ -64,13 +64,23 @@ inline bool winograd_backward_data_applicable(const ConvGeometry& g) {
 // 4x fewer multiplications shrink to 4 x used.
 //   weights transformed once (inference forward): Winograd on every 3x3 stride-1 layer
 //     with Cin, Cout >= 16 whose cached transform (36 Cin Cout floats, 4x the weights)
-//     is at most 32 MiB, with used >= 0.6 and Cin Cout tiles >= 2^16 (bench_conv,
+//     is at most 96 MiB, with used >= 0.6, at least 5 tiles in the batch and Cin Cout
+//     tiles >= 2^16 (bench_conv,
 //     1 thread, CPU time, effective GFLOP/s Winograd vs im2col; ResNet at batch 8:
 //     Darknet 208: 138 vs 112, 104: 200 vs 133, 52: 260 vs 144, 26: 241 vs 125;
-//     ResNet 28: 133 vs 112, 14: 121 vs 115, 7: 143 vs 116). The two larger ones gain
-//     little for their memory (Darknet 13, 512 -> 1024: 75 MB each, 243 vs 215 at 2
-//     threads; ResNet 4, 512 -> 512: 38 MB, 107 vs 105) and stay im2col, as does the
-//     stem (Cin 3: 29 vs 81). The small networks' layers (2 threads, wall, microseconds
+//     ResNet 28: 133 vs 112, 14: 121 vs 115, 7: 143 vs 116). The two largest, Darknet's
+//     13x13 512 -> 1024 (75 MB of transform each, 7 layers) and ResNet's 4x4 512 -> 512
+//     (38 MB, 2 layers), gained little while U was packed for the GEMM in every call
+//     (243 vs 215 and 107 vs 105 GFLOP/s) and stayed im2col under a 32 MiB cap; with
+//     the packed U kept (conv2d.h) they run in 3.43 vs 5.97 ms and 1.34 vs 2.57 ms
+//     (bench_conv fwd, 2 threads, wall), for about 0.4 GB more in the KPN's inference
+//     (the packed U replaces the packed W: 75 - 19 MB per 13x13 layer). With few tiles
+//     Winograd reads 4x the weights for little work: im2col vs Winograd in ms, 2 threads,
+//     packed operands kept: 512 -> 512 at 4x4 (1 tile per image), batch 1: 0.38 vs 0.75,
+//     3: 1.17 vs 1.19, 4: 1.61 vs 1.16, 8: 2.57 vs 1.37; 256 -> 256 at 7x7 (4 tiles per
+//     image), batch 1: 0.26 vs 0.34, 2: 0.54 vs 0.40; 512 -> 1024 at 13x13 (16 tiles),
+//     batch 1: 5.9 vs 4.0. Hence the 5 tiles (cullnet_forward/1: 15 against 18-20 ms
+//     without that condition). The stem stays im2col (Cin 3: 29 vs 81). The small networks' layers (2 threads, wall, microseconds
 //     per call, im2col vs Winograd): 64 -> 128 at 5x5 (used 0.39), batch 8: 223 vs 263,
 //     batch 1: 45 vs 90; 32 -> 64 at 10x10, batch 1 (9 tiles): 37 vs 53; 16 -> 32 at
 //     20x20, batch 1: 33 vs 44; but 64 -> 64 at 7x7, batch 6: 195 vs 167 and 128 -> 256
@@ -98,8 +108,9 @@ constexpr int64_t kMinTilesPerCall = 32;
 constexpr double kMinUsedPerCall = 0.75;
 constexpr double kMinUsedInference = 0.6;
 constexpr int64_t kMinInferenceWork = int64_t{1} << 16;          // Cin Cout tiles
+constexpr int64_t kMinTilesInference = 5;
 constexpr int64_t kMinWorkPerCall = int64_t{3} << 16;            // Cin Cout tiles
-constexpr int64_t kMaxCachedTransformFloats = int64_t{8} << 20;  // 32 MiB
+constexpr int64_t kMaxCachedTransformFloats = int64_t{24} << 20;  // 96 MiB
 bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call);
 
 // w: (Cout, Cin, 3, 3). Writes u: (36, Cout, Cin), or with flip the backward-data

@@ -262,6 +262,19 @@ TEST(ConvAlgorithm, ParsesNamesAndDefaults) {
   EXPECT_EQ(wide.forward_algorithm({1, 64, 16, 16}), ConvAlgorithm::Winograd);  // 16 tiles
   EXPECT_EQ(wide.forward_algorithm({1, 64, 12, 12}), ConvAlgorithm::Im2col);    // 9 tiles
   EXPECT_EQ(wide.forward_algorithm({8, 64, 5, 5}), ConvAlgorithm::Im2col);      // 39 % used
+  // ... up to a transform of 96 MiB: Darknet's 13x13 512 -> 1024 (72 MiB) runs Winograd,
+  // a 1024 -> 768 layer (108 MiB) stays im2col; and with at least 5 tiles in the batch:
+  // ResNet's 4x4 layer is 1 tile per image.
+  const auto inference_choice = [](int64_t cin, int64_t cout, const nn::Shape& input) {
+    Conv2d conv({cin, cout, 3, 1, 1, false});
+    conv.set_algorithm(ConvAlgorithm::Auto);
+    conv.set_training(false);
+    return conv.forward_algorithm(input);
+  };
+  EXPECT_EQ(inference_choice(512, 1024, {1, 512, 13, 13}), ConvAlgorithm::Winograd);
+  EXPECT_EQ(inference_choice(1024, 768, {1, 1024, 13, 13}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(inference_choice(512, 512, {4, 512, 4, 4}), ConvAlgorithm::Im2col);
+  EXPECT_EQ(inference_choice(512, 512, {5, 512, 4, 4}), ConvAlgorithm::Winograd);
   Conv2d narrow({8, 16, 3, 1, 1, false});
   narrow.set_algorithm(ConvAlgorithm::Auto);
   EXPECT_EQ(narrow.backward_weights_algorithm({2, 8, 32, 32}), ConvAlgorithm::Im2col);
