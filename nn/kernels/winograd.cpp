@@ -363,15 +363,26 @@ int64_t winograd_prepared_floats(const ConvGeometry& g) {
   return kWinogradPositions * PreparedA::packed_floats(g.Cout, g.Cin);
 }
 
-void winograd_prepare_transforms(const ConvGeometry& g, GemmKernel kernel, const float* u,
-                                 float* storage, PreparedU& prepared) {
-  const int64_t T = make_blocking(g, make_tiling(g), omp_get_max_threads()).tiles_per_block;
+namespace {
+
+// Prepares the 36 U(xi) for products of T columns, each used `uses` times (PreparedA), in
+// one parallel region (each packs serially inside it).
+void prepare_u(const ConvGeometry& g, GemmKernel kernel, const float* u, float* storage,
+               int64_t T, int64_t uses, PreparedU& prepared) {
   const int64_t u_floats = PreparedA::packed_floats(g.Cout, g.Cin);
 #pragma omp parallel for schedule(static)
   for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
     prepared[xi].prepare(kernel, g.Cout, g.Cin,
                          MatrixView::row_major(u + xi * g.Cout * g.Cin, g.Cin),
-                         storage + xi * u_floats, T, 2);
+                         storage + xi * u_floats, T, uses);
+}
+
+}  // namespace
+
+void winograd_prepare_transforms(const ConvGeometry& g, GemmKernel kernel, const float* u,
+                                 float* storage, PreparedU& prepared) {
+  const int64_t T = make_blocking(g, make_tiling(g), omp_get_max_threads()).tiles_per_block;
+  prepare_u(g, kernel, u, storage, T, 2, prepared);  // kept across calls: always packed
 }
 
 void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u,
@@ -389,13 +400,8 @@ void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u
   // product packs its own, see PreparedA::prepare), unless the caller prepared it.
   PreparedU local;
   if (!prepared) {
-    const int64_t u_floats = PreparedA::packed_floats(g.Cout, g.Cin);
-    float* packed = ws.get(Workspace::kPackedA, kWinogradPositions * u_floats);
-#pragma omp parallel for schedule(static)  // one parallel region for all 36
-    for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
-      local[xi].prepare(default_gemm_kernel(), g.Cout, g.Cin,
-                        MatrixView::row_major(u + xi * g.Cout * g.Cin, g.Cin),
-                        packed + xi * u_floats, T, b.blocks);
+    prepare_u(g, default_gemm_kernel(), u,
+              ws.get(Workspace::kPackedA, winograd_prepared_floats(g)), T, b.blocks, local);
     prepared = &local;
   } else if ((*prepared)[0].rows() != g.Cout || (*prepared)[0].depth() != g.Cin) {
     throw std::invalid_argument("winograd_conv_forward: prepared U does not match the geometry");

@@ -80,11 +80,11 @@ inline bool winograd_backward_data_applicable(const ConvGeometry& g) {
 //     3: 1.17 vs 1.19, 4: 1.61 vs 1.16, 8: 2.57 vs 1.37; 256 -> 256 at 7x7 (4 tiles per
 //     image), batch 1: 0.26 vs 0.34, 2: 0.54 vs 0.40; 512 -> 1024 at 13x13 (16 tiles),
 //     batch 1: 5.9 vs 4.0. Hence the 5 tiles (cullnet_forward/1: 15 against 18-20 ms
-//     without that condition). The stem stays im2col (Cin 3: 29 vs 81). The small networks' layers (2 threads, wall, microseconds
-//     per call, im2col vs Winograd): 64 -> 128 at 5x5 (used 0.39), batch 8: 223 vs 263,
-//     batch 1: 45 vs 90; 32 -> 64 at 10x10, batch 1 (9 tiles): 37 vs 53; 16 -> 32 at
-//     20x20, batch 1: 33 vs 44; but 64 -> 64 at 7x7, batch 6: 195 vs 167 and 128 -> 256
-//     at 13x13, batch 1: 476 vs 417.
+//     without that condition). The stem stays im2col (Cin 3: 29 vs 81). The small
+//     networks' layers (2 threads, wall, microseconds per call, im2col vs Winograd):
+//     64 -> 128 at 5x5 (used 0.39), batch 8: 223 vs 263, batch 1: 45 vs 90; 32 -> 64 at
+//     10x10, batch 1 (9 tiles): 37 vs 53; 16 -> 32 at 20x20, batch 1: 33 vs 44; but
+//     64 -> 64 at 7x7, batch 6: 195 vs 167 and 128 -> 256 at 13x13, batch 1: 476 vs 417.
 //   transform per call (training forward, backward-data): U must be rebuilt from W each
 //     time, which needs enough tiles to amortise: Winograd for Cin, Cout >= 16, at
 //     least kMinTilesPerCall tiles in the batch, Cin Cout tiles >= 3 2^16 and used >=

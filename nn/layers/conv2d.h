@@ -27,7 +27,7 @@
 // (a pass that read and wrote every weight, or every U, per call: perf put Eigen's
 // packing of them at 7-10 % of CullNet's forward on 6 patches). Winograd's plain
 // transform is released once packed; im2col's packed W is one more copy of the weights
-// (peak RSS of the full-width forwards: 1.57 -> 1.78 GiB).
+// (peak RSS of the full-width forwards went from 1.57 to 1.78 GiB with it).
 //
 // A fused output activation (set_fused_leaky_relu) is applied in the conv's output pass;
 // it is meant for inference (ConvBnAct) and backward() refuses to run with one.
