@@ -32,6 +32,9 @@ constexpr int64_t kMinWeightBandColumns = 512;
 // the private path ran on one thread, 107 GFLOP/s).
 constexpr int64_t kPrivateWeightFloats = int64_t{1} << 20;
 constexpr int64_t kMinTasksPerThread = 2;
+// The forward gathers the column matrix straight into the GEMM's packed blocks from this
+// output row width on (one full panel of Eigen's kernel with AVX-512).
+constexpr int64_t kFusedMinRowWidth = 48;
 
 // Output rows per band so that a band holds about `max_floats` column-matrix floats.
 int64_t band_rows(const ConvGeometry& g, int64_t rows_per_column, int64_t max_floats) {
@@ -79,6 +82,20 @@ void batched_columns(const ConvGeometry& g, const float* x, int64_t c0, int64_t 
   }
 }
 
+// Columns [p0, ...) of one image's column matrix as a GEMM operand packed block by block.
+class Im2colSource final : public BlockSource {
+ public:
+  Im2colSource(const ConvGeometry& g, const float* x, int64_t p0) : g_(g), x_(x), p0_(p0) {}
+  void pack(int64_t k0, int64_t kc, int64_t j0, int64_t nc, float* out) const override {
+    im2col_pack(g_, x_, k0, kc, p0_ + j0, nc, out);
+  }
+
+ private:
+  const ConvGeometry& g_;
+  const float* x_;
+  int64_t p0_;
+};
+
 }  // namespace
 
 void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
@@ -87,19 +104,20 @@ void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
   const int64_t K = g.K(), P = g.P(), HW = g.H * g.W;
   Workspace& ws = Workspace::for_this_thread();
   const bool by_channels = split_output_channels(g.N * P, g.Cout);
-  // Bands of output rows, private to a thread; enough of them to keep every thread busy.
-  int64_t rows = band_rows(g, g.is_pointwise() ? g.Cout : K, kPrivateBandFloats);
-  int64_t bands = (g.Ho + rows - 1) / rows;
-  if (g.N * bands < 2 * threads) {
-    bands = std::min<int64_t>(g.Ho, (2 * threads + g.N - 1) / g.N);
-    rows = (g.Ho + bands - 1) / bands;
-    bands = (g.Ho + rows - 1) / rows;
-  }
+  // Bands of output pixels, private to a thread: enough of them to keep every thread busy,
+  // as many per thread (dynamic scheduling on 13 bands of 52x52's 4 rows left a thread idle
+  // 7 % of the time), boundaries on multiples of 8 (a band need not hold whole rows).
+  const int64_t target = std::max<int64_t>(8, kPrivateBandFloats / (g.is_pointwise() ? g.Cout : K));
+  int64_t bands = std::max((P + target - 1) / target, (2 * threads + g.N - 1) / g.N);
+  bands = std::min(bands, (P + 7) / 8);
+  while ((g.N * bands) % threads != 0 && bands < (P + 7) / 8) ++bands;
+  const auto band_begin = [&](int64_t b) { return std::min(P, (P * b / bands + 7) / 8 * 8); };
+  const int64_t max_width = (P + bands - 1) / bands + 8;
   PreparedA local;  // packed once per call, read by every band (by channels: once in all)
   if (!prepared) {
     local.prepare(default_gemm_kernel(), g.Cout, K, rm(w, K),
                   ws.get(Workspace::kPackedA, PreparedA::packed_floats(g.Cout, K)),
-                  by_channels ? g.N * P : rows * g.Wo, by_channels ? 1 : g.N * bands);
+                  by_channels ? g.N * P : max_width, by_channels ? 1 : g.N * bands);
     prepared = &local;
   } else if (prepared->rows() != g.Cout || prepared->depth() != K) {
     throw std::invalid_argument("im2col_conv_forward: prepared W does not match the geometry");
@@ -143,20 +161,32 @@ void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
     return;
   }
 
-  const int64_t band_floats = K * rows * g.Wo;
-  float* cols =
-      g.is_pointwise() ? nullptr : ws.reserve_private(Workspace::kColumns, band_floats, threads);
+  // With W packed for Eigen and output rows of at least one full GEMM panel, each GEMM
+  // block of a band's column matrix is gathered from the image straight into the kernel's
+  // layout (im2col_pack); otherwise the band is written out (im2col_columns) and the GEMM
+  // packs it. Measured fused against not: 416 -> 208 (Darknet's first stride-2 layer)
+  // 7.3 against 7.7 ms, ResNet's 7x7 stem 3.06 against 3.21 ms; on rows narrower than a
+  // panel, each panel is gathered in several parts and fusing lost 2-4 % (ResNet's
+  // stride-2 layers at 28 and 14).
+  const bool fused = !g.is_pointwise() && W.self_contained() && g.Wo >= kFusedMinRowWidth;
+  const int64_t band_floats = K * max_width;
+  float* cols = g.is_pointwise() || fused
+                    ? nullptr
+                    : ws.reserve_private(Workspace::kColumns, band_floats, threads);
 
 #pragma omp parallel for schedule(dynamic, 1)
   for (int64_t task = 0; task < g.N * bands; ++task) {
-    const int64_t n = task / bands, oh0 = (task % bands) * rows;
-    const int64_t oh1 = std::min(g.Ho, oh0 + rows), width = (oh1 - oh0) * g.Wo;
-    float* yb = y + n * g.Cout * P + oh0 * g.Wo;
+    const int64_t n = task / bands, p0 = band_begin(task % bands), p1 = band_begin(task % bands + 1);
+    const int64_t width = p1 - p0;
+    if (width == 0) continue;
+    float* yb = y + n * g.Cout * P + p0;
     if (g.is_pointwise()) {
-      gemm(W, 0, g.Cout, width, rm(x + n * g.Cin * P + oh0 * g.Wo, P), yb, P, false);
+      gemm(W, 0, g.Cout, width, rm(x + n * g.Cin * P + p0, P), yb, P, false);
+    } else if (fused) {
+      gemm(W, 0, g.Cout, width, Im2colSource(g, x + n * g.Cin * HW, p0), yb, P, false);
     } else {
       float* col = cols + Workspace::slice_stride(band_floats) * omp_get_thread_num();
-      im2col_rows(g, x + n * g.Cin * HW, oh0, oh1, 0, g.Cin, col);
+      im2col_columns(g, x + n * g.Cin * HW, p0, p1, 0, g.Cin, col);
       gemm(W, 0, g.Cout, width, rm(col, width), yb, P, false);
     }
     epilogue.apply(yb, 0, g.Cout, width, P);

@@ -341,9 +341,11 @@ void eigen_prepare(const MatrixView& A, int64_t M, int64_t K, int64_t kc, float*
 }
 
 // C (rows, N) = or += A(row0 : row0 + rows, :) B with A prepared by eigen_prepare
-// (M rows in all, K blocks of kc).
-void gemm_eigen_prepared(const float* packed, int64_t M, int64_t K, int64_t kc, int64_t row0,
-                         int64_t rows, int64_t N, const MatrixView& B, float* C, int64_t ldc,
+// (M rows in all, K blocks of kc); pack_b(k2, akc, i2, amc, block) writes B's block in
+// Eigen's lhs layout (gemm_pack_lhs of B^T, or a BlockSource).
+template <class PackB>
+void gemm_eigen_blocks(const float* packed, int64_t M, int64_t K, int64_t kc, int64_t row0,
+                         int64_t rows, int64_t N, PackB&& pack_b, float* C, int64_t ldc,
                          bool accumulate) {
   const auto zero = [&](int64_t j0, int64_t cols) {
     for (int64_t i = 0; i < rows; ++i) std::fill(C + i * ldc + j0, C + i * ldc + j0 + cols, 0.f);
@@ -360,23 +362,34 @@ void gemm_eigen_prepared(const float* packed, int64_t M, int64_t K, int64_t kc, 
   float* block_b = buf.get(buf.a, kc * mc);  // B^T's block, Eigen's "blockA"
   const ResultMapper result(C, ldc);
   Gebp gebp;
+  for (int64_t i2 = 0; i2 < N; i2 += mc) {
+    const int64_t amc = std::min<int64_t>(mc, N - i2);
+    if (!accumulate) zero(i2, amc);  // just before the kernel reads it: still in cache
+    for (int64_t k2 = 0; k2 < K; k2 += kc) {
+      const int64_t akc = std::min(kc, K - k2);
+      pack_b(k2, akc, i2, amc, block_b);
+      const float* panels = packed + k2 * M + row0 * akc;
+      for (int64_t j2 = 0; j2 < rows; j2 += nc)
+        gebp(result.getSubMapper(i2, j2), block_b, panels + j2 * akc, amc, akc,
+             std::min<int64_t>(nc, rows - j2), 1.f);
+    }
+  }
+}
+
+void gemm_eigen_prepared(const float* packed, int64_t M, int64_t K, int64_t kc, int64_t row0,
+                         int64_t rows, int64_t N, const MatrixView& B, float* C, int64_t ldc,
+                         bool accumulate) {
   with_transposed_mapper(B, [&](const auto& lhs) {
     constexpr int kOrder = mapper_order<std::decay_t<decltype(lhs)>>::value;
     ei::gemm_pack_lhs<float, EIndex, EigenMapper<kOrder>, Traits::mr, Traits::LhsProgress,
                       typename Traits::LhsPacket4Packing, kOrder>
         pack_lhs;
-    for (int64_t i2 = 0; i2 < N; i2 += mc) {
-      const int64_t amc = std::min<int64_t>(mc, N - i2);
-      if (!accumulate) zero(i2, amc);  // just before the kernel reads it: still in cache
-      for (int64_t k2 = 0; k2 < K; k2 += kc) {
-        const int64_t akc = std::min(kc, K - k2);
-        pack_lhs(block_b, lhs.getSubMapper(i2, k2), akc, amc);
-        const float* panels = packed + k2 * M + row0 * akc;
-        for (int64_t j2 = 0; j2 < rows; j2 += nc)
-          gebp(result.getSubMapper(i2, j2), block_b, panels + j2 * akc, amc, akc,
-               std::min<int64_t>(nc, rows - j2), 1.f);
-      }
-    }
+    gemm_eigen_blocks(
+        packed, M, K, kc, row0, rows, N,
+        [&](int64_t k2, int64_t akc, int64_t i2, int64_t amc, float* block) {
+          pack_lhs(block, lhs.getSubMapper(i2, k2), akc, amc);
+        },
+        C, ldc, accumulate);
   });
 }
 
@@ -448,13 +461,21 @@ void PreparedA::prepare(GemmKernel kernel, int64_t M, int64_t K, MatrixView A, f
   }
 }
 
+namespace {
+
+void check_rows(const PreparedA& a, int64_t row0, int64_t rows, bool packed) {
+  if (row0 < 0 || row0 + rows > a.rows() || (packed && row0 % kMR != 0))
+    throw std::invalid_argument("gemm: rows [" + std::to_string(row0) + ", " +
+                                std::to_string(row0 + rows) + ") of a prepared A with " +
+                                std::to_string(a.rows()) + " rows (start a multiple of 8)");
+}
+
+}  // namespace
+
 void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, MatrixView B, float* C,
           int64_t ldc, bool accumulate) {
   if (rows <= 0 || N <= 0) return;
-  if (row0 < 0 || row0 + rows > a.M_ || (a.packed_ && row0 % kMR != 0))
-    throw std::invalid_argument("gemm: rows [" + std::to_string(row0) + ", " +
-                                std::to_string(row0 + rows) + ") of a prepared A with " +
-                                std::to_string(a.M_) + " rows (start a multiple of 8)");
+  check_rows(a, row0, rows, a.packed_ != nullptr);
   if (a.kernel_ == GemmKernel::Eigen) {
     gemm_eigen_prepared(a.packed_, a.M_, a.K_, a.kc_, row0, rows, N, B, C, ldc, accumulate);
     return;
@@ -466,6 +487,39 @@ void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, MatrixView 
   }
   gemm_packed(rows, N, a.K_, a.A_, a.packed_, row0, (a.M_ + kMR - 1) / kMR * kMR, B, C, ldc,
               accumulate);
+}
+
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wignored-attributes"  // packet types as template arguments
+int64_t b_panel_width(int64_t remaining) {
+  using Packet = typename Traits::LhsPacket4Packing;
+  constexpr int64_t kPacket = ei::unpacket_traits<Packet>::size;
+  using Half = typename ei::unpacket_traits<Packet>::half;
+  constexpr int64_t kHalf = ei::unpacket_traits<Half>::size;
+  constexpr int64_t kQuarter = ei::unpacket_traits<typename ei::unpacket_traits<Half>::half>::size;
+  static_assert(Traits::mr == 3 * kPacket, "gemm_pack_lhs's widest panel is mr = 3 packets");
+  // gemm_pack_lhs (ColMajor): 3, 2, 1 packets, then a half and a quarter packet where they
+  // are smaller than the one before, then single rows.
+  for (const int64_t w : {3 * kPacket, 2 * kPacket, kPacket})
+    if (remaining >= w) return w;
+  if (kHalf < kPacket && remaining >= kHalf) return kHalf;
+  if (kQuarter < kHalf && remaining >= kQuarter) return kQuarter;
+  return 1;
+}
+#pragma GCC diagnostic pop
+
+void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, const BlockSource& B,
+          float* C, int64_t ldc, bool accumulate) {
+  if (!a.self_contained())
+    throw std::invalid_argument("gemm: a BlockSource needs an A packed for the Eigen kernel");
+  if (rows <= 0 || N <= 0) return;
+  check_rows(a, row0, rows, true);
+  gemm_eigen_blocks(
+      a.packed_, a.M_, a.K_, a.kc_, row0, rows, N,
+      [&](int64_t k2, int64_t akc, int64_t i2, int64_t amc, float* block) {
+        B.pack(k2, akc, i2, amc, block);
+      },
+      C, ldc, accumulate);
 }
 
 }  // namespace cullnet::nn

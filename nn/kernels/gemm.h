@@ -63,6 +63,25 @@ void gemm(int64_t M, int64_t N, int64_t K, MatrixView A, MatrixView B, float* C,
 void gemm(GemmKernel kernel, int64_t M, int64_t N, int64_t K, MatrixView A, MatrixView B, float* C,
           int64_t ldc, bool accumulate);
 
+// A right operand B (K x N) that is never stored whole: pack() writes one block of it
+// straight into the Eigen kernel's packed layout. im2col's column matrix gathered from the
+// image this way (conv_im2col.cpp) is neither written out nor read back by the packing
+// (the two passes took 26 % of the 416 -> 208 stride-2 layer's forward, the fused one 20 %).
+// The layout (Eigen's panels of B^T): the block's nc columns form panels, the first of
+// width b_panel_width(nc), the next b_panel_width(nc - that width), ...; the panel that
+// starts at block column j and is w wide holds B(k0 + k, j0 + j + c) at out[j kc + k w + c].
+class BlockSource {
+ public:
+  virtual void pack(int64_t k0, int64_t kc, int64_t j0, int64_t nc, float* out) const = 0;
+
+ protected:
+  ~BlockSource() = default;
+};
+// The width of the next panel with `remaining` columns of a block left: the widest of
+// Eigen's lhs panel widths (3, 2 and 1 packets, half and quarter packets, 1) that fits;
+// 48, 32, 16, 8, 4, 1 with AVX-512.
+int64_t b_panel_width(int64_t remaining);
+
 // A left operand prepared once for many products with it (all bands of one conv call, all
 // blocks of one Winograd call): with Eigen and Packed, A is packed whole (in the kernel's
 // own panel layout) into caller-owned storage of packed_floats(M, K) floats, in parallel
@@ -88,6 +107,8 @@ class PreparedA {
 
  private:
   friend void gemm(const PreparedA&, int64_t, int64_t, int64_t, MatrixView, float*, int64_t, bool);
+  friend void gemm(const PreparedA&, int64_t, int64_t, int64_t, const BlockSource&, float*,
+                   int64_t, bool);
   GemmKernel kernel_ = GemmKernel::Eigen;
   int64_t M_ = 0, K_ = 0;
   int64_t kc_ = 0;  // Eigen: the K block the packing used
@@ -99,5 +120,10 @@ class PreparedA {
 // be a multiple of 8 (std::invalid_argument otherwise).
 void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, MatrixView B, float* C,
           int64_t ldc, bool accumulate);
+
+// C (rows, N) = or += A(row0 : row0 + rows, :) B with B from a source. A must be
+// self_contained() (std::invalid_argument otherwise).
+void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, const BlockSource& B,
+          float* C, int64_t ldc, bool accumulate);
 
 }  // namespace cullnet::nn

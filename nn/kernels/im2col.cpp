@@ -2,6 +2,13 @@
 
 #include <algorithm>
 #include <cstring>
+#include <vector>
+
+#include "nn/kernels/gemm.h"
+
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 namespace cullnet::nn {
 
@@ -16,35 +23,112 @@ void valid_columns(const ConvGeometry& g, int64_t kw, int64_t& lo, int64_t& hi) 
   lo = std::min(lo, hi);
 }
 
+// dst[i] = src[2 i] for i in [0, n): the stride-2 gather of im2col's rows. Reads src[0,
+// 2 n - 1), and src[2 n - 1] too if one_past says it may. With AVX-512, 16 outputs per
+// step from two loads and one permute: the plain loop took 23 % of the 416 -> 208 layer's
+// forward (perf), half as long as its GEMM; with the permutes the layer ran 7.7 instead
+// of 8.8 ms (bench_conv, 2 threads).
+inline void copy_even(const float* src, float* dst, int64_t n, bool one_past) {
+#if defined(__AVX512F__)
+  const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+  int64_t i = 0;
+  const int64_t full = one_past ? n : n - 1;  // full steps read src[2 i, 2 i + 32)
+  for (; i + 16 <= full; i += 16) {
+    const __m512 lo = _mm512_loadu_ps(src + 2 * i), hi = _mm512_loadu_ps(src + 2 * i + 16);
+    _mm512_storeu_ps(dst + i, _mm512_permutex2var_ps(lo, even, hi));
+  }
+  // The last 1..16 outputs: masked loads of the 2 r - 1 floats they need.
+  const int64_t r = n - i, reads = 2 * r - 1;
+  if (r <= 0) return;
+  const __mmask16 lo_mask = static_cast<__mmask16>(reads >= 16 ? 0xFFFF : (1u << reads) - 1);
+  const __mmask16 hi_mask = static_cast<__mmask16>(reads <= 16 ? 0 : (1u << (reads - 16)) - 1);
+  const __m512 lo = _mm512_maskz_loadu_ps(lo_mask, src + 2 * i);
+  const __m512 hi = _mm512_maskz_loadu_ps(hi_mask, src + 2 * i + 16);
+  _mm512_mask_storeu_ps(dst + i, static_cast<__mmask16>((1u << r) - 1),
+                        _mm512_permutex2var_ps(lo, even, hi));
+#else
+  for (int64_t i = 0; i < n; ++i) dst[i] = src[2 * i];
+#endif
+}
+
+// Row k = (ci, kh, kw) of the column matrix at output row oh, columns [a, b), into seg
+// (its column a). lo, hi: valid_columns(g, kw).
+inline void fill_segment(const ConvGeometry& g, const float* x, int64_t ci, int64_t kh,
+                         int64_t kw, int64_t lo, int64_t hi, int64_t oh, int64_t a, int64_t b,
+                         float* seg) {
+  const int64_t ih = oh * g.stride - g.pad + kh, off = kw - g.pad;  // iw = ow s + off
+  if (ih < 0 || ih >= g.H) {
+    std::fill(seg, seg + (b - a), 0.f);
+    return;
+  }
+  const float* src = x + (ci * g.H + ih) * g.W;
+  const int64_t c0 = std::clamp(lo, a, b), c1 = std::clamp(hi, c0, b);
+  for (int64_t ow = a; ow < c0; ++ow) seg[ow - a] = 0.f;
+  if (g.stride == 1) {
+    if (c1 > c0) std::memcpy(seg + (c0 - a), src + c0 + off, (c1 - c0) * sizeof(float));
+  } else if (g.stride == 2) {
+    if (c1 > c0) copy_even(src + 2 * c0 + off, seg + (c0 - a), c1 - c0, 2 * c1 + off - 1 < g.W);
+  } else {
+    for (int64_t ow = c0; ow < c1; ++ow) seg[ow - a] = src[ow * g.stride + off];
+  }
+  for (int64_t ow = c1; ow < b; ++ow) seg[ow - a] = 0.f;
+}
+
+// The parts [a, b) of output rows that columns [p, p + n) span: fn(oh, a, b, j) with j the
+// offset of column (oh, a) from p.
+template <class Fn>
+inline void for_each_row_part(const ConvGeometry& g, int64_t p, int64_t n, Fn&& fn) {
+  for (int64_t oh = p / g.Wo, a = p - oh * g.Wo, j = 0; j < n; ++oh, a = 0) {
+    const int64_t b = std::min(g.Wo, a + (n - j));
+    fn(oh, a, b, j);
+    j += b - a;
+  }
+}
+
 }  // namespace
 
-void im2col_rows(const ConvGeometry& g, const float* x, int64_t oh0, int64_t oh1, int64_t ci0,
-                 int64_t ci1, float* col, int64_t ld) {
-  const int64_t band = ld > 0 ? ld : (oh1 - oh0) * g.Wo;
+void im2col_columns(const ConvGeometry& g, const float* x, int64_t p0, int64_t p1, int64_t ci0,
+                    int64_t ci1, float* col, int64_t ld) {
+  const int64_t band = ld > 0 ? ld : p1 - p0;
   for (int64_t ci = ci0; ci < ci1; ++ci)
     for (int64_t kh = 0; kh < g.k; ++kh)
       for (int64_t kw = 0; kw < g.k; ++kw) {
         float* row = col + ((ci * g.k + kh) * g.k + kw) * band;
         int64_t lo, hi;
         valid_columns(g, kw, lo, hi);
-        const int64_t off = kw - g.pad;
-        for (int64_t oh = oh0; oh < oh1; ++oh) {
-          float* dst = row + (oh - oh0) * g.Wo;
-          const int64_t ih = oh * g.stride - g.pad + kh;
-          if (ih < 0 || ih >= g.H) {
-            std::memset(dst, 0, g.Wo * sizeof(float));
-            continue;
-          }
-          const float* src = x + (ci * g.H + ih) * g.W;  // iw = ow s + off
-          for (int64_t ow = 0; ow < lo; ++ow) dst[ow] = 0.f;
-          if (g.stride == 1) {
-            if (hi > lo) std::memcpy(dst + lo, src + lo + off, (hi - lo) * sizeof(float));
-          } else {
-            for (int64_t ow = lo; ow < hi; ++ow) dst[ow] = src[ow * g.stride + off];
-          }
-          for (int64_t ow = hi; ow < g.Wo; ++ow) dst[ow] = 0.f;
-        }
+        for_each_row_part(g, p0, p1 - p0, [&](int64_t oh, int64_t a, int64_t b, int64_t j) {
+          fill_segment(g, x, ci, kh, kw, lo, hi, oh, a, b, row + j);
+        });
       }
+}
+
+void im2col_pack(const ConvGeometry& g, const float* x, int64_t k0, int64_t kc, int64_t p0,
+                 int64_t n, float* out) {
+  // The row parts of every panel, found once: panel (j, w) at out + j kc, row k's w
+  // columns at + k w.
+  struct Part {
+    int64_t oh, a, b;
+    float* dst;  // row k0's first column of the part
+    int64_t w;   // its panel's width: row k's are at dst + (k - k0) w
+  };
+  thread_local std::vector<Part> parts;
+  parts.clear();
+  for (int64_t j = 0; j < n;) {
+    const int64_t w = b_panel_width(n - j);
+    for_each_row_part(g, p0 + j, w, [&](int64_t oh, int64_t a, int64_t b, int64_t c) {
+      parts.push_back({oh, a, b, out + j * kc + c, w});
+    });
+    j += w;
+  }
+  const int64_t kk = g.k * g.k;
+  for (int64_t k = k0; k < k0 + kc; ++k) {
+    const int64_t ci = k / kk, kh = k % kk / g.k, kw = k % g.k;
+    int64_t lo, hi;
+    valid_columns(g, kw, lo, hi);
+    for (const Part& part : parts)
+      fill_segment(g, x, ci, kh, kw, lo, hi, part.oh, part.a, part.b,
+                   part.dst + (k - k0) * part.w);
+  }
 }
 
 void col2im_rows(const ConvGeometry& g, const float* col, int64_t oh0, int64_t oh1, int64_t ci0,

@@ -1,8 +1,8 @@
-// im2col / col2im over a band of output rows of ONE image.
+// im2col / col2im over a band of output pixels of ONE image.
 //
-// The column matrix of output rows [oh0, oh1) is (K, Pb) row-major with K = Cin k k rows
-// indexed (ci, kh, kw) and Pb = (oh1 - oh0) Wo columns indexed (oh, ow):
-//   col((ci k + kh) k + kw, (oh - oh0) Wo + ow) = x(ci, oh s - p + kh, ow s - p + kw)
+// The column matrix of output pixels [p0, p1) (p = oh Wo + ow) is (K, Pb) row-major with
+// K = Cin k k rows indexed (ci, kh, kw) and Pb = p1 - p0 columns:
+//   col((ci k + kh) k + kw, p - p0) = x(ci, oh s - pad + kh, ow s - pad + kw)
 // (zero outside the image). With it, y(:, band) = W (Cout, K) * col (K, Pb).
 #pragma once
 
@@ -12,11 +12,24 @@
 
 namespace cullnet::nn {
 
-// x: (Cin, H, W) of one image; col: (K, (oh1 - oh0) Wo) with row stride ld (0: the band
-// width; larger: the columns of several images side by side). Writes the rows of input
-// channels [ci0, ci1) (all of col for [0, Cin)), so threads may split the channels.
-void im2col_rows(const ConvGeometry& g, const float* x, int64_t oh0, int64_t oh1, int64_t ci0,
-                 int64_t ci1, float* col, int64_t ld = 0);
+// x: (Cin, H, W) of one image; col: the columns [p0, p1) of its column matrix, output
+// pixels p = oh Wo + ow (a band need not start or end on an output row), so col is
+// (K, p1 - p0) with row stride ld (0: p1 - p0; larger: the columns of several images side
+// by side). Writes the rows of input channels [ci0, ci1) (all of col for [0, Cin)), so
+// threads may split the channels.
+void im2col_columns(const ConvGeometry& g, const float* x, int64_t p0, int64_t p1, int64_t ci0,
+                    int64_t ci1, float* col, int64_t ld = 0);
+// The same for the whole output rows [oh0, oh1).
+inline void im2col_rows(const ConvGeometry& g, const float* x, int64_t oh0, int64_t oh1,
+                        int64_t ci0, int64_t ci1, float* col, int64_t ld = 0) {
+  im2col_columns(g, x, oh0 * g.Wo, oh1 * g.Wo, ci0, ci1, col, ld);
+}
+
+// Rows [k0, k0 + kc) and columns [p0, p0 + n) of the same column matrix into out in the
+// GEMM's packed layout of a B block (gemm.h, BlockSource): what im2col_columns and the
+// GEMM's packing of its result would write, in one pass.
+void im2col_pack(const ConvGeometry& g, const float* x, int64_t k0, int64_t kc, int64_t p0,
+                 int64_t n, float* out);
 
 // The adjoint of im2col_rows for input channels [ci0, ci1): ADDS col's entries into
 // dx: (Cin, H, W) of one image. col holds all K rows of the band; only the rows of

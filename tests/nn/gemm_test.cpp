@@ -4,7 +4,8 @@
 // blocking under our loop (its kc, mc and nc blocks: kc = 608 at K = 1300, mc = 432 at
 // N = 1000, nc = 20 at M = 130 on this machine's caches), row-major
 // and transposed views with leading dimensions larger than the width, C = AB and C += AB;
-// and PreparedA (packed once, products on row ranges).
+// and PreparedA (packed once, products on row ranges), with B as a view or as a
+// BlockSource (packed block by block by the caller, as the fused im2col does).
 //
 // Bound: max |C - C_ref| / max |C_ref| < 1e-5 (float sums over K <= 400 of products of
 // values in [-1, 1]; a dropped k step or a wrong tail column is off by ~1e-2 or more).
@@ -112,6 +113,44 @@ TEST_P(GemmTable, PreparedAOnRowRanges) {
              c.accumulate);
     EXPECT_LT(error(c, o, C), 1e-5) << c.name << " " << nn::to_string(kernel) << " uses " << uses;
   }
+}
+
+// B handed over block by block in the packed layout gemm.h documents.
+class ViewSource final : public nn::BlockSource {
+ public:
+  explicit ViewSource(MatrixView B) : B_(B) {}
+  void pack(int64_t k0, int64_t kc, int64_t j0, int64_t nc, float* out) const override {
+    for (int64_t j = 0; j < nc;) {
+      const int64_t w = nn::b_panel_width(nc - j);
+      for (int64_t k = 0; k < kc; ++k)
+        for (int64_t c = 0; c < w; ++c)
+          out[j * kc + k * w + c] = static_cast<float>(at(B_, k0 + k, j0 + j + c));
+      j += w;
+    }
+  }
+
+ private:
+  MatrixView B_;
+};
+
+TEST_P(GemmTable, BlockSourceOnRowRanges) {
+  const auto [c, kernel] = GetParam();
+  const Operands o = make_operands(c);
+  std::vector<float> storage(nn::PreparedA::packed_floats(c.M, c.K));
+  nn::PreparedA prepared;
+  prepared.prepare(kernel, c.M, c.K, o.A, storage.data(), c.N, 2);
+  std::vector<float> C = o.c0;
+  const ViewSource source(o.B);
+  if (!prepared.self_contained()) {  // only A packed for Eigen's kernel takes a source
+    EXPECT_THROW(nn::gemm(prepared, 0, c.M, c.N, source, C.data(), o.ldc, c.accumulate),
+                 std::invalid_argument);
+    return;
+  }
+  const int64_t split = std::min<int64_t>(c.M, 8);
+  nn::gemm(prepared, 0, split, c.N, source, C.data(), o.ldc, c.accumulate);
+  nn::gemm(prepared, split, c.M - split, c.N, source, C.data() + split * o.ldc, o.ldc,
+           c.accumulate);
+  EXPECT_LT(error(c, o, C), 1e-5) << c.name << " " << nn::to_string(kernel);
 }
 
 std::string case_name(const ::testing::TestParamInfo<std::tuple<GemmCase, GemmKernel>>& info) {
