@@ -176,7 +176,8 @@ void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
 
 #pragma omp parallel for schedule(dynamic, 1)
   for (int64_t task = 0; task < g.N * bands; ++task) {
-    const int64_t n = task / bands, p0 = band_begin(task % bands), p1 = band_begin(task % bands + 1);
+    const int64_t n = task / bands, p0 = band_begin(task % bands),
+                  p1 = band_begin(task % bands + 1);
     const int64_t width = p1 - p0;
     if (width == 0) continue;
     float* yb = y + n * g.Cout * P + p0;

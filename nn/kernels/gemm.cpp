@@ -294,7 +294,8 @@ using Traits = ei::gebp_traits<float, float>;
 template <int Order>
 using EigenMapper = ei::const_blas_data_mapper<float, EIndex, Order>;
 using ResultMapper = ei::blas_data_mapper<float, EIndex, Eigen::ColMajor, Eigen::Unaligned, 1>;
-using Gebp = ei::gebp_kernel<float, float, EIndex, ResultMapper, Traits::mr, Traits::nr, false, false>;
+using Gebp =
+    ei::gebp_kernel<float, float, EIndex, ResultMapper, Traits::mr, Traits::nr, false, false>;
 static_assert(8 % Traits::nr == 0, "PreparedA row ranges start at multiples of 8");
 
 // Calls fn(mapper) with the transpose of view v as an Eigen mapper of the storage order it
@@ -345,8 +346,8 @@ void eigen_prepare(const MatrixView& A, int64_t M, int64_t K, int64_t kc, float*
 // Eigen's lhs layout (gemm_pack_lhs of B^T, or a BlockSource).
 template <class PackB>
 void gemm_eigen_blocks(const float* packed, int64_t M, int64_t K, int64_t kc, int64_t row0,
-                         int64_t rows, int64_t N, PackB&& pack_b, float* C, int64_t ldc,
-                         bool accumulate) {
+                       int64_t rows, int64_t N, PackB&& pack_b, float* C, int64_t ldc,
+                       bool accumulate) {
   const auto zero = [&](int64_t j0, int64_t cols) {
     for (int64_t i = 0; i < rows; ++i) std::fill(C + i * ldc + j0, C + i * ldc + j0 + cols, 0.f);
   };
@@ -397,9 +398,12 @@ void gemm_eigen_prepared(const float* packed, int64_t M, int64_t K, int64_t kc, 
 
 std::string to_string(GemmKernel k) {
   switch (k) {
-    case GemmKernel::Eigen: return "eigen";
-    case GemmKernel::EigenProduct: return "eigen_product";
-    case GemmKernel::Packed: return "packed";
+    case GemmKernel::Eigen:
+      return "eigen";
+    case GemmKernel::EigenProduct:
+      return "eigen_product";
+    case GemmKernel::Packed:
+      return "packed";
   }
   return "?";
 }
@@ -508,8 +512,8 @@ int64_t b_panel_width(int64_t remaining) {
 }
 #pragma GCC diagnostic pop
 
-void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, const BlockSource& B,
-          float* C, int64_t ldc, bool accumulate) {
+void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, const BlockSource& B, float* C,
+          int64_t ldc, bool accumulate) {
   if (!a.self_contained())
     throw std::invalid_argument("gemm: a BlockSource needs an A packed for the Eigen kernel");
   if (rows <= 0 || N <= 0) return;

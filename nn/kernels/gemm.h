@@ -107,8 +107,8 @@ class PreparedA {
 
  private:
   friend void gemm(const PreparedA&, int64_t, int64_t, int64_t, MatrixView, float*, int64_t, bool);
-  friend void gemm(const PreparedA&, int64_t, int64_t, int64_t, const BlockSource&, float*,
-                   int64_t, bool);
+  friend void gemm(const PreparedA&, int64_t, int64_t, int64_t, const BlockSource&, float*, int64_t,
+                   bool);
   GemmKernel kernel_ = GemmKernel::Eigen;
   int64_t M_ = 0, K_ = 0;
   int64_t kc_ = 0;  // Eigen: the K block the packing used
@@ -123,7 +123,7 @@ void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, MatrixView 
 
 // C (rows, N) = or += A(row0 : row0 + rows, :) B with B from a source. A must be
 // self_contained() (std::invalid_argument otherwise).
-void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, const BlockSource& B,
-          float* C, int64_t ldc, bool accumulate);
+void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, const BlockSource& B, float* C,
+          int64_t ldc, bool accumulate);
 
 }  // namespace cullnet::nn

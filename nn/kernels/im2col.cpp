@@ -53,9 +53,8 @@ inline void copy_even(const float* src, float* dst, int64_t n, bool one_past) {
 
 // Row k = (ci, kh, kw) of the column matrix at output row oh, columns [a, b), into seg
 // (its column a). lo, hi: valid_columns(g, kw).
-inline void fill_segment(const ConvGeometry& g, const float* x, int64_t ci, int64_t kh,
-                         int64_t kw, int64_t lo, int64_t hi, int64_t oh, int64_t a, int64_t b,
-                         float* seg) {
+inline void fill_segment(const ConvGeometry& g, const float* x, int64_t ci, int64_t kh, int64_t kw,
+                         int64_t lo, int64_t hi, int64_t oh, int64_t a, int64_t b, float* seg) {
   const int64_t ih = oh * g.stride - g.pad + kh, off = kw - g.pad;  // iw = ow s + off
   if (ih < 0 || ih >= g.H) {
     std::fill(seg, seg + (b - a), 0.f);
@@ -126,8 +125,7 @@ void im2col_pack(const ConvGeometry& g, const float* x, int64_t k0, int64_t kc, 
     int64_t lo, hi;
     valid_columns(g, kw, lo, hi);
     for (const Part& part : parts)
-      fill_segment(g, x, ci, kh, kw, lo, hi, part.oh, part.a, part.b,
-                   part.dst + (k - k0) * part.w);
+      fill_segment(g, x, ci, kh, kw, lo, hi, part.oh, part.a, part.b, part.dst + (k - k0) * part.w);
   }
 }
 

@@ -109,8 +109,7 @@ TEST_P(GemmTable, PreparedAOnRowRanges) {
     std::vector<float> C = o.c0;
     const int64_t split = std::min<int64_t>(c.M, 8);
     nn::gemm(prepared, 0, split, c.N, o.B, C.data(), o.ldc, c.accumulate);
-    nn::gemm(prepared, split, c.M - split, c.N, o.B, C.data() + split * o.ldc, o.ldc,
-             c.accumulate);
+    nn::gemm(prepared, split, c.M - split, c.N, o.B, C.data() + split * o.ldc, o.ldc, c.accumulate);
     EXPECT_LT(error(c, o, C), 1e-5) << c.name << " " << nn::to_string(kernel) << " uses " << uses;
   }
 }

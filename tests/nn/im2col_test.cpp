@@ -3,12 +3,14 @@
 //   col((ci k + kh) k + kw, p - p0) = x(ci, oh s - pad + kh, ow s - pad + kw), p = oh Wo + ow
 // (zero outside the image), for strides 1, 2 (the vector gather, its tails and its edge
 // reads: x is allocated exactly, so the sanitizer build catches a read past it) and 3; and
-// im2col_pack against the same matrix laid out in the GEMM's panels (gemm.h), exactly.
+// im2col_pack against the same matrix laid out in the GEMM's panels (gemm.h), exactly; and
+// col2im_rows (the stride-2 vector scatter too) against the scatter of the definition.
 #include "nn/kernels/im2col.h"
 
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <cmath>
 #include <iterator>
 #include <vector>
 
@@ -22,10 +24,14 @@ using nn::ConvGeometry;
 
 // Cin, H, W, k, stride, pad: odd and even widths, rows shorter and longer than a panel.
 const ConvGeometry kGeometries[] = {
-    ConvGeometry::make(1, 3, 9, 34, 4, 3, 2, 1),   ConvGeometry::make(1, 2, 7, 33, 4, 3, 2, 1),
-    ConvGeometry::make(1, 2, 5, 100, 4, 3, 2, 1),  ConvGeometry::make(1, 2, 6, 101, 4, 3, 2, 0),
-    ConvGeometry::make(1, 4, 13, 13, 4, 7, 2, 3),  ConvGeometry::make(1, 2, 6, 70, 4, 3, 1, 1),
-    ConvGeometry::make(1, 2, 10, 11, 4, 3, 3, 1),  ConvGeometry::make(1, 3, 4, 60, 4, 1, 2, 0),
+    ConvGeometry::make(1, 3, 9, 34, 4, 3, 2, 1),
+    ConvGeometry::make(1, 2, 7, 33, 4, 3, 2, 1),
+    ConvGeometry::make(1, 2, 5, 100, 4, 3, 2, 1),
+    ConvGeometry::make(1, 2, 6, 101, 4, 3, 2, 0),
+    ConvGeometry::make(1, 4, 13, 13, 4, 7, 2, 3),
+    ConvGeometry::make(1, 2, 6, 70, 4, 3, 1, 1),
+    ConvGeometry::make(1, 2, 10, 11, 4, 3, 3, 1),
+    ConvGeometry::make(1, 3, 4, 60, 4, 1, 2, 0),
     // Rows of 32 = 2 vectors whose last input column is x's last float: a gather step that
     // read one float past its need would read past x.
     ConvGeometry::make(1, 2, 9, 64, 4, 3, 2, 1),
@@ -62,9 +68,11 @@ TEST(Im2col, PackWritesTheGemmPanels) {
     const std::vector<float> x = random_floats(g.Cin * g.H * g.W, 8);
     const int64_t P = g.P(), K = g.K();
     // Blocks of rows [k0, k0 + kc) and columns [p0, p0 + n): panel tails 32, 16, 8, 4, 1.
-    const int64_t blocks[][4] = {{0, K, 0, P}, {1, K - 1, 5, 61}, {2, 3, 0, 29}, {K - 1, 1, 7, 111}};
+    const int64_t blocks[][4] = {
+        {0, K, 0, P}, {1, K - 1, 5, 61}, {2, 3, 0, 29}, {K - 1, 1, 7, 111}};
     for (const auto& b : blocks) {
-      const int64_t k0 = std::min(b[0], K - 1), kc = std::min(b[1], K - k0), p0 = std::min(b[2], P - 1), n = std::min(b[3], P - p0);
+      const int64_t k0 = std::min(b[0], K - 1), kc = std::min(b[1], K - k0),
+                    p0 = std::min(b[2], P - 1), n = std::min(b[3], P - p0);
       std::vector<float> out(kc * n, -7.f);
       nn::im2col_pack(g, x.data(), k0, kc, p0, n, out.data());
       int64_t wrong = 0;
@@ -78,6 +86,26 @@ TEST(Im2col, PackWritesTheGemmPanels) {
       EXPECT_EQ(wrong, 0) << "W " << g.W << " k " << g.k << " stride " << g.stride << " block "
                           << k0 << "+" << kc << " x " << p0 << "+" << n;
     }
+  }
+}
+
+TEST(Im2col, Col2imAddsEachColumnEntryAtItsInputPixel) {
+  for (const ConvGeometry& g : kGeometries) {
+    const int64_t P = g.P(), K = g.K(), HW = g.H * g.W;
+    const std::vector<float> col = random_floats(K * P, 9);
+    std::vector<float> dx = random_floats(g.Cin * HW, 10);  // col2im adds to it
+    std::vector<double> want(dx.begin(), dx.end());
+    for (int64_t k = 0; k < K; ++k)
+      for (int64_t p = 0; p < P; ++p) {
+        const int64_t ci = k / (g.k * g.k), kh = k / g.k % g.k, kw = k % g.k;
+        const int64_t ih = p / g.Wo * g.stride - g.pad + kh, iw = p % g.Wo * g.stride - g.pad + kw;
+        if (ih >= 0 && ih < g.H && iw >= 0 && iw < g.W)
+          want[(ci * g.H + ih) * g.W + iw] += col[k * P + p];
+      }
+    nn::col2im_rows(g, col.data(), 0, g.Ho, 0, g.Cin, dx.data());
+    double err = 0;
+    for (int64_t i = 0; i < g.Cin * HW; ++i) err = std::max(err, std::abs(dx[i] - want[i]));
+    EXPECT_LT(err, 1e-5) << "W " << g.W << " k " << g.k << " stride " << g.stride;
   }
 }
 
