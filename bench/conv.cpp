@@ -262,7 +262,7 @@ void BM_conv(benchmark::State& state, ConvShape s, Pass pass, ConvAlgorithm algo
   Conv2d conv({s.Cin, s.Cout, s.k, s.stride, s.pad, false});
   conv.set_algorithm(algorithm);
   fill_random(conv.weight.value, 1);
-  Tensor x({s.N, s.Cin, s.H, s.W}), dy({s.N, s.Cout, g.Ho, g.Wo}), dx(x.shape()), u;
+  Tensor x({s.N, s.Cin, s.H, s.W}), dy({s.N, s.Cout, g.Ho, g.Wo}), dx(x.shape());
   fill_random(x, 2);
   fill_random(dy, 3);
   const float* w = conv.weight.value.data();
@@ -275,10 +275,8 @@ void BM_conv(benchmark::State& state, ConvShape s, Pass pass, ConvAlgorithm algo
   } else if (pass == Pass::BackwardData) {
     ran = conv.backward_data_algorithm(x.shape());
     if (ran == ConvAlgorithm::Winograd) {
-      u.resize({cullnet::nn::kWinogradPositions, s.Cin, s.Cout});
       run = [&] {  // training: the weights changed since the last step
-        cullnet::nn::winograd_transform_weights(w, s.Cout, s.Cin, true, u.data());
-        cullnet::nn::winograd_conv_backward_data(g, dy.data(), u.data(), dx.data());
+        cullnet::nn::winograd_conv_backward_data_per_call(g, dy.data(), w, dx.data());
       };
     } else {
       run = [&] { cullnet::nn::im2col_conv_backward_data(g, dy.data(), w, dx.data()); };

@@ -476,6 +476,28 @@ void check_rows(const PreparedA& a, int64_t row0, int64_t rows, bool packed) {
 
 }  // namespace
 
+void PreparedA::adopt_eigen(int64_t M, int64_t K, float* storage, int64_t columns) {
+  kernel_ = GemmKernel::Eigen;
+  M_ = M;
+  K_ = K;
+  A_ = MatrixView{nullptr, 0, 0};
+  packed_ = storage;
+  EIndex k, m, n;
+  eigen_blocking(K, columns, M, k, m, n);
+  kc_ = k;
+}
+
+int64_t PreparedA::packed_offset(int64_t r, int64_t k) const {
+  // eigen_prepare's layout: K block k2 at k2 M; in it, A's rows in panels of nr (column
+  // panels of A^T), row r of panel j (r - j < nr) at j akc + (k - k2) nr + (r - j); the
+  // rows past the last full panel one by one, row r at r akc + (k - k2).
+  constexpr int64_t nr = Traits::nr;
+  const int64_t k2 = k / kc_ * kc_, akc = std::min(kc_, K_ - k2), full = M_ / nr * nr;
+  const int64_t in_block =
+      r < full ? r / nr * nr * akc + (k - k2) * nr + r % nr : r * akc + (k - k2);
+  return k2 * M_ + in_block;
+}
+
 void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, MatrixView B, float* C,
           int64_t ldc, bool accumulate) {
   if (rows <= 0 || N <= 0) return;

@@ -99,6 +99,14 @@ class PreparedA {
   // and 7, where Winograd runs one block per call).
   void prepare(GemmKernel kernel, int64_t M, int64_t K, MatrixView A, float* storage,
                int64_t columns, int64_t uses);
+  // Sets this up as prepare(GemmKernel::Eigen, M, K, ., storage, columns, 2) would, but
+  // packs nothing: the caller then writes every A(r, k) to storage[packed_offset(r, k)]
+  // before the products (the Winograd weight transform writes its U(xi) so, instead of a
+  // plain copy that is packed afterwards).
+  void adopt_eigen(int64_t M, int64_t K, float* storage, int64_t columns);
+  // Where A(r, k) is in the storage of an A packed for the Eigen kernel (prepare() with
+  // uses >= 2, or adopt_eigen()).
+  int64_t packed_offset(int64_t r, int64_t k) const;
   int64_t rows() const { return M_; }
   int64_t depth() const { return K_; }
   // Whether the products read only the storage (Eigen with uses >= 2): then A's own

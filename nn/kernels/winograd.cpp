@@ -257,47 +257,68 @@ bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call) {
                       static_cast<double>(kWinogradTile * kWinogradTile * t.th * t.tw);
   if (!transform_per_call)
     return kWinogradPositions * g.Cin * g.Cout <= kMaxCachedTransformFloats &&
-           t.tiles >= kMinTilesInference &&
-           used >= kMinUsedInference && g.Cin * g.Cout * t.tiles >= kMinInferenceWork;
+           t.tiles >= kMinTilesInference && used >= kMinUsedInference &&
+           g.Cin * g.Cout * t.tiles >= kMinInferenceWork;
   return t.tiles >= kMinTilesPerCall && used >= kMinUsedPerCall &&
          g.Cin * g.Cout * t.tiles >= kMinWorkPerCall;
 }
+
+namespace {
+
+constexpr int kLanes = 16;
+
+// The 36 U(xi) = (G g G^T)(i, j), xi = 6 i + j, of kLanes kernels at once: taps[a 3 + b][l]
+// holds tap (a, b) of kernel l.
+void transform_lanes(const float taps[9][kLanes], float u[kWinogradPositions][kLanes]) {
+  float gg[6][3][kLanes];
+  for (int i = 0; i < 6; ++i)  // G g
+    for (int b = 0; b < 3; ++b) {
+      const float g0 = static_cast<float>(kG[i][0]), g1 = static_cast<float>(kG[i][1]),
+                  g2 = static_cast<float>(kG[i][2]);
+#pragma omp simd
+      for (int l = 0; l < kLanes; ++l)
+        gg[i][b][l] = g0 * taps[b][l] + g1 * taps[3 + b][l] + g2 * taps[6 + b][l];
+    }
+  for (int i = 0; i < 6; ++i)
+    for (int j = 0; j < 6; ++j) {  // (G g) G^T
+      const float g0 = static_cast<float>(kG[j][0]), g1 = static_cast<float>(kG[j][1]),
+                  g2 = static_cast<float>(kG[j][2]);
+#pragma omp simd
+      for (int l = 0; l < kLanes; ++l)
+        u[i * 6 + j][l] = gg[i][0][l] * g0 + gg[i][1][l] * g1 + gg[i][2][l] * g2;
+    }
+}
+
+// Taps of the kernel that U(xi)(row, col) transforms into lane l of taps (zeros for a lane
+// past the matrix): w (Cout, Cin, 3, 3) with (row, col) = (co, ci), or with flip the
+// flipped W'(ci, co) at (row, col) = (ci, co); `rows` is U's row count.
+inline void gather_taps(const float* w, int64_t rows, int64_t cols, bool flip, int64_t row,
+                        int64_t col, int l, float taps[9][kLanes]) {
+  if (row >= rows || col >= cols) {
+    for (int t = 0; t < 9; ++t) taps[t][l] = 0.f;
+    return;
+  }
+  const float* g = flip ? w + (col * rows + row) * 9 : w + (row * cols + col) * 9;
+  for (int a = 0; a < 3; ++a)
+    for (int b = 0; b < 3; ++b) taps[a * 3 + b][l] = flip ? g[(2 - a) * 3 + (2 - b)] : g[a * 3 + b];
+}
+
+}  // namespace
 
 void winograd_transform_weights(const float* w, int64_t Cout, int64_t Cin, bool flip, float* u) {
   // u(xi, row, col) with (row, col) = (co, ci), or (ci, co) with flip. Each thread owns
   // rows; 16 columns at a time: gather their taps, then U = G g G^T over the 16 lanes
   // (vectorised), written as 36 contiguous runs.
   const int64_t rows = flip ? Cin : Cout, cols = flip ? Cout : Cin;
-  constexpr int kLanes = 16;
 #pragma omp parallel for schedule(static)
   for (int64_t row = 0; row < rows; ++row) {
-    float taps[9][kLanes] = {}, gg[6][3][kLanes];  // lanes past `cols` stay defined
+    float taps[9][kLanes], out[kWinogradPositions][kLanes];
     for (int64_t col0 = 0; col0 < cols; col0 += kLanes) {
       const int lanes = static_cast<int>(std::min<int64_t>(kLanes, cols - col0));
-      for (int l = 0; l < lanes; ++l) {
-        const int64_t co = flip ? col0 + l : row, ci = flip ? row : col0 + l;
-        const float* g = w + (co * Cin + ci) * 9;
-        for (int a = 0; a < 3; ++a)
-          for (int b = 0; b < 3; ++b)
-            taps[a * 3 + b][l] = flip ? g[(2 - a) * 3 + (2 - b)] : g[a * 3 + b];
-      }
-      for (int i = 0; i < 6; ++i)  // G g
-        for (int b = 0; b < 3; ++b) {
-          const float g0 = static_cast<float>(kG[i][0]), g1 = static_cast<float>(kG[i][1]),
-                      g2 = static_cast<float>(kG[i][2]);
-#pragma omp simd
-          for (int l = 0; l < kLanes; ++l)
-            gg[i][b][l] = g0 * taps[b][l] + g1 * taps[3 + b][l] + g2 * taps[6 + b][l];
-        }
-      for (int i = 0; i < 6; ++i)
-        for (int j = 0; j < 6; ++j) {  // (G g) G^T
-          const float g0 = static_cast<float>(kG[j][0]), g1 = static_cast<float>(kG[j][1]),
-                      g2 = static_cast<float>(kG[j][2]);
-          float* dst = u + ((i * 6 + j) * rows + row) * cols + col0;
-#pragma omp simd
-          for (int l = 0; l < lanes; ++l)
-            dst[l] = gg[i][0][l] * g0 + gg[i][1][l] * g1 + gg[i][2][l] * g2;
-        }
+      for (int l = 0; l < kLanes; ++l) gather_taps(w, rows, cols, flip, row, col0 + l, l, taps);
+      transform_lanes(taps, out);
+      for (int xi = 0; xi < kWinogradPositions; ++xi)
+        std::copy(out[xi], out[xi] + lanes, u + (xi * rows + row) * cols + col0);
     }
   }
 }
@@ -367,8 +388,8 @@ namespace {
 
 // Prepares the 36 U(xi) for products of T columns, each used `uses` times (PreparedA), in
 // one parallel region (each packs serially inside it).
-void prepare_u(const ConvGeometry& g, GemmKernel kernel, const float* u, float* storage,
-               int64_t T, int64_t uses, PreparedU& prepared) {
+void prepare_u(const ConvGeometry& g, GemmKernel kernel, const float* u, float* storage, int64_t T,
+               int64_t uses, PreparedU& prepared) {
   const int64_t u_floats = PreparedA::packed_floats(g.Cout, g.Cin);
 #pragma omp parallel for schedule(static)
   for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
@@ -400,8 +421,8 @@ void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u
   // product packs its own, see PreparedA::prepare), unless the caller prepared it.
   PreparedU local;
   if (!prepared) {
-    prepare_u(g, default_gemm_kernel(), u,
-              ws.get(Workspace::kPackedA, winograd_prepared_floats(g)), T, b.blocks, local);
+    prepare_u(g, default_gemm_kernel(), u, ws.get(Workspace::kPackedA, winograd_prepared_floats(g)),
+              T, b.blocks, local);
     prepared = &local;
   } else if ((*prepared)[0].rows() != g.Cout || (*prepared)[0].depth() != g.Cin) {
     throw std::invalid_argument("winograd_conv_forward: prepared U does not match the geometry");
@@ -445,12 +466,94 @@ void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u
   }
 }
 
+namespace {
+
+// dx = conv3x3(dy, flipped W^T) with padding 2 - p: an (N, Cout, Ho, Wo) -> (N, Cin, H, W)
+// forward.
+ConvGeometry backward_data_geometry(const ConvGeometry& g) {
+  return ConvGeometry::make(g.N, g.Cout, g.Ho, g.Wo, g.Cin, 3, 1, 2 - g.pad);
+}
+
+}  // namespace
+
 void winograd_conv_backward_data(const ConvGeometry& g, const float* dy, const float* u,
                                  float* dx) {
-  // dx = conv3x3(dy, flipped W^T) with padding 2 - p: an (N, Cout, Ho, Wo) -> (N, Cin, H, W)
-  // forward.
-  const ConvGeometry back = ConvGeometry::make(g.N, g.Cout, g.Ho, g.Wo, g.Cin, 3, 1, 2 - g.pad);
-  winograd_conv_forward(back, dy, u, ConvEpilogue{}, dx);
+  winograd_conv_forward(backward_data_geometry(g), dy, u, ConvEpilogue{}, dx);
+}
+
+bool winograd_transform_packed(const ConvGeometry& g, const float* w, bool flip, float* storage,
+                               PreparedU& prepared) {
+  if (default_gemm_kernel() != GemmKernel::Eigen) return false;
+  const int64_t rows = g.Cout, cols = g.Cin;  // U(xi) (rows, cols)
+  const int64_t T = make_blocking(g, make_tiling(g), omp_get_max_threads()).tiles_per_block;
+  const int64_t u_floats = PreparedA::packed_floats(rows, cols);
+  for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
+    prepared[xi].adopt_eigen(rows, cols, storage + xi * u_floats, T);
+  const PreparedA& layout = prepared[0];  // all 36 alike
+  // 16 lanes = 4 rows x 4 columns of U: lane 4 kk + rr holds (r0 + rr, c0 + kk), which is
+  // where Eigen's layout puts them inside one of its 4-row panels and one K block (K blocks
+  // are multiples of 8): one 16-float store per xi. At the matrix edges (and for any other
+  // panel width, which the offset check catches), element by element.
+#pragma omp parallel for schedule(static)
+  for (int64_t r0 = 0; r0 < rows; r0 += 4) {
+    float taps[9][kLanes], out[kWinogradPositions][kLanes];
+    for (int64_t c0 = 0; c0 < cols; c0 += 4) {
+      for (int l = 0; l < kLanes; ++l)
+        gather_taps(w, rows, cols, flip, r0 + l % 4, c0 + l / 4, l, taps);
+      transform_lanes(taps, out);
+      const int64_t o = layout.packed_offset(r0, c0);
+      const bool contiguous = r0 + 4 <= rows && c0 + 4 <= cols &&
+                              layout.packed_offset(r0 + 3, c0 + 3) == o + 15;
+      for (int64_t xi = 0; xi < kWinogradPositions; ++xi) {
+        float* u = storage + xi * u_floats;
+        if (contiguous) {
+          std::copy(out[xi], out[xi] + kLanes, u + o);
+          continue;
+        }
+        for (int l = 0; l < kLanes; ++l) {
+          const int64_t r = r0 + l % 4, c = c0 + l / 4;
+          if (r < rows && c < cols) u[layout.packed_offset(r, c)] = out[xi][l];
+        }
+      }
+    }
+  }
+  return true;
+}
+
+namespace {
+
+// Runs run(u, prepared) with the transform of w for a forward on fg (flip: the flipped one
+// of backward-data) made for this call: packed straight into the Eigen kernel's layout
+// (u null), else into a plain u (prepared null) that the forward packs.
+template <class Run>
+void with_transform(const ConvGeometry& fg, const float* w, bool flip, Run&& run) {
+  Workspace& ws = Workspace::for_this_thread();
+  PreparedU prepared;
+  if (winograd_transform_packed(
+          fg, w, flip, ws.get(Workspace::kPackedA, winograd_prepared_floats(fg)), prepared)) {
+    run(nullptr, &prepared);
+    return;
+  }
+  float* u = ws.get(Workspace::kWinogradWeights, kWinogradPositions * fg.Cout * fg.Cin);
+  winograd_transform_weights(w, flip ? fg.Cin : fg.Cout, flip ? fg.Cout : fg.Cin, flip, u);
+  run(u, nullptr);
+}
+
+}  // namespace
+
+void winograd_conv_forward_per_call(const ConvGeometry& g, const float* x, const float* w,
+                                    const ConvEpilogue& epilogue, float* y) {
+  with_transform(g, w, false, [&](const float* u, const PreparedU* prepared) {
+    winograd_conv_forward(g, x, u, epilogue, y, prepared);
+  });
+}
+
+void winograd_conv_backward_data_per_call(const ConvGeometry& g, const float* dy, const float* w,
+                                          float* dx) {
+  const ConvGeometry back = backward_data_geometry(g);
+  with_transform(back, w, true, [&](const float* u, const PreparedU* prepared) {
+    winograd_conv_forward(back, dy, u, ConvEpilogue{}, dx, prepared);
+  });
 }
 
 namespace {

@@ -8,11 +8,12 @@
 // transform position xi = 6 a + b:
 //   M(xi) (Cout, T) = U(xi) (Cout, Cin) * V(xi) (Cin, T),   T = tiles of the block.
 // U = G g G^T is made once per weight update (winograd_transform_weights) and packed for
-// the GEMM kernel (gemm.h) once per call. Tiles are numbered over the whole batch, row by
-// row, and cut into blocks of T >= 64 consecutive tiles (spanning tile rows and images,
-// about 8 MiB of V and M per block) so that the 36 GEMMs are wide. With enough tiles each
-// thread runs whole blocks (V = B^T d B, the GEMMs, the output transform) privately; with
-// fewer (small images) all threads share each block: the transforms split (segment,
+// the GEMM kernel (gemm.h) once per call; in training, where the weights change every
+// step, each call writes it straight into the packed layout (winograd_transform_packed). Tiles are
+// numbered over the whole batch, row by row, and cut into blocks of T >= 64 consecutive tiles
+// (spanning tile rows and images, about 8 MiB of V and M per block) so that the 36 GEMMs are wide.
+// With enough tiles each thread runs whole blocks (V = B^T d B, the GEMMs, the output transform)
+// privately; with fewer (small images) all threads share each block: the transforms split (segment,
 // channel) pairs and the GEMMs split xi.
 //
 // Backward-data of a 3x3 stride-1 conv with padding p is the same algorithm: dx is the
@@ -107,9 +108,9 @@ inline bool winograd_backward_data_applicable(const ConvGeometry& g) {
 constexpr int64_t kMinTilesPerCall = 32;
 constexpr double kMinUsedPerCall = 0.75;
 constexpr double kMinUsedInference = 0.6;
-constexpr int64_t kMinInferenceWork = int64_t{1} << 16;          // Cin Cout tiles
+constexpr int64_t kMinInferenceWork = int64_t{1} << 16;  // Cin Cout tiles
 constexpr int64_t kMinTilesInference = 5;
-constexpr int64_t kMinWorkPerCall = int64_t{3} << 16;            // Cin Cout tiles
+constexpr int64_t kMinWorkPerCall = int64_t{3} << 16;             // Cin Cout tiles
 constexpr int64_t kMaxCachedTransformFloats = int64_t{24} << 20;  // 96 MiB
 bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call);
 
@@ -138,6 +139,27 @@ void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u
 // dx of the 3x3 stride-1 geometry g from dy and u = flipped transform (36, Cin, Cout).
 // dx: (N, Cin, H, W) overwritten.
 void winograd_conv_backward_data(const ConvGeometry& g, const float* dy, const float* u, float* dx);
+
+// The transform of w (as winograd_transform_weights; flip for backward-data) written
+// straight into the Eigen kernel's packed operands (PreparedA::adopt_eigen) for forwards on
+// g, the forward that reads U (36, g.Cout, g.Cin): for backward-data, the flipped
+// geometry. No plain U is written and nothing is packed afterwards. storage:
+// winograd_prepared_floats(g) floats. Returns false, writing nothing, unless the
+// process-wide GEMM kernel is Eigen.
+bool winograd_transform_packed(const ConvGeometry& g, const float* w, bool flip, float* storage,
+                               PreparedU& prepared);
+
+// Forward and backward-data of g with w (Cout, Cin, 3, 3) transformed in the call (training,
+// where the weights change every step), into this thread's Workspace:
+// winograd_transform_packed, or with another GEMM kernel a plain U that the call packs.
+// Against a plain U packed afterwards (bench_conv backward-data, 2 threads, medians of 3
+// alternating runs): Darknet's Winograd layers 1.00-1.05x as fast, ResNet's 0.97-1.01x;
+// and the layers keep no transform between calls: peak RSS of kpn_train_step 1.91 instead
+// of 2.43 GiB (cullnet_train_step 777 instead of 899 MiB).
+void winograd_conv_forward_per_call(const ConvGeometry& g, const float* x, const float* w,
+                                    const ConvEpilogue& epilogue, float* y);
+void winograd_conv_backward_data_per_call(const ConvGeometry& g, const float* dy, const float* w,
+                                          float* dx);
 
 // dW (g.Cout, g.Cin, 3, 3) and db (g.Cout; may be null) of a 3x3 stride-1 geometry g,
 // accumulated into, from x (N, Cin, H, W) and dy (N, Cout, Ho, Wo). block_tiles > 0 sets

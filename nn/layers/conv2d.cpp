@@ -94,7 +94,7 @@ void Conv2d::set_training(bool training) {
 }
 
 void Conv2d::invalidate_weights() {
-  winograd_fwd_valid_ = winograd_bwd_valid_ = false;
+  winograd_valid_ = false;
   packed_algorithm_ = ConvAlgorithm::Default;
 }
 
@@ -105,21 +105,17 @@ void Conv2d::check_fingerprint() const {
         "conv2d.h)");
 }
 
-const Tensor& Conv2d::prepare_winograd(bool backward_data) {
-  Tensor& u = backward_data ? winograd_bwd_ : winograd_fwd_;
-  bool& valid = backward_data ? winograd_bwd_valid_ : winograd_fwd_valid_;
-  if (valid) {
+const Tensor& Conv2d::prepare_winograd() {
+  if (winograd_valid_) {
     check_fingerprint();
-    return u;
+    return winograd_;
   }
   const int64_t Cout = options_.out_channels, Cin = options_.in_channels;
-  u.resize(backward_data ? Shape{kWinogradPositions, Cin, Cout}
-                         : Shape{kWinogradPositions, Cout, Cin});
-  winograd_transform_weights(weight.value.data(), Cout, Cin, backward_data, u.data());
-  // Training changes the weights every step: recompute on every call there.
-  valid = !training_;
+  winograd_.resize({kWinogradPositions, Cout, Cin});
+  winograd_transform_weights(weight.value.data(), Cout, Cin, false, winograd_.data());
+  winograd_valid_ = true;
   fingerprint_ = sample_fingerprint(weight.value);
-  return u;
+  return winograd_;
 }
 
 bool Conv2d::use_packed() const {
@@ -147,12 +143,12 @@ const PreparedU* Conv2d::packed_transforms(const ConvGeometry& g) {
     check_fingerprint();
     return &packed_u_;
   }
-  const Tensor& u = prepare_winograd(false);
+  const Tensor& u = prepare_winograd();
   packed_.resize({winograd_prepared_floats(g)});
   winograd_prepare_transforms(g, GemmKernel::Eigen, u.data(), packed_.data(), packed_u_);
   // The packed copy is all the forwards read (Eigen): release the plain one.
-  winograd_fwd_ = Tensor();
-  winograd_fwd_valid_ = false;
+  winograd_ = Tensor();
+  winograd_valid_ = false;
   packed_algorithm_ = ConvAlgorithm::Winograd;
   return &packed_u_;
 }
@@ -171,13 +167,14 @@ const Tensor& Conv2d::forward(const Tensor& x) {
     for (int64_t n = 0; n < g.N; ++n)  // the bias is in y already; apply the activation
       ConvEpilogue{nullptr, fused_leaky_, fused_slope_}.apply(y_.data() + n * g.Cout * g.P(), 0,
                                                               g.Cout, g.P(), g.P());
+  } else if (a == ConvAlgorithm::Winograd && training_) {
+    winograd_conv_forward_per_call(g, x.data(), weight.value.data(), epilogue, y_.data());
   } else if (a == ConvAlgorithm::Winograd) {
     const PreparedU* packed = packed_transforms(g);
-    winograd_conv_forward(g, x.data(), packed ? nullptr : prepare_winograd(false).data(),
-                          epilogue, y_.data(), packed);
+    winograd_conv_forward(g, x.data(), packed ? nullptr : prepare_winograd().data(), epilogue,
+                          y_.data(), packed);
   } else {
-    im2col_conv_forward(g, x.data(), weight.value.data(), epilogue, y_.data(),
-                        packed_weights(g));
+    im2col_conv_forward(g, x.data(), weight.value.data(), epilogue, y_.data(), packed_weights(g));
   }
   x_ = training_ ? &x : nullptr;
   return y_;
@@ -200,7 +197,7 @@ const Tensor& Conv2d::backward(const Tensor& dy) {
     return dx_;
   }
   if (input_gradient_ && data_algorithm == ConvAlgorithm::Winograd)
-    winograd_conv_backward_data(g, dy.data(), prepare_winograd(true).data(), dx_.data());
+    winograd_conv_backward_data_per_call(g, dy.data(), weight.value.data(), dx_.data());
   else if (input_gradient_)
     im2col_conv_backward_data(g, dy.data(), weight.value.data(), dx_.data());
   if (resolve(g, Pass::BackwardWeights) == ConvAlgorithm::Winograd)

@@ -14,12 +14,14 @@
 //
 // Weights start at zero: the network that owns the layer initialises them.
 //
-// Cached weight transforms (Winograd) follow one rule: in training mode they are
-// recomputed once per forward/backward (the optimiser changes the weights every step);
-// in inference mode they are computed on the first forward after set_training(false)
-// or invalidate_weights(), and kept. Whoever writes weight.value or bias.value of a layer
-// in inference mode (a loader, BatchNorm folding) must call invalidate_weights(); a
-// forward that finds sampled weights changed since then throws std::logic_error.
+// Winograd weight transforms: in training mode each forward and backward-data makes its
+// own in the thread's Workspace (the optimiser changes the weights every step), with the
+// Eigen GEMM straight in the packed layout its GEMMs read (winograd.h, *_per_call), so
+// the layer keeps none; in inference mode the forward's is computed on the first forward
+// after set_training(false) or invalidate_weights(), and kept. Whoever writes weight.value or
+// bias.value of a layer in inference mode (a loader, BatchNorm folding) must call
+// invalidate_weights(); a forward that finds sampled weights changed since then throws
+// std::logic_error.
 //
 // In inference mode with the Eigen GEMM (gemm.h, the default) the forward's GEMM operand
 // -- W for im2col, the 36 U(xi) for Winograd -- is kept packed in Eigen's panel layout
@@ -99,7 +101,8 @@ class Conv2d : public Layer {
  private:
   enum class Pass { Forward, BackwardData, BackwardWeights };
   ConvAlgorithm resolve(const ConvGeometry& g, Pass pass) const;
-  const Tensor& prepare_winograd(bool backward_data);
+  // The forward's plain Winograd transform, cached (inference without the packed one).
+  const Tensor& prepare_winograd();
   // The packed forward operand for algorithm a (Im2col or Winograd) on g, built if need be;
   // null outside inference or with another GEMM kernel than Eigen.
   bool use_packed() const;
@@ -115,11 +118,10 @@ class Conv2d : public Layer {
   const Tensor* x_ = nullptr;
   Tensor y_, dx_;
 
-  // Winograd weight transforms, (36, Cout, Cin) forward and (36, Cin, Cout) for
-  // backward-data, valid while *_valid_ is set; fingerprint_ samples the weights they
-  // were made from.
-  Tensor winograd_fwd_, winograd_bwd_;
-  bool winograd_fwd_valid_ = false, winograd_bwd_valid_ = false;
+  // The forward's Winograd weight transform (36, Cout, Cin), valid while winograd_valid_
+  // is set; fingerprint_ samples the weights it (or the packed operand) was made from.
+  Tensor winograd_;
+  bool winograd_valid_ = false;
   double fingerprint_ = 0;
   // The packed forward operand (see the top of this file): for packed_algorithm_ (Im2col:
   // packed_w_, Winograd: packed_u_), none while it is Default.

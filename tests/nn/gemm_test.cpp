@@ -152,6 +152,25 @@ TEST_P(GemmTable, BlockSourceOnRowRanges) {
   EXPECT_LT(error(c, o, C), 1e-5) << c.name << " " << nn::to_string(kernel);
 }
 
+// adopt_eigen + packed_offset must describe exactly the layout prepare() packs.
+TEST(Gemm, AdoptedEigenPackingMatchesPrepare) {
+  for (const GemmCase& c : kCases) {
+    const Operands o = make_operands(c);
+    const int64_t floats = nn::PreparedA::packed_floats(c.M, c.K);
+    std::vector<float> packed(floats, -1.f), adopted(floats, -1.f);
+    nn::PreparedA prepared, written;
+    prepared.prepare(GemmKernel::Eigen, c.M, c.K, o.A, packed.data(), c.N, 2);
+    written.adopt_eigen(c.M, c.K, adopted.data(), c.N);
+    for (int64_t r = 0; r < c.M; ++r)
+      for (int64_t k = 0; k < c.K; ++k)
+        adopted[written.packed_offset(r, k)] = static_cast<float>(at(o.A, r, k));
+    EXPECT_EQ(adopted, packed) << c.name;
+    std::vector<float> C = o.c0;
+    nn::gemm(written, 0, c.M, c.N, o.B, C.data(), o.ldc, c.accumulate);
+    EXPECT_LT(error(c, o, C), 1e-5) << c.name;
+  }
+}
+
 std::string case_name(const ::testing::TestParamInfo<std::tuple<GemmCase, GemmKernel>>& info) {
   return std::string(std::get<0>(info.param).name) + "_" + nn::to_string(std::get<1>(info.param));
 }

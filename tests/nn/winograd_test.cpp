@@ -12,6 +12,10 @@
 #include <gtest/gtest.h>
 #include <omp.h>
 
+#include <cmath>
+#include <utility>
+#include <vector>
+
 #include "nn/kernels/gemm.h"
 #include "nn/layers/conv2d.h"
 #include "tests/nn/conv_test_util.h"
@@ -52,6 +56,9 @@ const ConvCase kNetworkCases[] = {
     // threads), and a shared block over 4 small images (24 tiles).
     {"winograd_blocks_span_images", 3, 8, 30, 26, 16, 3, 1, 1, true},
     {"winograd_shared_block_batch", 4, 16, 7, 9, 24, 3, 1, 1, false},
+    // Channels that are not multiples of Eigen's 4-row panels: the per-call transform's
+    // edge groups (winograd_transform_packed), forward and flipped.
+    {"winograd_odd_channels", 2, 5, 9, 9, 7, 3, 1, 1, true},
     // im2col on small images: all images in one GEMM split over output channels
     // (N P <= 2 Cout), Cout not a multiple of 8; 3x3 and pointwise.
     {"im2col_batched_images_3x3", 2, 24, 5, 5, 60, 3, 1, 1, true},
@@ -163,8 +170,7 @@ TEST(Winograd, BackwardWeightsAccumulatesOverBlocksAndCallers) {
     for (int64_t block_tiles : {5, 0}) {
       omp_set_num_threads(threads);
       std::vector<float> dw(ref_dw.size(), 1.f), db(g.Cout, 2.f);
-      nn::winograd_conv_backward_weights(g, x.data(), dy.data(), dw.data(), db.data(),
-                                         block_tiles);
+      nn::winograd_conv_backward_weights(g, x.data(), dy.data(), dw.data(), db.data(), block_tiles);
       for (float& v : dw) v -= 1.f;
       for (float& v : db) v -= 2.f;
       EXPECT_LT(relative_error(dw.data(), ref_dw), dw_bound(ConvAlgorithm::Winograd))
@@ -185,6 +191,40 @@ TEST(Winograd, TransformOfDeltaKernelIsIdentityOnTiles) {
   std::vector<float> y(99);
   nn::winograd_conv_forward(g, x.data(), u.data(), {}, y.data());
   for (int i = 0; i < 99; ++i) EXPECT_NEAR(y[i], x[i], 1e-5) << i;
+}
+
+TEST(Winograd, TransformPackedEqualsPackingThePlainTransform) {
+  // Straight into Eigen's layout, against the plain transform packed by
+  // winograd_prepare_transforms: the same floats where the layout puts them, forward and
+  // flipped, on channel counts with and without panel edges (and U(xi) of several K
+  // blocks: 600 columns).
+  const nn::GemmKernel before = nn::default_gemm_kernel();
+  nn::set_gemm_kernel(nn::GemmKernel::Eigen);
+  for (const auto& [Cout, Cin] : {std::pair<int64_t, int64_t>{8, 12}, {7, 5}, {13, 600}})
+    for (const bool flip : {false, true}) {
+      // The forward that reads U: (Cout, Cin) of the layer, or (Cin, Cout) flipped.
+      const int64_t rows = flip ? Cin : Cout, cols = flip ? Cout : Cin;
+      const nn::ConvGeometry g = nn::ConvGeometry::make(2, cols, 9, 9, rows, 3, 1, 1);
+      const std::vector<float> w = random_floats(Cout * Cin * 9, 71);
+      std::vector<float> u(nn::kWinogradPositions * rows * cols);
+      nn::winograd_transform_weights(w.data(), Cout, Cin, flip, u.data());
+      const int64_t floats = nn::winograd_prepared_floats(g);
+      std::vector<float> packed(floats, 0.f), fused(floats, 0.f);
+      nn::PreparedU from_plain, direct;
+      nn::winograd_prepare_transforms(g, nn::GemmKernel::Eigen, u.data(), packed.data(),
+                                      from_plain);
+      ASSERT_TRUE(nn::winograd_transform_packed(g, w.data(), flip, fused.data(), direct));
+      double err = 0;
+      for (int64_t i = 0; i < floats; ++i)
+        err = std::max<double>(err, std::abs(fused[i] - packed[i]));
+      EXPECT_LT(err, 1e-6) << Cout << " x " << Cin << (flip ? " flipped" : "");
+    }
+  nn::set_gemm_kernel(nn::GemmKernel::Packed);
+  nn::PreparedU unused;
+  float storage = 0;
+  EXPECT_FALSE(nn::winograd_transform_packed(nn::ConvGeometry::make(1, 1, 4, 4, 1, 3, 1, 1),
+                                             &storage, false, &storage, unused));
+  nn::set_gemm_kernel(before);
 }
 
 // The rule of conv2d.h for what inference keeps (Winograd's transform; with Eigen, the
