@@ -51,6 +51,37 @@ inline void copy_even(const float* src, float* dst, int64_t n, bool one_past) {
 #endif
 }
 
+// dst[2 i] += src[i] for i in [0, n): the stride-2 scatter of col2im's rows. Touches only
+// dst's even floats below 2 n - 1. With AVX-512, 16 inputs per step, spread over the even
+// lanes of two vectors by permutes, with masked loads and stores of those lanes.
+// Rows this short scatter faster one float at a time (ResNet's 7 -> 4 layer: 0.91x
+// vectorised).
+constexpr int64_t kMinVectorScatter = 8;
+inline void add_even(const float* src, float* dst, int64_t n) {
+#if defined(__AVX512F__)
+  const __m512i lo_idx = _mm512_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7);
+  const __m512i hi_idx =
+      _mm512_setr_epi32(8, 8, 9, 9, 10, 10, 11, 11, 12, 12, 13, 13, 14, 14, 15, 15);
+  constexpr uint32_t kEven = 0x5555u;
+  for (int64_t i = 0; i < n; i += 16) {
+    const int64_t r = std::min<int64_t>(16, n - i);  // inputs this step
+    const __m512 v = _mm512_maskz_loadu_ps(static_cast<__mmask16>((1u << r) - 1), src + i);
+    // Lane 2 j of the low vector takes input j < 8, of the high one input 8 + j.
+    const auto lanes_below = [](int64_t m) { return m >= 16 ? 0xFFFFu : (1u << m) - 1; };
+    const __mmask16 lo = static_cast<__mmask16>(kEven & lanes_below(2 * r));
+    const __mmask16 hi = static_cast<__mmask16>(r > 8 ? kEven & lanes_below(2 * (r - 8)) : 0);
+    float* d = dst + 2 * i;
+    _mm512_mask_storeu_ps(
+        d, lo, _mm512_add_ps(_mm512_maskz_loadu_ps(lo, d), _mm512_permutexvar_ps(lo_idx, v)));
+    _mm512_mask_storeu_ps(
+        d + 16, hi,
+        _mm512_add_ps(_mm512_maskz_loadu_ps(hi, d + 16), _mm512_permutexvar_ps(hi_idx, v)));
+  }
+#else
+  for (int64_t i = 0; i < n; ++i) dst[2 * i] += src[i];
+#endif
+}
+
 // Row k = (ci, kh, kw) of the column matrix at output row oh, columns [a, b), into seg
 // (its column a). lo, hi: valid_columns(g, kw).
 inline void fill_segment(const ConvGeometry& g, const float* x, int64_t ci, int64_t kh, int64_t kw,
@@ -146,6 +177,8 @@ void col2im_rows(const ConvGeometry& g, const float* col, int64_t oh0, int64_t o
           float* dst = dx + (ci * g.H + ih) * g.W;  // iw = ow s + off
           if (g.stride == 1) {
             for (int64_t ow = lo; ow < hi; ++ow) dst[ow + off] += src[ow];
+          } else if (g.stride == 2 && hi - lo >= kMinVectorScatter) {
+            add_even(src + lo, dst + 2 * lo + off, hi - lo);
           } else {
             for (int64_t ow = lo; ow < hi; ++ow) dst[ow * g.stride + off] += src[ow];
           }
