@@ -394,6 +394,55 @@ void gemm_eigen_prepared(const float* packed, int64_t M, int64_t K, int64_t kc, 
   });
 }
 
+// C (M, N) = or += A B with neither operand prepared: Eigen's own sequential GEMM loop
+// (general_matrix_matrix_product: B^T blocks of mc x kc, A^T blocks of kc x nc, Eigen's
+// cache blocking) with the packing buffers kept per thread instead of allocated in every
+// product (fresh pages each time once glibc hands large blocks back: ~130 page faults per
+// KPN training step), and C zeroed block by block just before the kernel reads it.
+void gemm_eigen_unprepared(int64_t M, int64_t N, int64_t K, const MatrixView& A,
+                           const MatrixView& B, float* C, int64_t ldc, bool accumulate) {
+  if (K == 0) {
+    if (!accumulate)
+      for (int64_t i = 0; i < M; ++i) std::fill(C + i * ldc, C + i * ldc + N, 0.f);
+    return;
+  }
+  EIndex kc, mc, nc;
+  eigen_blocking(K, N, M, kc, mc, nc);
+  mc = std::min<EIndex>(mc, N);
+  nc = std::min<EIndex>(nc, M);
+  PackBuffers& buf = pack_buffers();
+  float* block_b = buf.get(buf.a, kc * mc);  // B^T's block, Eigen's "blockA"
+  float* block_a = buf.get(buf.b, kc * nc);  // A^T's block, Eigen's "blockB"
+  const ResultMapper result(C, ldc);
+  Gebp gebp;
+  // As Eigen does: A^T's block is packed once when it is all of A^T (one K and one M block).
+  const bool pack_a_once = mc != N && kc == K && nc == M;
+  with_transposed_mapper(B, [&](const auto& lhs) {
+    constexpr int kLhsOrder = mapper_order<std::decay_t<decltype(lhs)>>::value;
+    ei::gemm_pack_lhs<float, EIndex, EigenMapper<kLhsOrder>, Traits::mr, Traits::LhsProgress,
+                      typename Traits::LhsPacket4Packing, kLhsOrder>
+        pack_lhs;
+    with_transposed_mapper(A, [&](const auto& rhs) {
+      constexpr int kRhsOrder = mapper_order<std::decay_t<decltype(rhs)>>::value;
+      ei::gemm_pack_rhs<float, EIndex, EigenMapper<kRhsOrder>, Traits::nr, kRhsOrder> pack_rhs;
+      for (int64_t i2 = 0; i2 < N; i2 += mc) {
+        const int64_t amc = std::min<int64_t>(mc, N - i2);
+        if (!accumulate)
+          for (int64_t i = 0; i < M; ++i) std::fill(C + i * ldc + i2, C + i * ldc + i2 + amc, 0.f);
+        for (int64_t k2 = 0; k2 < K; k2 += kc) {
+          const int64_t akc = std::min<int64_t>(kc, K - k2);
+          pack_lhs(block_b, lhs.getSubMapper(i2, k2), akc, amc);
+          for (int64_t j2 = 0; j2 < M; j2 += nc) {
+            const int64_t anc = std::min<int64_t>(nc, M - j2);
+            if (!pack_a_once || i2 == 0) pack_rhs(block_a, rhs.getSubMapper(k2, j2), akc, anc);
+            gebp(result.getSubMapper(i2, j2), block_b, block_a, amc, akc, anc, 1.f);
+          }
+        }
+      }
+    });
+  });
+}
+
 }  // namespace
 
 std::string to_string(GemmKernel k) {
@@ -426,8 +475,10 @@ void gemm(int64_t M, int64_t N, int64_t K, MatrixView A, MatrixView B, float* C,
 void gemm(GemmKernel kernel, int64_t M, int64_t N, int64_t K, MatrixView A, MatrixView B, float* C,
           int64_t ldc, bool accumulate) {
   if (M <= 0 || N <= 0) return;
-  if (kernel != GemmKernel::Packed || N < kPackedMinColumns)
+  if (kernel == GemmKernel::EigenProduct)
     gemm_eigen(M, N, K, A, B, C, ldc, accumulate);
+  else if (kernel == GemmKernel::Eigen || N < kPackedMinColumns)
+    gemm_eigen_unprepared(M, N, K, A, B, C, ldc, accumulate);
   else
     gemm_packed(M, N, K, A, nullptr, 0, 0, B, C, ldc, accumulate);
 }
@@ -439,7 +490,6 @@ int64_t PreparedA::packed_floats(int64_t M, int64_t K) {
 void PreparedA::prepare(GemmKernel kernel, int64_t M, int64_t K, MatrixView A, float* storage,
                         int64_t columns, int64_t uses) {
   if (kernel == GemmKernel::Packed && columns < kPackedMinColumns) kernel = GemmKernel::Eigen;
-  if (kernel == GemmKernel::Eigen && uses < 2) kernel = GemmKernel::EigenProduct;
   kernel_ = kernel;
   M_ = M;
   K_ = K;
@@ -502,7 +552,7 @@ void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, MatrixView 
           int64_t ldc, bool accumulate) {
   if (rows <= 0 || N <= 0) return;
   check_rows(a, row0, rows, a.packed_ != nullptr);
-  if (a.kernel_ == GemmKernel::Eigen) {
+  if (a.kernel_ == GemmKernel::Eigen && a.packed_) {
     gemm_eigen_prepared(a.packed_, a.M_, a.K_, a.kc_, row0, rows, N, B, C, ldc, accumulate);
     return;
   }

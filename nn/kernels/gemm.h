@@ -10,7 +10,10 @@
 //                 so a conv call repacked its weights once per image and band (at 14x14
 //                 and 7x7, 10 % of CullNet's forward on 6 patches, plus 5 % zeroing C
 //                 before the product). The default. Plain gemm() calls (no PreparedA) run
-//                 the product expression, as EigenProduct.
+//                 Eigen's own sequential loop, but with packing buffers kept per thread:
+//                 the product expression allocates them in every product, and once glibc
+//                 returned such blocks to the OS their fresh pages faulted again (123-226
+//                 page faults per KPN training step, none now).
 //   EigenProduct  Eigen's product expression on Eigen::Map views: the plain version,
 //                 every operand packed per product; the reference the tests compare to.
 //   Packed        our blocked GEMM: A packed into 8-row panels, B into 48-column panels (zero
