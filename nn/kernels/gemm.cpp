@@ -341,13 +341,14 @@ void eigen_prepare(const MatrixView& A, int64_t M, int64_t K, int64_t kc, float*
   });
 }
 
-// C (rows, N) = or += A(row0 : row0 + rows, :) B with A prepared by eigen_prepare
-// (M rows in all, K blocks of kc); pack_b(k2, akc, i2, amc, block) writes B's block in
-// Eigen's lhs layout (gemm_pack_lhs of B^T, or a BlockSource).
-template <class PackB>
-void gemm_eigen_blocks(const float* packed, int64_t M, int64_t K, int64_t kc, int64_t row0,
-                       int64_t rows, int64_t N, PackB&& pack_b, float* C, int64_t ldc,
-                       bool accumulate) {
+// Eigen's sequential GEMM loop (general_matrix_matrix_product) for C (rows, N) = or += A B
+// as C^T = B^T A^T, on blocks of kc along K, mc along N and nc along rows:
+// pack_b(k2, akc, i2, amc, block) writes B^T's block in gemm_pack_lhs's layout into this
+// thread's buffer, a_panels(k2, akc, j2, anc, i2) returns A^T's block in gemm_pack_rhs's
+// layout. C is zeroed block by block just before the kernel first reads it.
+template <class PackB, class APanels>
+void gebp_loop(int64_t rows, int64_t N, int64_t K, int64_t kc, int64_t mc, int64_t nc,
+               PackB&& pack_b, APanels&& a_panels, float* C, int64_t ldc, bool accumulate) {
   const auto zero = [&](int64_t j0, int64_t cols) {
     for (int64_t i = 0; i < rows; ++i) std::fill(C + i * ldc + j0, C + i * ldc + j0 + cols, 0.f);
   };
@@ -355,10 +356,6 @@ void gemm_eigen_blocks(const float* packed, int64_t M, int64_t K, int64_t kc, in
     if (!accumulate) zero(0, N);
     return;
   }
-  EIndex k, mc, nc;
-  eigen_blocking(kc, N, rows, k, mc, nc);
-  mc = std::min<EIndex>(mc, N);
-  nc = std::max<EIndex>(Traits::nr, nc / Traits::nr * Traits::nr);
   PackBuffers& buf = pack_buffers();
   float* block_b = buf.get(buf.a, kc * mc);  // B^T's block, Eigen's "blockA"
   const ResultMapper result(C, ldc);
@@ -369,77 +366,77 @@ void gemm_eigen_blocks(const float* packed, int64_t M, int64_t K, int64_t kc, in
     for (int64_t k2 = 0; k2 < K; k2 += kc) {
       const int64_t akc = std::min(kc, K - k2);
       pack_b(k2, akc, i2, amc, block_b);
-      const float* panels = packed + k2 * M + row0 * akc;
-      for (int64_t j2 = 0; j2 < rows; j2 += nc)
-        gebp(result.getSubMapper(i2, j2), block_b, panels + j2 * akc, amc, akc,
-             std::min<int64_t>(nc, rows - j2), 1.f);
+      for (int64_t j2 = 0; j2 < rows; j2 += nc) {
+        const int64_t anc = std::min<int64_t>(nc, rows - j2);
+        gebp(result.getSubMapper(i2, j2), block_b, a_panels(k2, akc, j2, anc, i2), amc, akc, anc,
+             1.f);
+      }
     }
   }
 }
 
-void gemm_eigen_prepared(const float* packed, int64_t M, int64_t K, int64_t kc, int64_t row0,
-                         int64_t rows, int64_t N, const MatrixView& B, float* C, int64_t ldc,
-                         bool accumulate) {
+// gebp_loop with B^T's blocks packed from a view.
+template <class APanels>
+void gebp_loop_view(int64_t rows, int64_t N, int64_t K, int64_t kc, int64_t mc, int64_t nc,
+                    const MatrixView& B, APanels&& a_panels, float* C, int64_t ldc,
+                    bool accumulate) {
   with_transposed_mapper(B, [&](const auto& lhs) {
     constexpr int kOrder = mapper_order<std::decay_t<decltype(lhs)>>::value;
     ei::gemm_pack_lhs<float, EIndex, EigenMapper<kOrder>, Traits::mr, Traits::LhsProgress,
                       typename Traits::LhsPacket4Packing, kOrder>
         pack_lhs;
-    gemm_eigen_blocks(
-        packed, M, K, kc, row0, rows, N,
+    gebp_loop(
+        rows, N, K, kc, mc, nc,
         [&](int64_t k2, int64_t akc, int64_t i2, int64_t amc, float* block) {
           pack_lhs(block, lhs.getSubMapper(i2, k2), akc, amc);
         },
-        C, ldc, accumulate);
+        a_panels, C, ldc, accumulate);
   });
 }
 
-// C (M, N) = or += A B with neither operand prepared: Eigen's own sequential GEMM loop
-// (general_matrix_matrix_product: B^T blocks of mc x kc, A^T blocks of kc x nc, Eigen's
-// cache blocking) with the packing buffers kept per thread instead of allocated in every
-// product (fresh pages each time once glibc hands large blocks back: ~130 page faults per
-// KPN training step), and C zeroed block by block just before the kernel reads it.
+// C (rows, N) = or += A(row0 : row0 + rows, :) B with A prepared by eigen_prepare (M rows in
+// all, K blocks of kc), B from a view or a BlockSource (pack_b).
+template <class BOperand>
+void gemm_eigen_prepared(const float* packed, int64_t M, int64_t K, int64_t kc, int64_t row0,
+                         int64_t rows, int64_t N, BOperand&& B, float* C, int64_t ldc,
+                         bool accumulate) {
+  EIndex k, mc, nc;
+  eigen_blocking(kc, N, rows, k, mc, nc);
+  mc = std::min<EIndex>(mc, N);
+  nc = std::max<EIndex>(Traits::nr, nc / Traits::nr * Traits::nr);
+  const auto a_panels = [&](int64_t k2, int64_t akc, int64_t j2, int64_t, int64_t) {
+    return packed + k2 * M + (row0 + j2) * akc;
+  };
+  if constexpr (std::is_same_v<std::decay_t<BOperand>, MatrixView>)
+    gebp_loop_view(rows, N, K, kc, mc, nc, B, a_panels, C, ldc, accumulate);
+  else
+    gebp_loop(rows, N, K, kc, mc, nc, B, a_panels, C, ldc, accumulate);
+}
+
+// C (M, N) = or += A B with neither operand prepared: Eigen's loop as its product
+// expression runs it, but with the packing buffers kept per thread instead of allocated in
+// every product (fresh pages each time once glibc hands large blocks back: 123-226 page
+// faults per KPN training step).
 void gemm_eigen_unprepared(int64_t M, int64_t N, int64_t K, const MatrixView& A,
                            const MatrixView& B, float* C, int64_t ldc, bool accumulate) {
-  if (K == 0) {
-    if (!accumulate)
-      for (int64_t i = 0; i < M; ++i) std::fill(C + i * ldc, C + i * ldc + N, 0.f);
-    return;
-  }
   EIndex kc, mc, nc;
   eigen_blocking(K, N, M, kc, mc, nc);
   mc = std::min<EIndex>(mc, N);
   nc = std::min<EIndex>(nc, M);
   PackBuffers& buf = pack_buffers();
-  float* block_b = buf.get(buf.a, kc * mc);  // B^T's block, Eigen's "blockA"
   float* block_a = buf.get(buf.b, kc * nc);  // A^T's block, Eigen's "blockB"
-  const ResultMapper result(C, ldc);
-  Gebp gebp;
   // As Eigen does: A^T's block is packed once when it is all of A^T (one K and one M block).
   const bool pack_a_once = mc != N && kc == K && nc == M;
-  with_transposed_mapper(B, [&](const auto& lhs) {
-    constexpr int kLhsOrder = mapper_order<std::decay_t<decltype(lhs)>>::value;
-    ei::gemm_pack_lhs<float, EIndex, EigenMapper<kLhsOrder>, Traits::mr, Traits::LhsProgress,
-                      typename Traits::LhsPacket4Packing, kLhsOrder>
-        pack_lhs;
-    with_transposed_mapper(A, [&](const auto& rhs) {
-      constexpr int kRhsOrder = mapper_order<std::decay_t<decltype(rhs)>>::value;
-      ei::gemm_pack_rhs<float, EIndex, EigenMapper<kRhsOrder>, Traits::nr, kRhsOrder> pack_rhs;
-      for (int64_t i2 = 0; i2 < N; i2 += mc) {
-        const int64_t amc = std::min<int64_t>(mc, N - i2);
-        if (!accumulate)
-          for (int64_t i = 0; i < M; ++i) std::fill(C + i * ldc + i2, C + i * ldc + i2 + amc, 0.f);
-        for (int64_t k2 = 0; k2 < K; k2 += kc) {
-          const int64_t akc = std::min<int64_t>(kc, K - k2);
-          pack_lhs(block_b, lhs.getSubMapper(i2, k2), akc, amc);
-          for (int64_t j2 = 0; j2 < M; j2 += nc) {
-            const int64_t anc = std::min<int64_t>(nc, M - j2);
-            if (!pack_a_once || i2 == 0) pack_rhs(block_a, rhs.getSubMapper(k2, j2), akc, anc);
-            gebp(result.getSubMapper(i2, j2), block_b, block_a, amc, akc, anc, 1.f);
-          }
-        }
-      }
-    });
+  with_transposed_mapper(A, [&](const auto& rhs) {
+    constexpr int kOrder = mapper_order<std::decay_t<decltype(rhs)>>::value;
+    ei::gemm_pack_rhs<float, EIndex, EigenMapper<kOrder>, Traits::nr, kOrder> pack_rhs;
+    gebp_loop_view(
+        M, N, K, kc, mc, nc, B,
+        [&](int64_t k2, int64_t akc, int64_t j2, int64_t anc, int64_t i2) {
+          if (!pack_a_once || i2 == 0) pack_rhs(block_a, rhs.getSubMapper(k2, j2), akc, anc);
+          return static_cast<const float*>(block_a);
+        },
+        C, ldc, accumulate);
   });
 }
 
@@ -590,7 +587,7 @@ void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, const Block
     throw std::invalid_argument("gemm: a BlockSource needs an A packed for the Eigen kernel");
   if (rows <= 0 || N <= 0) return;
   check_rows(a, row0, rows, true);
-  gemm_eigen_blocks(
+  gemm_eigen_prepared(
       a.packed_, a.M_, a.K_, a.kc_, row0, rows, N,
       [&](int64_t k2, int64_t akc, int64_t i2, int64_t amc, float* block) {
         B.pack(k2, akc, i2, amc, block);
