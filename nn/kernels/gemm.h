@@ -97,9 +97,9 @@ class PreparedA {
   // `columns`: the N of the products that follow (Eigen picks its blocking from it; with
   // Packed, below 64 A stays unpacked and the products run on Eigen, see above).
   // `uses`: how many products will read each row of A. Below 2, A stays a view and each
-  // product packs its rows itself, as EigenProduct does: packing all of A up front for
-  // one use is an extra pass over it (measured 5-13 % slower on ResNet's 3x3 layers at 14
-  // and 7, where Winograd runs one block per call).
+  // product packs its rows itself (Eigen's own loop, as a plain gemm()): packing all of A up front
+  // for one use is an extra pass over it (measured 5-13 % slower on ResNet's 3x3 layers at 14 and
+  // 7, where Winograd runs one block per call).
   void prepare(GemmKernel kernel, int64_t M, int64_t K, MatrixView A, float* storage,
                int64_t columns, int64_t uses);
   // Sets this up as prepare(GemmKernel::Eigen, M, K, ., storage, columns, 2) would, but

@@ -476,11 +476,6 @@ ConvGeometry backward_data_geometry(const ConvGeometry& g) {
 
 }  // namespace
 
-void winograd_conv_backward_data(const ConvGeometry& g, const float* dy, const float* u,
-                                 float* dx) {
-  winograd_conv_forward(backward_data_geometry(g), dy, u, ConvEpilogue{}, dx);
-}
-
 bool winograd_transform_packed(const ConvGeometry& g, const float* w, bool flip, float* storage,
                                PreparedU& prepared) {
   if (default_gemm_kernel() != GemmKernel::Eigen) return false;
@@ -502,8 +497,8 @@ bool winograd_transform_packed(const ConvGeometry& g, const float* w, bool flip,
         gather_taps(w, rows, cols, flip, r0 + l % 4, c0 + l / 4, l, taps);
       transform_lanes(taps, out);
       const int64_t o = layout.packed_offset(r0, c0);
-      const bool contiguous = r0 + 4 <= rows && c0 + 4 <= cols &&
-                              layout.packed_offset(r0 + 3, c0 + 3) == o + 15;
+      const bool contiguous =
+          r0 + 4 <= rows && c0 + 4 <= cols && layout.packed_offset(r0 + 3, c0 + 3) == o + 15;
       for (int64_t xi = 0; xi < kWinogradPositions; ++xi) {
         float* u = storage + xi * u_floats;
         if (contiguous) {
@@ -562,7 +557,6 @@ namespace {
 // 3, 3), 16 input channels at a time (Z's rows are contiguous in ci).
 void weight_gradient_transform(const float* Z, int64_t Cout, int64_t Cin, int64_t co0, int64_t co1,
                                float* dw) {
-  constexpr int kLanes = 16;
   const int64_t plane = Cout * Cin;
   for (int64_t co = co0; co < co1; ++co)
     for (int64_t ci0 = 0; ci0 < Cin; ci0 += kLanes) {

@@ -136,10 +136,6 @@ void winograd_conv_forward(const ConvGeometry& g, const float* x, const float* u
                            const ConvEpilogue& epilogue, float* y,
                            const PreparedU* prepared = nullptr);
 
-// dx of the 3x3 stride-1 geometry g from dy and u = flipped transform (36, Cin, Cout).
-// dx: (N, Cin, H, W) overwritten.
-void winograd_conv_backward_data(const ConvGeometry& g, const float* dy, const float* u, float* dx);
-
 // The transform of w (as winograd_transform_weights; flip for backward-data) written
 // straight into the Eigen kernel's packed operands (PreparedA::adopt_eigen) for forwards on
 // g, the forward that reads U (36, g.Cout, g.Cin): for backward-data, the flipped
@@ -150,7 +146,7 @@ bool winograd_transform_packed(const ConvGeometry& g, const float* w, bool flip,
                                PreparedU& prepared);
 
 // Forward and backward-data of g with w (Cout, Cin, 3, 3) transformed in the call (training,
-// where the weights change every step), into this thread's Workspace:
+// where the weights change every step; y, dx overwritten), into this thread's Workspace:
 // winograd_transform_packed, or with another GEMM kernel a plain U that the call packs.
 // Against a plain U packed afterwards (bench_conv backward-data, 2 threads, medians of 3
 // alternating runs): Darknet's Winograd layers 1.00-1.05x as fast, ResNet's 0.97-1.01x;
