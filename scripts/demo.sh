@@ -18,6 +18,9 @@
 #   --kpn-minutes M    KPN training budget       (DEMO_KPN_MINUTES, default 12; its 90 epochs
 #                      take ~10 min on an idle 2-core Zen 5, the budget caps slower machines)
 #   --cull-minutes M   CullNet training budget   (DEMO_CULL_MINUTES, default 5; 4 epochs)
+#   --cull-lr F        CullNet learning rate     (DEMO_CULL_LR, default 0.003: at train-cull's
+#                      0.01 this CullNet's loss stayed at its first value, ~0.08, and its
+#                      confidence did not track the true one; at 0.003 it fell to 0.024)
 #   --out DIR          work folder               (DEMO_OUT, default out/demo)
 #   --report DIR       report folder             (DEMO_REPORT, default report)
 #   --build DIR        build folder              (DEMO_BUILD, default build/release)
@@ -36,6 +39,7 @@ kpn_width=${DEMO_KPN_WIDTH:-0.125}
 cull_width=${DEMO_CULL_WIDTH:-0.125}
 kpn_minutes=${DEMO_KPN_MINUTES:-12}
 cull_minutes=${DEMO_CULL_MINUTES:-5}
+cull_lr=${DEMO_CULL_LR:-0.003}
 out=${DEMO_OUT:-out/demo}
 report=${DEMO_REPORT:-report}
 build=${DEMO_BUILD:-build/release}
@@ -53,10 +57,11 @@ while [ $# -gt 0 ]; do
     --cull-width) cull_width=$2; shift 2 ;;
     --kpn-minutes) kpn_minutes=$2; shift 2 ;;
     --cull-minutes) cull_minutes=$2; shift 2 ;;
+    --cull-lr) cull_lr=$2; shift 2 ;;
     --out) out=$2; shift 2 ;;
     --report) report=$2; shift 2 ;;
     --build) build=$2; shift 2 ;;
-    -h|--help) sed -n '2,26p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,27p' "$0"; exit 0 ;;
     *) echo "demo.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -119,7 +124,7 @@ train "$out/kpn/kpn.cnt" "$out/kpn/kpn_checkpoint.cnt" \
 step "train CullNet (width $cull_width, budget $cull_minutes min)"
 train "$out/cull/cullnet.cnt" "$out/cull/cullnet_checkpoint.cnt" \
   "$cullnet" train-cull --data "$data" --kpn "$out/kpn/kpn.cnt" --out "$out/cull" \
-  --width "$cull_width" --k 6 --epochs 4 --lr-step 3 --batch 32 --seed 1 \
+  --width "$cull_width" --k 6 --epochs 4 --lr-step 3 --batch 32 --lr "$cull_lr" --seed 1 \
   --max-seconds $(( cull_minutes * 60 ))
 
 step "bias correction from the training split"
