@@ -3,8 +3,9 @@
 //   - ResNet-50 with a 4-channel stem (CullNet) at 112x112, batch 8: 53 convs
 // Each distinct shape once, with `count` = how often it occurs, for forward (inference
 // mode, cached transforms), backward-data (training: Winograd transform included) and
-// backward-weights. Counters: GFLOPs = effective rate (direct-conv FLOPs / time, whatever
-// algorithm ran), pct_peak = GFLOPs / the FMA peak measured in this same program with all
+// backward-weights, and for the 3x3 stride-1 shapes the training forward (fwd_train:
+// Winograd's transform included). Counters: GFLOPs = effective rate (direct-conv FLOPs / time,
+// whatever algorithm ran), pct_peak = GFLOPs / the FMA peak measured in this same program with all
 // threads (fma_peak/1 and fma_peak/0 = all threads report it). The label names the
 // algorithm. The *_cpu counters use process CPU time per thread instead of wall time:
 // on a shared machine that others load, they estimate the rate with a core per thread
@@ -230,10 +231,23 @@ void BM_fma_peak(benchmark::State& state) {
 }
 
 // ---------------------------------------------------------------------------------------
-enum class Pass { Forward, BackwardData, BackwardWeights };
+// ForwardTraining: the forward in training mode, which keeps no packed operand or
+// transform between calls (the weights change every step); registered for the 3x3
+// stride-1 shapes, where Winograd then transforms the weights in every call.
+enum class Pass { Forward, BackwardData, BackwardWeights, ForwardTraining };
 
 const char* pass_name(Pass p) {
-  return p == Pass::Forward ? "fwd" : p == Pass::BackwardData ? "bwd_data" : "bwd_weights";
+  switch (p) {
+    case Pass::Forward:
+      return "fwd";
+    case Pass::BackwardData:
+      return "bwd_data";
+    case Pass::BackwardWeights:
+      return "bwd_weights";
+    case Pass::ForwardTraining:
+      return "fwd_train";
+  }
+  return "?";
 }
 
 void report(benchmark::State& state, const ConvShape& s, const Timer& timer, ConvAlgorithm ran) {
@@ -270,6 +284,10 @@ void BM_conv(benchmark::State& state, ConvShape s, Pass pass, ConvAlgorithm algo
   std::function<void()> run;
   if (pass == Pass::Forward) {
     conv.set_training(false);  // inference: transforms cached
+    ran = conv.forward_algorithm(x.shape());
+    run = [&] { benchmark::DoNotOptimize(conv.forward(x).data()); };
+  } else if (pass == Pass::ForwardTraining) {
+    conv.set_training(true);
     ran = conv.forward_algorithm(x.shape());
     run = [&] { benchmark::DoNotOptimize(conv.forward(x).data()); };
   } else if (pass == Pass::BackwardData) {
@@ -352,9 +370,11 @@ void register_all() {
         ->Unit(benchmark::kMillisecond);
   for (const auto* table : {&kDarknet, &kResNet})
     for (const ConvShape& s : *table)
-      for (Pass p : {Pass::Forward, Pass::BackwardData, Pass::BackwardWeights}) {
+      for (Pass p :
+           {Pass::Forward, Pass::BackwardData, Pass::BackwardWeights, Pass::ForwardTraining}) {
         std::vector<ConvAlgorithm> algorithms = {ConvAlgorithm::Auto};
         const bool winograd = s.k == 3 && s.stride == 1;
+        if (p == Pass::ForwardTraining && !winograd) continue;
         if (winograd) {  // both candidates, to see what Auto chose against
           algorithms.push_back(ConvAlgorithm::Im2col);
           algorithms.push_back(ConvAlgorithm::Winograd);
