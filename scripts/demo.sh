@@ -19,8 +19,8 @@
 #                      take ~10 min on an idle 2-core Zen 5, the budget caps slower machines)
 #   --cull-minutes M   CullNet training budget   (DEMO_CULL_MINUTES, default 5; 4 epochs)
 #   --cull-lr F        CullNet learning rate     (DEMO_CULL_LR, default 0.003: at train-cull's
-#                      0.01 this CullNet's loss stayed at its first value, ~0.08, and its
-#                      confidence did not track the true one; at 0.003 it fell to 0.024)
+#                      0.01 this CullNet's loss averaged ~0.08 from first to last iteration
+#                      and its confidence did not track the true one; at 0.003 it fell to 0.024)
 #   --out DIR          work folder               (DEMO_OUT, default out/demo)
 #   --report DIR       report folder             (DEMO_REPORT, default report)
 #   --build DIR        build folder              (DEMO_BUILD, default build/release)

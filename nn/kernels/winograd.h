@@ -100,6 +100,12 @@ inline bool winograd_backward_data_applicable(const ConvGeometry& g) {
 //     about 100 vs 220; the width-0.125 KPN at 160, batch 8, forward + backward in
 //     microseconds, im2col vs Winograd: 32 -> 64 at 10x10: 684 vs 847, 64 -> 128 at 5x5:
 //     653 vs 1311, which made the whole training step 50 vs 61 ms).
+//     Tried for those few-tile layers and not kept: the transform streamed into the 36
+//     GEMMs block by block (never written out whole) with the weights on the wide side of
+//     Eigen's 48 x 4 kernel and the tiles on the narrow one. It ran backward-data of
+//     Darknet 13 (512 -> 1024) in 7.6-12.5 ms against im2col's 7.4-11.8 ms (same runs), and
+//     ResNet 4 in 4.2-4.5 against 3.1-3.6 ms: the GEMMs at 16 tiles reached ~170 GFLOP/s
+//     and the transform (9 taps gathered per kernel, 36 outputs) cost as much again.
 // Backward-weights needs no weight transform per call (only G^T Z G at the end), but its
 // GEMMs' inner dimension is the tile count, and Z (36 Cout Cin floats) is read and written
 // once per block: it has the same rule, winograd_pays_off(g, true) (Darknet 208: 322 vs
