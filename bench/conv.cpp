@@ -4,12 +4,12 @@
 // Each distinct shape once, with `count` = how often it occurs, for forward (inference
 // mode, cached transforms), backward-data (training: Winograd transform included) and
 // backward-weights, and for the 3x3 stride-1 shapes the training forward (fwd_train:
-// Winograd's transform included). Counters: GFLOPs = effective rate (direct-conv FLOPs / time,
-// whatever algorithm ran), pct_peak = GFLOPs / the FMA peak measured in this same program with all
-// threads (fma_peak/1 and fma_peak/0 = all threads report it). The label names the
-// algorithm. The *_cpu counters use process CPU time per thread instead of wall time:
-// on a shared machine that others load, they estimate the rate with a core per thread
-// (spinning at OpenMP barriers counts as busy, so they are not flattering).
+// Winograd's transform included). Counters: GFLOPs = effective rate (direct-conv FLOPs /
+// time, whatever algorithm ran), pct_peak = GFLOPs / the FMA peak measured in this same
+// program with all threads (fma_peak/1 and fma_peak/0 = all threads report it). The label
+// names the algorithm. The *_cpu counters use process CPU time per thread instead of wall
+// time: on a shared machine that others load, they estimate the rate with a core per
+// thread (spinning at OpenMP barriers counts as busy, so they are not flattering).
 // darknet53_fpn_conv_sum runs all 75 convs of the network forward, as in one inference.
 // CULLNET_GEMM=eigen_product runs Eigen's product expression (weights packed in every
 // product, none kept in inference), CULLNET_GEMM=packed our packed kernel (gemm.h).

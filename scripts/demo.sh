@@ -16,7 +16,8 @@
 #   --kpn-width W      KPN width multiplier      (DEMO_KPN_WIDTH, default 0.125)
 #   --cull-width W     CullNet width multiplier  (DEMO_CULL_WIDTH, default 0.125)
 #   --kpn-minutes M    KPN training budget       (DEMO_KPN_MINUTES, default 12; its 90 epochs
-#                      take ~10 min on an idle 2-core Zen 5, the budget caps slower machines)
+#                      took ~10 min on the idle 2-core Zen 5 of the earlier runs; on today's
+#                      Xeon, at 110 images/s, the budget ends them at 79-80)
 #   --cull-minutes M   CullNet training budget   (DEMO_CULL_MINUTES, default 5; 4 epochs)
 #   --cull-lr F        CullNet learning rate     (DEMO_CULL_LR, default 0.003: at train-cull's
 #                      0.01 this CullNet's loss averaged ~0.08 from first to last iteration
@@ -61,7 +62,7 @@ while [ $# -gt 0 ]; do
     --out) out=$2; shift 2 ;;
     --report) report=$2; shift 2 ;;
     --build) build=$2; shift 2 ;;
-    -h|--help) sed -n '2,27p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,28p' "$0"; exit 0 ;;
     *) echo "demo.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
