@@ -154,6 +154,36 @@ TEST(Winograd, SameResultAtEveryThreadCount) {
   }
 }
 
+TEST(Im2col, BackwardDataSameAtEveryThreadCount) {
+  // One image and more threads than images: the shared-band path, whose GEMM runs
+  // transposed for bands narrower than 256 columns (13x13: 169; the stride-2 layer into
+  // 13x13 likewise) and as it stands for wider ones (26x26: 676). At 1 thread each image is
+  // its own task. Each against the double reference.
+  const ConvCase cases[] = {
+      {"at_13_transposed", 1, 24, 13, 13, 40, 3, 1, 1, false},
+      {"stride_2_into_13_transposed", 1, 16, 26, 26, 24, 3, 2, 1, false},
+      {"at_26_as_is", 1, 8, 26, 26, 16, 3, 1, 1, false},
+  };
+  const int before = omp_get_max_threads();
+  for (const ConvCase& c : cases) {
+    Conv2d conv(c.options());
+    conv.set_algorithm(ConvAlgorithm::Im2col);
+    fill(conv.weight.value, 81, 0.3f);
+    Tensor x(c.input_shape());
+    fill(x, 82);
+    Tensor dy(conv.output_shape(x.shape()));
+    fill(dy, 83);
+    const ReferencePasses ref = reference_passes(conv, x, dy);
+    for (int threads : {1, 2, 3}) {
+      omp_set_num_threads(threads);
+      conv.forward(x);
+      EXPECT_LT(relative_error(conv.backward(dy).data(), ref.dx), bound(ConvAlgorithm::Im2col))
+          << c.name << " threads " << threads;
+    }
+  }
+  omp_set_num_threads(before);
+}
+
 TEST(Winograd, BackwardWeightsAccumulatesOverBlocksAndCallers) {
   // Blocks of 5 tiles: they split tile rows and span images (3 images of 3 x 3 tiles, the
   // last tiles clipped at 10 x 9), so Z accumulates over 6 blocks; the kernel adds to what
