@@ -26,7 +26,7 @@ constexpr int64_t kSharedBandFloats = int64_t{1} << 20;  // 4 MiB
 constexpr int64_t kBatchImagesBelow = 128;
 constexpr int64_t kBatchedColumnFloats = int64_t{8} << 20;
 // Backward-data's shared-band path runs its GEMM transposed below this band width
-// (conv_backward_data: Darknet's 13x13 layers, 169 columns).
+// (im2col_conv_backward_data: Darknet's 13x13 layers, 169 columns).
 constexpr int64_t kTransposedBelowWidth = 256;
 // Backward-weights rewrites its dW block once per band: at least this many columns.
 constexpr int64_t kMinWeightBandColumns = 512;
