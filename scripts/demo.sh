@@ -17,7 +17,7 @@
 #   --cull-width W     CullNet width multiplier  (DEMO_CULL_WIDTH, default 0.125)
 #   --kpn-minutes M    KPN training budget       (DEMO_KPN_MINUTES, default 12; its 90 epochs
 #                      took ~10 min on the idle 2-core Zen 5 of the earlier runs; on today's
-#                      Xeon, at 110 images/s, the budget ends them at 79-80)
+#                      Xeon, at 110-116 images/s, the budget ends them at 79-83)
 #   --cull-minutes M   CullNet training budget   (DEMO_CULL_MINUTES, default 5; 4 epochs)
 #   --cull-lr F        CullNet learning rate     (DEMO_CULL_LR, default 0.003: at train-cull's
 #                      0.01 this CullNet's loss averaged ~0.08 from first to last iteration
