@@ -294,56 +294,47 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
   }
 
   // Few images: all threads share one column band; the GEMM splits its K rows, col2im
-  // splits the input channels (each owns its dx planes).
+  // splits the input channels (each owns its dx planes). Narrow bands (a 13x13 image: 169
+  // columns) run the GEMM transposed, dcol^T (width, K) = dy^T W, so that Eigen's 48-wide
+  // micro-kernel runs along K and the band's columns are its 4-wide side (as dcol (K,
+  // width) the last 25 of 169 columns fell to its 16-, 8- and 1-wide kernels); the threads
+  // split K, and each transposes its own channels' rows of dcol back for col2im.
   const int64_t rows = band_rows(g, K, kSharedBandFloats);
   float* col = ws.get(Workspace::kColumns, K * rows * g.Wo);
-  if (rows * g.Wo < kTransposedBelowWidth) {
-    // Narrow bands (a 13x13 image: 169 columns): the GEMM runs transposed, dcol^T (width, K)
-    // = dy^T W, so that Eigen's 48-wide micro-kernel runs along K and the band's columns
-    // are its 4-wide side. As dcol (K, width) the last 25 of 169 columns fell to its 16-,
-    // 8- and 1-wide kernels. The threads split K; each then transposes its own channels'
-    // rows of dcol back for col2im.
-    const int64_t kk = g.k * g.k;
-    float* colT = ws.get(Workspace::kOutput, rows * g.Wo * K);
-    float* packed = ws.get(Workspace::kPackedA, PreparedA::packed_floats(rows * g.Wo, g.Cout));
-    for (int64_t n = 0; n < g.N; ++n)
-      for (int64_t oh0 = 0; oh0 < g.Ho; oh0 += rows) {
-        const int64_t oh1 = std::min(g.Ho, oh0 + rows), width = (oh1 - oh0) * g.Wo;
-        PreparedA dyT;  // dy^T (width, Cout), packed once for all threads' products
-        dyT.prepare(default_gemm_kernel(), width, g.Cout,
-                    MatrixView::transposed(dy + n * g.Cout * P + oh0 * g.Wo, P), packed, K, 2);
-#pragma omp parallel
-        {
-          const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-          int64_t j0, j1;
-          split_rows(K, nt, t, j0, j1);
-          if (j1 > j0) gemm(dyT, 0, width, j1 - j0, rm(w + j0, K), colT + j0, K, false);
-#pragma omp barrier
-          int64_t c0, c1;
-          split(g.Cin, nt, t, c0, c1);
-          for (int64_t r = c0 * kk; r < c1 * kk; ++r)
-            for (int64_t p = 0; p < width; ++p) col[r * width + p] = colT[p * K + r];
-          col2im_rows(g, col, oh0, oh1, c0, c1, dx + n * g.Cin * HW);
-#pragma omp barrier
-        }
-      }
-    return;
+  const bool transposed = rows * g.Wo < kTransposedBelowWidth;
+  const int64_t kk = g.k * g.k;
+  float* colT = nullptr;
+  float* packed_dy = nullptr;
+  if (transposed) {
+    colT = ws.get(Workspace::kOutput, rows * g.Wo * K);
+    packed_dy = ws.get(Workspace::kPackedA, PreparedA::packed_floats(rows * g.Wo, g.Cout));
+  } else {
+    prepare(rows * g.Wo, g.N * ((g.Ho + rows - 1) / rows));
   }
-  prepare(rows * g.Wo, g.N * ((g.Ho + rows - 1) / rows));
+  PreparedA dyT;  // transposed: dy^T (width, Cout) of the band, packed once for all threads
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     for (int64_t n = 0; n < g.N; ++n)
       for (int64_t oh0 = 0; oh0 < g.Ho; oh0 += rows) {
         const int64_t oh1 = std::min(g.Ho, oh0 + rows), width = (oh1 - oh0) * g.Wo;
+        const float* dy_band = dy + n * g.Cout * P + oh0 * g.Wo;
         int64_t r0, r1;
         split_rows(K, nt, t, r0, r1);
-        if (r1 > r0)
-          gemm(Wt, r0, r1 - r0, width, rm(dy + n * g.Cout * P + oh0 * g.Wo, P), col + r0 * width,
-               width, false);
+        if (transposed) {
+#pragma omp single
+          dyT.prepare(default_gemm_kernel(), width, g.Cout, MatrixView::transposed(dy_band, P),
+                      packed_dy, K, 2);
+          if (r1 > r0) gemm(dyT, 0, width, r1 - r0, rm(w + r0, K), colT + r0, K, false);
+        } else if (r1 > r0) {
+          gemm(Wt, r0, r1 - r0, width, rm(dy_band, P), col + r0 * width, width, false);
+        }
 #pragma omp barrier
         int64_t c0, c1;
         split(g.Cin, nt, t, c0, c1);
+        if (transposed)
+          for (int64_t r = c0 * kk; r < c1 * kk; ++r)
+            for (int64_t p = 0; p < width; ++p) col[r * width + p] = colT[p * K + r];
         col2im_rows(g, col, oh0, oh1, c0, c1, dx + n * g.Cin * HW);
 #pragma omp barrier
       }
