@@ -99,6 +99,44 @@ class Im2colSource final : public BlockSource {
   int64_t p0_;
 };
 
+// The forward by output channels as one transposed GEMM, y^T (N P, Cout) = col^T W^T: the
+// column matrix (all images side by side) is built by all threads and packed once as the
+// GEMM's left operand, then each thread computes its output channels' columns of y^T and
+// transposes them into y's rows.
+void forward_transposed(const ConvGeometry& g, const float* x, const float* w,
+                        const ConvEpilogue& epilogue, float* y) {
+  const int64_t K = g.K(), P = g.P(), NP = g.N * P;
+  Workspace& ws = Workspace::for_this_thread();
+  float* col = ws.get(Workspace::kColumns, K * NP);
+#pragma omp parallel
+  {
+    int64_t c0, c1;
+    split(g.Cin, omp_get_num_threads(), omp_get_thread_num(), c0, c1);
+    batched_columns(g, x, c0, c1, col);
+  }
+  PreparedA colT;  // col^T (N P, K), packed once for all threads' products
+  colT.prepare(default_gemm_kernel(), NP, K, MatrixView::transposed(col, NP),
+               ws.get(Workspace::kPackedA, PreparedA::packed_floats(NP, K)),
+               (g.Cout + omp_get_max_threads() - 1) / omp_get_max_threads(), 2);
+  float* outT = ws.get(Workspace::kOutput, NP * g.Cout);
+#pragma omp parallel
+  {
+    int64_t co0, co1;
+    split_rows(g.Cout, omp_get_num_threads(), omp_get_thread_num(), co0, co1);
+    if (co1 > co0) {
+      gemm(colT, 0, NP, co1 - co0, MatrixView::transposed(w + co0 * K, K), outT + co0, g.Cout,
+           false);
+      for (int64_t n = 0; n < g.N; ++n)
+        for (int64_t co = co0; co < co1; ++co) {
+          float* dst = y + (n * g.Cout + co) * P;
+          const float* src = outT + n * P * g.Cout + co;
+          for (int64_t p = 0; p < P; ++p) dst[p] = src[p * g.Cout];
+          epilogue.apply(dst, co, co + 1, P, P);
+        }
+    }
+  }
+}
+
 }  // namespace
 
 void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
@@ -116,6 +154,20 @@ void im2col_conv_forward(const ConvGeometry& g, const float* x, const float* w,
   while ((g.N * bands) % threads != 0 && bands < (P + 7) / 8) ++bands;
   const auto band_begin = [&](int64_t b) { return std::min(P, (P * b / bands + 7) / 8 * 8); };
   const int64_t max_width = (P + bands - 1) / bands + 8;
+  // By channels with W packed here (training) and few columns (Darknet's 13x13: 169), the
+  // GEMM runs transposed, y^T (N P, Cout) = col^T W^T, for the reason backward-data's
+  // narrow bands do (below): Eigen's 48-wide micro-kernel then runs along the output
+  // channels instead of the 169 columns, of which the last 25 fell to its 16-, 8- and
+  // 1-wide kernels. bench_conv fwd_train, 3 runs alternating with the plain GEMM: 13x13
+  // 512->1024 6.14-6.56 against 6.65-7.00 ms; ResNet's 3x3 at 4 (8 images, 128 columns)
+  // level; pointwise layers at 13x13 lost 10-25 % (x^T must be packed, where the plain
+  // GEMM reads x as it is), so they keep the plain GEMM.
+  const bool transposed =
+      by_channels && !prepared && !g.is_pointwise() && g.N * P < kTransposedBelowWidth;
+  if (transposed) {
+    forward_transposed(g, x, w, epilogue, y);
+    return;
+  }
   PreparedA local;  // packed once per call, read by every band (by channels: once in all)
   if (!prepared) {
     local.prepare(default_gemm_kernel(), g.Cout, K, rm(w, K),

@@ -7,7 +7,9 @@
 // GEMM (columns of all images side by side).
 //
 //   forward:          y(n)(:, band) = W (Cout, K) * col(n, band) (K, Pb), then the epilogue
+//                     (training, by channels, < 256 columns: y^T = col^T W^T, transposed back)
 //   backward-data:    dcol = W^T (K, Cout) * dy(n)(:, band), then col2im into dx
+//                     (fewer images than threads, bands < 256 columns: dcol^T = dy^T W)
 //   backward-weights: dW (Cout, K) += dy(n)(:, band) * col(n, band)^T, db += row sums of dy
 // Pointwise convolutions (1x1, stride 1, no padding) use x itself as the column matrix.
 // Scratch comes from Workspace::for_this_thread(): no allocation once shapes are stable.

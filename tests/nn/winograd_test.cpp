@@ -184,6 +184,39 @@ TEST(Im2col, BackwardDataSameAtEveryThreadCount) {
   omp_set_num_threads(before);
 }
 
+TEST(Im2col, TrainingForwardSameAtEveryThreadCount) {
+  // Training (W packed per call) with the output channels split over the threads (the
+  // batch's output columns <= 2 Cout): the GEMM runs transposed, y^T = col^T W^T, when
+  // there are fewer than 256 columns (one 13x13 image: 169; three 5x5 images side by side:
+  // 75), and as it stands for more (26x26: 676) and for pointwise layers. Output channels
+  // that are not a multiple of the threads' 8-row split, and a bias (the epilogue after
+  // the transpose). Each against the double reference at 1-3 threads.
+  const ConvCase cases[] = {
+      {"at_13_transposed", 1, 8, 13, 13, 100, 3, 1, 1, true},
+      {"batch_at_5_transposed", 3, 8, 5, 5, 41, 3, 1, 1, true},
+      {"at_26_as_is", 1, 4, 26, 26, 340, 3, 1, 1, true},
+      {"pointwise_at_13_as_is", 1, 24, 13, 13, 100, 1, 1, 0, true},
+  };
+  const int before = omp_get_max_threads();
+  for (const ConvCase& c : cases) {
+    Conv2d conv(c.options());
+    conv.set_algorithm(ConvAlgorithm::Im2col);
+    conv.set_training(true);
+    fill(conv.weight.value, 91, 0.3f);
+    fill(conv.bias.value, 92);
+    Tensor x(c.input_shape());
+    fill(x, 93);
+    Tensor dy(conv.output_shape(x.shape()));
+    const ReferencePasses ref = reference_passes(conv, x, dy);
+    for (int threads : {1, 2, 3}) {
+      omp_set_num_threads(threads);
+      EXPECT_LT(relative_error(conv.forward(x).data(), ref.y), bound(ConvAlgorithm::Im2col))
+          << c.name << " threads " << threads;
+    }
+  }
+  omp_set_num_threads(before);
+}
+
 TEST(Winograd, BackwardWeightsAccumulatesOverBlocksAndCallers) {
   // Blocks of 5 tiles: they split tile rows and span images (3 images of 3 x 3 tiles, the
   // last tiles clipped at 10 x 9), so Z accumulates over 6 blocks; the kernel adds to what
