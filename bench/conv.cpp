@@ -3,8 +3,8 @@
 //   - ResNet-50 with a 4-channel stem (CullNet) at 112x112, batch 8: 53 convs
 // Each distinct shape once, with `count` = how often it occurs, for forward (inference
 // mode, cached transforms), backward-data (training: Winograd transform included) and
-// backward-weights, and for the 3x3 stride-1 shapes the training forward (fwd_train:
-// Winograd's transform included). Counters: GFLOPs = effective rate (direct-conv FLOPs /
+// backward-weights, and the training forward (fwd_train: nothing kept between calls, so
+// Winograd's weight transform and im2col's packing of W are included). Counters: GFLOPs = effective rate (direct-conv FLOPs /
 // time, whatever algorithm ran), pct_peak = GFLOPs / the FMA peak measured in this same
 // program with all threads (fma_peak/1 and fma_peak/0 = all threads report it). The label
 // names the algorithm. The *_cpu counters use process CPU time per thread instead of wall
@@ -232,8 +232,8 @@ void BM_fma_peak(benchmark::State& state) {
 
 // ---------------------------------------------------------------------------------------
 // ForwardTraining: the forward in training mode, which keeps no packed operand or
-// transform between calls (the weights change every step); registered for the 3x3
-// stride-1 shapes, where Winograd then transforms the weights in every call.
+// transform between calls (the weights change every step): Winograd transforms the
+// weights in every call, im2col packs W in every call.
 enum class Pass { Forward, BackwardData, BackwardWeights, ForwardTraining };
 
 const char* pass_name(Pass p) {
@@ -374,7 +374,6 @@ void register_all() {
            {Pass::Forward, Pass::BackwardData, Pass::BackwardWeights, Pass::ForwardTraining}) {
         std::vector<ConvAlgorithm> algorithms = {ConvAlgorithm::Auto};
         const bool winograd = s.k == 3 && s.stride == 1;
-        if (p == Pass::ForwardTraining && !winograd) continue;
         if (winograd) {  // both candidates, to see what Auto chose against
           algorithms.push_back(ConvAlgorithm::Im2col);
           algorithms.push_back(ConvAlgorithm::Winograd);

@@ -10,8 +10,8 @@ so both always measure the same layers. Effective GFLOP/s = direct-conv FLOPs / 
 Rows are the 'auto' entries of bench_conv (the algorithm it would run); 'ours' is its
 wall-time rate (GFLOPs) and, in brackets, the CPU-time estimate (GFLOPs_cpu) that is
 robust against other load on a shared machine. The fwd_train rows (bench_conv's training
-forward of the 3x3 stride-1 layers) compare with PyTorch's forward; the whole-network sums
-are of fwd, bwd_data and bwd_weights.
+forward: nothing kept between calls) compare with PyTorch's forward, which keeps nothing
+either.
 """
 import argparse
 import json
@@ -93,12 +93,11 @@ def main():
                 continue
             ow, oc, algo = ours[(net, layer, pas)]
             f = flops(s) * s["count"]
-            if pas != "fwd_train":  # the training forward runs on 3x3 stride-1 layers only
-                t = totals.setdefault((net, pas), [0.0, 0.0, 0.0, 0.0])
-                t[0] += f / (ow * 1e9)
-                t[1] += f / (tw * 1e9)
-                t[2] += f / (oc * 1e9) if oc else 0
-                t[3] += f / (tc * 1e9)
+            t = totals.setdefault((net, pas), [0.0, 0.0, 0.0, 0.0])
+            t[0] += f / (ow * 1e9)
+            t[1] += f / (tw * 1e9)
+            t[2] += f / (oc * 1e9) if oc else 0
+            t[3] += f / (tc * 1e9)
             print(f"{net + '/' + layer:44s} {s['count']:3d} {pas:12s} {algo:9s} "
                   f"{ow:6.1f} [{oc:6.1f}] {tw:6.1f} [{tc:6.1f}] {ow / tw:6.2f}")
     print("\nWhole network, sum over all layers x count (ms): ours [cpu est.] / torch [cpu est.]")
