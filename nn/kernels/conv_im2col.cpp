@@ -350,17 +350,19 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
   // columns) run the GEMM transposed, dcol^T (width, K) = dy^T W, so that Eigen's 48-wide
   // micro-kernel runs along K and the band's columns are its 4-wide side (as dcol (K,
   // width) the last 25 of 169 columns fell to its 16-, 8- and 1-wide kernels); the threads
-  // split K, and each transposes its own channels' rows of dcol back for col2im.
+  // split K, and each adds its own channels' entries of dcol^T into dx
+  // (col2im_transposed_rows; against transposing dcol back for col2im_rows, 5 alternating
+  // runs: 13x13 512->1024 median 6.73 against 7.17 ms, the stride-2 layer into 13x13 7.22
+  // against 7.34; perf: 4.0 % of the 13x13 layer's time against 7.3 %).
   const int64_t rows = band_rows(g, K, kSharedBandFloats);
-  float* col = ws.get(Workspace::kColumns, K * rows * g.Wo);
   const bool transposed = rows * g.Wo < kTransposedBelowWidth;
-  const int64_t kk = g.k * g.k;
-  float* colT = nullptr;
+  float* col = nullptr;
   float* packed_dy = nullptr;
   if (transposed) {
-    colT = ws.get(Workspace::kOutput, rows * g.Wo * K);
+    col = ws.get(Workspace::kOutput, rows * g.Wo * K);  // dcol^T
     packed_dy = ws.get(Workspace::kPackedA, PreparedA::packed_floats(rows * g.Wo, g.Cout));
   } else {
+    col = ws.get(Workspace::kColumns, K * rows * g.Wo);
     prepare(rows * g.Wo, g.N * ((g.Ho + rows - 1) / rows));
   }
   PreparedA dyT;  // transposed: dy^T (width, Cout) of the band, packed once for all threads
@@ -377,7 +379,7 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
 #pragma omp single
           dyT.prepare(default_gemm_kernel(), width, g.Cout, MatrixView::transposed(dy_band, P),
                       packed_dy, K, 2);
-          if (r1 > r0) gemm(dyT, 0, width, r1 - r0, rm(w + r0, K), colT + r0, K, false);
+          if (r1 > r0) gemm(dyT, 0, width, r1 - r0, rm(w + r0, K), col + r0, K, false);
         } else if (r1 > r0) {
           gemm(Wt, r0, r1 - r0, width, rm(dy_band, P), col + r0 * width, width, false);
         }
@@ -385,9 +387,9 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
         int64_t c0, c1;
         split(g.Cin, nt, t, c0, c1);
         if (transposed)
-          for (int64_t r = c0 * kk; r < c1 * kk; ++r)
-            for (int64_t p = 0; p < width; ++p) col[r * width + p] = colT[p * K + r];
-        col2im_rows(g, col, oh0, oh1, c0, c1, dx + n * g.Cin * HW);
+          col2im_transposed_rows(g, col, K, oh0, oh1, c0, c1, dx + n * g.Cin * HW);
+        else
+          col2im_rows(g, col, oh0, oh1, c0, c1, dx + n * g.Cin * HW);
 #pragma omp barrier
       }
   }

@@ -186,4 +186,24 @@ void col2im_rows(const ConvGeometry& g, const float* col, int64_t oh0, int64_t o
       }
 }
 
+void col2im_transposed_rows(const ConvGeometry& g, const float* colT, int64_t ldT, int64_t oh0,
+                            int64_t oh1, int64_t ci0, int64_t ci1, float* dx) {
+  const int64_t kk = g.k * g.k, HW = g.H * g.W;
+  for (int64_t oh = oh0; oh < oh1; ++oh) {
+    const int64_t ih0 = oh * g.stride - g.pad;  // the input row of kh = 0
+    const int64_t kh0 = std::max<int64_t>(0, -ih0), kh1 = std::min<int64_t>(g.k, g.H - ih0);
+    for (int64_t ow = 0; ow < g.Wo; ++ow) {
+      const int64_t iw0 = ow * g.stride - g.pad;
+      const int64_t kw0 = std::max<int64_t>(0, -iw0), kw1 = std::min<int64_t>(g.k, g.W - iw0);
+      const float* row = colT + ((oh - oh0) * g.Wo + ow) * ldT;
+      for (int64_t ci = ci0; ci < ci1; ++ci) {
+        const float* src = row + ci * kk;
+        const int64_t at = ci * HW + ih0 * g.W + iw0;  // (ih0, iw0) may lie outside the plane
+        for (int64_t kh = kh0; kh < kh1; ++kh)
+          for (int64_t kw = kw0; kw < kw1; ++kw) dx[at + kh * g.W + kw] += src[kh * g.k + kw];
+      }
+    }
+  }
+}
+
 }  // namespace cullnet::nn

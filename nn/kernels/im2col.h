@@ -37,5 +37,10 @@ void im2col_pack(const ConvGeometry& g, const float* x, int64_t k0, int64_t kc, 
 // ld as in im2col_rows.
 void col2im_rows(const ConvGeometry& g, const float* col, int64_t oh0, int64_t oh1, int64_t ci0,
                  int64_t ci1, float* dx, int64_t ld = 0);
+// The same from the band's transpose: colT (Pb, K) row-major with row stride ldT, so
+// colT(p - oh0 Wo, k) = col(k, p - oh0 Wo). Reads each output pixel's row once, for the
+// rows' channels [ci0, ci1), and adds its k k entries of each channel into dx's plane.
+void col2im_transposed_rows(const ConvGeometry& g, const float* colT, int64_t ldT, int64_t oh0,
+                            int64_t oh1, int64_t ci0, int64_t ci1, float* dx);
 
 }  // namespace cullnet::nn

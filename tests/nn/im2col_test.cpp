@@ -4,7 +4,8 @@
 // (zero outside the image), for strides 1, 2 (the vector gather, its tails and its edge
 // reads: x is allocated exactly, so the sanitizer build catches a read past it) and 3; and
 // im2col_pack against the same matrix laid out in the GEMM's panels (gemm.h), exactly; and
-// col2im_rows (the stride-2 vector scatter too) against the scatter of the definition.
+// col2im_rows (the stride-2 vector scatter too) against the scatter of the definition, and
+// col2im_transposed_rows against col2im_rows.
 #include "nn/kernels/im2col.h"
 
 #include <gtest/gtest.h>
@@ -105,6 +106,28 @@ TEST(Im2col, Col2imAddsEachColumnEntryAtItsInputPixel) {
     nn::col2im_rows(g, col.data(), 0, g.Ho, 0, g.Cin, dx.data());
     double err = 0;
     for (int64_t i = 0; i < g.Cin * HW; ++i) err = std::max(err, std::abs(dx[i] - want[i]));
+    EXPECT_LT(err, 1e-5) << "W " << g.W << " k " << g.k << " stride " << g.stride;
+  }
+}
+
+TEST(Im2col, Col2imTransposedAddsWhatCol2imAdds) {
+  // A band of output rows [1, Ho - 1) (edges on both sides), in two channel ranges as two
+  // threads would split them, from dcol^T with a row stride wider than K, against
+  // col2im_rows of the same band untransposed.
+  for (const ConvGeometry& g : kGeometries) {
+    const int64_t K = g.K(), HW = g.H * g.W, oh0 = 1, oh1 = std::max<int64_t>(2, g.Ho - 1);
+    const int64_t width = (oh1 - oh0) * g.Wo, ldT = K + 3;
+    const std::vector<float> colT = random_floats(width * ldT, 11);
+    std::vector<float> col(K * width);
+    for (int64_t k = 0; k < K; ++k)
+      for (int64_t p = 0; p < width; ++p) col[k * width + p] = colT[p * ldT + k];
+    std::vector<float> want = random_floats(g.Cin * HW, 12), dx = want;
+    nn::col2im_rows(g, col.data(), oh0, oh1, 0, g.Cin, want.data());
+    const int64_t half = g.Cin / 2;
+    nn::col2im_transposed_rows(g, colT.data(), ldT, oh0, oh1, 0, half, dx.data());
+    nn::col2im_transposed_rows(g, colT.data(), ldT, oh0, oh1, half, g.Cin, dx.data());
+    double err = 0;
+    for (int64_t i = 0; i < g.Cin * HW; ++i) err = std::max<double>(err, std::abs(dx[i] - want[i]));
     EXPECT_LT(err, 1e-5) << "W " << g.W << " k " << g.k << " stride " << g.stride;
   }
 }
