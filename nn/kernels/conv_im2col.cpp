@@ -262,12 +262,24 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
   };
 
   if (batched) {
-    prepare(NP, 1);
     // Small images: dy of all images side by side (Cout, N P), one GEMM dcol (K, N P) =
-    // W^T dy split over K rows, then col2im (or, pointwise, a copy) per image.
+    // W^T dy split over K rows, then col2im (or, pointwise, a copy) per image. Below 256
+    // columns the GEMM runs transposed, dcol^T (N P, K) = dy^T W: W is then Eigen's
+    // 48-wide operand, packed from its rows as they lie, where W^T on the 4-wide side was
+    // packed 4 floats per row of W (ResNet's 3x3 at 4: 18 % of the layer's time). 3 runs
+    // alternating with the plain GEMM, ResNet at 4 (8 images, 128 columns): 3x3 2.66-3.05
+    // against 3.03-3.33 ms, 1x1 2048->512 1.19-1.28 against 1.46-1.75, 512->2048 level; at
+    // 7 (392 columns) transposed lost 5-40 %.
+    const bool transposed = NP < kTransposedBelowWidth;
     float* dyc = ws.get(Workspace::kOutput, g.Cout * NP);
-    float* dcol = ws.get(Workspace::kColumns, K * NP);
+    float* dcol = ws.get(Workspace::kColumns, K * NP);  // transposed: dcol^T
+    float* packed_dy = nullptr;
+    if (transposed)
+      packed_dy = ws.get(Workspace::kPackedA, PreparedA::packed_floats(NP, g.Cout));
+    else
+      prepare(NP, 1);
     if (!g.is_pointwise()) std::memset(dx, 0, sizeof(float) * g.N * g.Cin * HW);
+    PreparedA dyT;  // transposed: dy^T (N P, Cout), packed once for all threads
 #pragma omp parallel
     {
       const int t = omp_get_thread_num(), nt = omp_get_num_threads();
@@ -280,14 +292,26 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
 #pragma omp barrier
       int64_t r0, r1;
       split_rows(K, nt, t, r0, r1);
-      if (r1 > r0) gemm(Wt, r0, r1 - r0, NP, rm(dyc, NP), dcol + r0 * NP, NP, false);
+      if (transposed) {
+#pragma omp single
+        dyT.prepare(default_gemm_kernel(), NP, g.Cout, MatrixView::transposed(dyc, NP), packed_dy,
+                    (K + nt - 1) / nt, 2);
+        if (r1 > r0) gemm(dyT, 0, NP, r1 - r0, rm(w + r0, K), dcol + r0, K, false);
+      } else if (r1 > r0) {
+        gemm(Wt, r0, r1 - r0, NP, rm(dyc, NP), dcol + r0 * NP, NP, false);
+      }
 #pragma omp barrier
       int64_t c0, c1;
       split(g.Cin, nt, t, c0, c1);
       for (int64_t n = 0; n < g.N; ++n) {
-        if (g.is_pointwise())
+        if (g.is_pointwise() && transposed)
+          for (int64_t c = c0; c < c1; ++c)
+            for (int64_t p = 0; p < P; ++p) dx[(n * g.Cin + c) * P + p] = dcol[(n * P + p) * K + c];
+        else if (g.is_pointwise())
           for (int64_t c = c0; c < c1; ++c)
             std::copy(dcol + c * NP + n * P, dcol + c * NP + (n + 1) * P, dx + (n * g.Cin + c) * P);
+        else if (transposed)
+          col2im_transposed_rows(g, dcol + n * P * K, K, 0, g.Ho, c0, c1, dx + n * g.Cin * HW);
         else
           col2im_rows(g, dcol + n * P, 0, g.Ho, c0, c1, dx + n * g.Cin * HW, NP);
       }

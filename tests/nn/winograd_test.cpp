@@ -158,11 +158,17 @@ TEST(Im2col, BackwardDataSameAtEveryThreadCount) {
   // One image and more threads than images: the shared-band path, whose GEMM runs
   // transposed for bands narrower than 256 columns (13x13: 169; the stride-2 layer into
   // 13x13 likewise) and as it stands for wider ones (26x26: 676). At 1 thread each image is
-  // its own task. Each against the double reference.
+  // its own task. Small images, batched into one GEMM at any thread count: transposed below
+  // 256 columns (3 images of 5x5: 75), as it stands above (6 of 7x7: 294), pointwise too.
+  // Each against the double reference.
   const ConvCase cases[] = {
       {"at_13_transposed", 1, 24, 13, 13, 40, 3, 1, 1, false},
       {"stride_2_into_13_transposed", 1, 16, 26, 26, 24, 3, 2, 1, false},
       {"at_26_as_is", 1, 8, 26, 26, 16, 3, 1, 1, false},
+      {"batch_at_5_transposed", 3, 12, 5, 5, 20, 3, 1, 1, false},
+      {"batch_pointwise_at_5_transposed", 3, 12, 5, 5, 20, 1, 1, 0, false},
+      {"batch_at_7_as_is", 6, 12, 7, 7, 20, 3, 1, 1, false},
+      {"batch_pointwise_at_7_as_is", 6, 12, 7, 7, 20, 1, 1, 0, false},
   };
   const int before = omp_get_max_threads();
   for (const ConvCase& c : cases) {
