@@ -63,6 +63,13 @@ void split_rows(int64_t n, int parts, int i, int64_t& begin, int64_t& end) {
   end = std::min(n, units * (i + 1) / parts * 8);
 }
 
+// Zeroes planes [c0, c1) of HW floats each from p: each thread zeroes the dx planes that
+// its col2im then adds into (first touches stay with the thread that uses them; one
+// thread zeroing all of dx took 4 % of Darknet's stride-2 backward-data at 104).
+void zero_planes(float* p, int64_t c0, int64_t c1, int64_t HW) {
+  std::memset(p + c0 * HW, 0, sizeof(float) * (c1 - c0) * HW);
+}
+
 // Small images: splitting the output channels over the threads (each GEMM is as wide as
 // the batch's columns; the threads share one column matrix) beats bands
 // of output rows (narrow GEMMs, N = 16 at 4x4) when the batch's columns are few against
@@ -278,7 +285,6 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
       packed_dy = ws.get(Workspace::kPackedA, PreparedA::packed_floats(NP, g.Cout));
     else
       prepare(NP, 1);
-    if (!g.is_pointwise()) std::memset(dx, 0, sizeof(float) * g.N * g.Cin * HW);
     PreparedA dyT;  // transposed: dy^T (N P, Cout), packed once for all threads
 #pragma omp parallel
     {
@@ -304,6 +310,7 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
       int64_t c0, c1;
       split(g.Cin, nt, t, c0, c1);
       for (int64_t n = 0; n < g.N; ++n) {
+        if (!g.is_pointwise()) zero_planes(dx + n * g.Cin * HW, c0, c1, HW);
         if (g.is_pointwise() && transposed)
           for (int64_t c = c0; c < c1; ++c)
             for (int64_t p = 0; p < P; ++p) dx[(n * g.Cin + c) * P + p] = dcol[(n * P + p) * K + c];
@@ -351,7 +358,6 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
     return;
   }
 
-  std::memset(dx, 0, sizeof(float) * g.N * g.Cin * HW);
   if (g.N >= threads) {  // one image per task, private column band: no barriers
     const int64_t rows = band_rows(g, K, kPrivateBandFloats);
     const int64_t band_floats = K * rows * g.Wo;
@@ -360,6 +366,7 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
 #pragma omp parallel for schedule(dynamic, 1)
     for (int64_t n = 0; n < g.N; ++n) {
       float* col = cols + Workspace::slice_stride(band_floats) * omp_get_thread_num();
+      zero_planes(dx + n * g.Cin * HW, 0, g.Cin, HW);
       for (int64_t oh0 = 0; oh0 < g.Ho; oh0 += rows) {
         const int64_t oh1 = std::min(g.Ho, oh0 + rows), width = (oh1 - oh0) * g.Wo;
         gemm(Wt, 0, K, width, rm(dy + n * g.Cout * P + oh0 * g.Wo, P), col, width, false);
@@ -393,6 +400,9 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+    int64_t c0, c1;  // this thread's input channels in col2im
+    split(g.Cin, nt, t, c0, c1);
+    for (int64_t n = 0; n < g.N; ++n) zero_planes(dx + n * g.Cin * HW, c0, c1, HW);
     for (int64_t n = 0; n < g.N; ++n)
       for (int64_t oh0 = 0; oh0 < g.Ho; oh0 += rows) {
         const int64_t oh1 = std::min(g.Ho, oh0 + rows), width = (oh1 - oh0) * g.Wo;
@@ -408,8 +418,6 @@ void im2col_conv_backward_data(const ConvGeometry& g, const float* dy, const flo
           gemm(Wt, r0, r1 - r0, width, rm(dy_band, P), col + r0 * width, width, false);
         }
 #pragma omp barrier
-        int64_t c0, c1;
-        split(g.Cin, nt, t, c0, c1);
         if (transposed)
           col2im_transposed_rows(g, col, K, oh0, oh1, c0, c1, dx + n * g.Cin * HW);
         else
