@@ -223,6 +223,39 @@ TEST(Im2col, TrainingForwardSameAtEveryThreadCount) {
   omp_set_num_threads(before);
 }
 
+TEST(Im2col, BackwardWeightsSameAtEveryThreadCount) {
+  // Small dW, one image: the private path (each thread sums its bands into its own dW copy)
+  // needs 2 bands per thread; an image that fits one band is cut into that many if they
+  // keep >= 512 columns (50x50: 4 bands of 13, 13, 13, 11 rows at 2 threads), else the
+  // shared path splits dW's rows (26x26; 3 threads at 50x50). Added to what dW holds.
+  const ConvCase cases[] = {
+      {"pointwise_at_50_rebanded", 1, 8, 50, 50, 12, 1, 1, 0, true},
+      {"at_50_rebanded", 1, 4, 50, 50, 12, 3, 1, 1, false},
+      {"at_26_shared", 1, 4, 26, 26, 12, 3, 1, 1, false},
+  };
+  const int before = omp_get_max_threads();
+  for (const ConvCase& c : cases) {
+    Conv2d conv(c.options());
+    conv.set_algorithm(ConvAlgorithm::Im2col);
+    fill(conv.weight.value, 95, 0.3f);
+    Tensor x(c.input_shape());
+    fill(x, 96);
+    Tensor dy(conv.output_shape(x.shape()));
+    fill(dy, 97);
+    const ReferencePasses ref = reference_passes(conv, x, dy);
+    for (int threads : {1, 2, 3}) {
+      omp_set_num_threads(threads);
+      conv.weight.grad.zero();
+      if (c.bias) conv.bias.grad.zero();
+      conv.forward(x);
+      conv.backward(dy);
+      EXPECT_LT(relative_error(conv.weight.grad.data(), ref.dw), dw_bound(ConvAlgorithm::Im2col))
+          << c.name << " threads " << threads;
+    }
+  }
+  omp_set_num_threads(before);
+}
+
 TEST(Winograd, BackwardWeightsAccumulatesOverBlocksAndCallers) {
   // Blocks of 5 tiles: they split tile rows and span images (3 images of 3 x 3 tiles, the
   // last tiles clipped at 10 x 9), so Z accumulates over 6 blocks; the kernel adds to what
