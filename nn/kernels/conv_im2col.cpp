@@ -35,6 +35,8 @@ constexpr int64_t kMinWeightBandColumns = 512;
 // the private path ran on one thread, 107 GFLOP/s).
 constexpr int64_t kPrivateWeightFloats = int64_t{1} << 20;
 constexpr int64_t kMinTasksPerThread = 2;
+// Backward-weights' private path runs its GEMMs transposed below this K.
+constexpr int64_t kTransposedDwBelowK = 48;
 // The forward gathers the column matrix straight into the GEMM's packed blocks from this
 // output row width on (one full panel of Eigen's kernel with AVX-512).
 constexpr int64_t kFusedMinRowWidth = 48;
@@ -488,6 +490,12 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
     // (no barriers inside the loop), then the copies are summed. With fewer bands than
     // that (a 13x13 or 26x26 image is one or two bands) a thread would idle or the halves
     // would be uneven: the shared path below splits dW's rows instead.
+    // With fewer than 48 rows of K (the first layer's 27), each thread's GEMM runs
+    // transposed, dW^T (K, Cout) += col dy^T, so that the output channels are Eigen's
+    // 48-wide side instead of K's 27, which fell to its 16-, 8- and 1-wide kernels (one
+    // thread, (32 x 9984) x (9984 x 27): 43-62 GFLOP/s, transposed 77; bench_conv, 3 runs
+    // alternating: Darknet's first layer 2.70-2.71 against 2.94-3.21 ms).
+    const bool transposed = K < kTransposedDwBelowK;
     const int64_t dw_floats = g.Cout * K;
     const int64_t rows = private_rows, bands = private_bands, band_floats = K * rows * g.Wo;
     float* partial = ws.reserve_private(Workspace::kPartial, dw_floats, threads);
@@ -510,14 +518,19 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
           band = col;
           ld = width;
         }
-        gemm(g.Cout, K, width, rm(dy + n * g.Cout * P + oh0 * g.Wo, P),
-             MatrixView::transposed(band, ld), mine, K, true);
+        const float* dy_band = dy + n * g.Cout * P + oh0 * g.Wo;
+        if (transposed)
+          gemm(K, g.Cout, width, rm(band, ld), MatrixView::transposed(dy_band, P), mine, g.Cout,
+               true);
+        else
+          gemm(g.Cout, K, width, rm(dy_band, P), MatrixView::transposed(band, ld), mine, K, true);
       }
       const int nt = omp_get_num_threads();
 #pragma omp for schedule(static)
       for (int64_t i = 0; i < dw_floats; ++i) {
+        const int64_t at = transposed ? i % K * g.Cout + i / K : i;  // dW (co, k) = mine (k, co)
         float sum = 0;
-        for (int t = 0; t < nt; ++t) sum += partial[Workspace::slice_stride(dw_floats) * t + i];
+        for (int t = 0; t < nt; ++t) sum += partial[Workspace::slice_stride(dw_floats) * t + at];
         dw[i] += sum;
       }
     }

@@ -232,10 +232,12 @@ TEST(Im2col, BackwardWeightsSameAtEveryThreadCount) {
   // Small dW, one image: the private path (each thread sums its bands into its own dW copy)
   // needs 2 bands per thread; an image that fits one band is cut into that many if they
   // keep >= 512 columns (50x50: 4 bands of 13, 13, 13, 11 rows at 2 threads), else the
-  // shared path splits dW's rows (26x26; 3 threads at 50x50). Added to what dW holds.
+  // shared path splits dW's rows (26x26; 3 threads at 50x50). K < 48 (3 input channels:
+  // 27) runs the private GEMMs transposed, dW^T += col dy^T.
   const ConvCase cases[] = {
-      {"pointwise_at_50_rebanded", 1, 8, 50, 50, 12, 1, 1, 0, true},
-      {"at_50_rebanded", 1, 4, 50, 50, 12, 3, 1, 1, false},
+      {"pointwise_at_50_rebanded", 1, 64, 50, 50, 12, 1, 1, 0, true},
+      {"at_50_rebanded", 1, 8, 50, 50, 12, 3, 1, 1, false},
+      {"k_27_rebanded_transposed", 1, 3, 50, 50, 12, 3, 1, 1, false},
       {"at_26_shared", 1, 4, 26, 26, 12, 3, 1, 1, false},
   };
   expect_im2col_at_every_thread_count(cases, Checked::Dw);
