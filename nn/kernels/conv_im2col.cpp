@@ -477,9 +477,9 @@ void im2col_conv_backward_weights(const ConvGeometry& g, const float* x, const f
   int64_t private_rows = band_rows(g, K, kPrivateBandFloats);
   if (g.N * ((g.Ho + private_rows - 1) / private_rows) < kMinTasksPerThread * threads) {
     // Too few bands for the private path: narrower ones, if they stay wide enough that
-    // rewriting dW once per band is cheap (1x1 at 52x52: 4 bands of 676 columns, 0.71-0.72
-    // against 0.77-0.83 ms on the shared path, which packed all of x in each thread; 26x26
-    // in bands of 182 columns lost 15-25 %).
+    // rewriting dW once per band is cheap (1x1 256->128 at 52x52: 4 bands of 676 columns,
+    // 0.68-0.72 against 0.74-0.83 ms in two sets of alternating runs on the shared path,
+    // which packed all of x in each thread; 26x26 in bands of 182 columns lost 15-25 %).
     const int64_t bands = (kMinTasksPerThread * threads + g.N - 1) / g.N;
     const int64_t rows = (g.Ho + bands - 1) / bands;
     if (rows * g.Wo >= kMinWeightBandColumns) private_rows = rows;
