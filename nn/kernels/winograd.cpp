@@ -4,23 +4,21 @@
 
 #include <algorithm>
 #include <array>
+#include <cstdint>
+#include <cstring>
 #include <stdexcept>
 #include <vector>
 
 #include "nn/kernels/gemm.h"
 #include "nn/kernels/workspace.h"
 
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
 namespace cullnet::nn {
 
 namespace {
-
-// G (6x3) of F(4x4, 3x3) (Lavin & Gray, sec. 4.2).
-constexpr double kG[6][3] = {{1.0 / 4, 0, 0},
-                             {-1.0 / 6, -1.0 / 6, -1.0 / 6},
-                             {-1.0 / 6, 1.0 / 6, -1.0 / 6},
-                             {1.0 / 24, 1.0 / 12, 1.0 / 6},
-                             {1.0 / 24, -1.0 / 12, 1.0 / 6},
-                             {0, 0, 1}};
 
 // out_r = sum_k B^T(r, k) d_k for r = 0..5, element-wise over [0, n):
 //   B^T = [4  0 -5  0  1  0;  0 -4 -4  1  1  0;  0  4 -4 -1  1  0;
@@ -152,12 +150,23 @@ int64_t scratch_floats(int64_t T) {
   return 72 * T;
 }
 
-// Tile columns j in [lo, hi) of segment s whose column 4 (tc0 + j) + offset lies in [0, width).
-void inside_range(const Segment& s, int64_t offset, int64_t width, int64_t& lo, int64_t& hi) {
-  lo = 0;
-  hi = s.count;
-  while (lo < hi && kWinogradTile * (s.tc0 + lo) + offset < 0) ++lo;
-  while (hi > lo && kWinogradTile * (s.tc0 + hi - 1) + offset >= width) --hi;
+// Columns [c0, c0 + n) of input row r of a plane (H rows of W floats), zero outside the
+// plane, into out: the rows a segment's tiles read, staged once so that the gathers below
+// run without bounds checks. Each of the 36 gathers used to find its own in-image range and
+// zero the rest, in loops of one or two floats on 7x7 and 14x14 images (3 alternating
+// runs, bench_conv forward of ResNet's 3x3 at 14: 1.21 against 1.35 ms; at 7: 0.96
+// against 1.09; Darknet's layers level).
+void stage_row(const float* plane, int64_t H, int64_t W, int64_t r, int64_t c0, int64_t n,
+               float* out) {
+  if (r < 0 || r >= H) {
+    std::fill(out, out + n, 0.f);
+    return;
+  }
+  const float* row = plane + r * W;
+  const int64_t lo = std::clamp<int64_t>(-c0, 0, n), hi = std::clamp<int64_t>(W - c0, lo, n);
+  std::fill(out, out + lo, 0.f);
+  std::copy(row + c0 + lo, row + c0 + hi, out + lo);
+  std::fill(out + hi, out + n, 0.f);
 }
 
 // V(xi, ., t) = (B^T d B)(xi) for the tiles t of block b of input channel c, with d the
@@ -167,22 +176,18 @@ void input_transform_block(const ConvGeometry& g, const float* x, int64_t c, con
                            float* v, int64_t v_stride, float* scratch) {
   const int64_t T = b.T;
   float* q = scratch;             // q[(k 6 + m) T + t] = d_t(k, m)
-  float* mid = scratch + 36 * T;  // (B^T d)(r, m) of each tile
+  float* mid = scratch + 36 * T;  // (B^T d)(r, m) of each tile; first the staged rows
   for (int64_t i = 0; i < b.count; ++i) {
     const Segment& s = b.segments[i];
     const float* x_c = x + (s.n * g.Cin + c) * g.H * g.W;
+    const int64_t width = kWinogradTile * s.count + 2;  // the segment's input columns
     for (int k = 0; k < 6; ++k) {
-      const int64_t ih = kWinogradTile * s.tr - g.pad + k;
-      const bool row_inside = ih >= 0 && ih < g.H;
-      const float* row = x_c + (row_inside ? ih : 0) * g.W;
+      float* row = mid + k * width;
+      stage_row(x_c, g.H, g.W, kWinogradTile * s.tr - g.pad + k, kWinogradTile * s.tc0 - g.pad,
+                width, row);
       for (int m = 0; m < 6; ++m) {
         float* dst = q + (k * 6 + m) * T + s.offset;
-        int64_t lo = 0, hi = 0;  // row outside the image: all zero
-        if (row_inside) inside_range(s, m - g.pad, g.W, lo, hi);
-        const int64_t col0 = kWinogradTile * s.tc0 + m - g.pad;  // column of tile j: col0 + 4 j
-        for (int64_t j = 0; j < lo; ++j) dst[j] = 0.f;
-        for (int64_t j = lo; j < hi; ++j) dst[j] = row[col0 + kWinogradTile * j];
-        for (int64_t j = hi; j < s.count; ++j) dst[j] = 0.f;
+        for (int64_t j = 0; j < s.count; ++j) dst[j] = row[m + kWinogradTile * j];
       }
     }
   }
@@ -226,21 +231,17 @@ void output_gradient_transform_block(const ConvGeometry& g, const float* dy, int
                                      const Block& b, float* d, int64_t d_stride, float* scratch) {
   const int64_t T = b.T;
   float* q = scratch;             // q[(p 4 + phase) T + t] = dY_t(p, phase)
-  float* mid = scratch + 16 * T;  // (A dY)(r, phase) of each tile
+  float* mid = scratch + 16 * T;  // (A dY)(r, phase) of each tile; first the staged rows
   for (int64_t i = 0; i < b.count; ++i) {
     const Segment& sg = b.segments[i];
     const float* dy_c = dy + (sg.n * g.Cout + co) * g.P();
+    const int64_t width = kWinogradTile * sg.count;
     for (int p = 0; p < 4; ++p) {
-      const int64_t oh = kWinogradTile * sg.tr + p;
-      const bool row_inside = oh < g.Ho;
-      const float* row = dy_c + (row_inside ? oh : 0) * g.Wo;
+      float* row = mid + p * width;
+      stage_row(dy_c, g.Ho, g.Wo, kWinogradTile * sg.tr + p, kWinogradTile * sg.tc0, width, row);
       for (int phase = 0; phase < 4; ++phase) {
         float* dst = q + (p * 4 + phase) * T + sg.offset;
-        int64_t lo = 0, hi = 0;  // lo stays 0: columns only run out at the right
-        if (row_inside) inside_range(sg, phase, g.Wo, lo, hi);
-        const int64_t col0 = kWinogradTile * sg.tc0 + phase;
-        for (int64_t j = lo; j < hi; ++j) dst[j] = row[col0 + kWinogradTile * j];
-        for (int64_t j = hi; j < sg.count; ++j) dst[j] = 0.f;
+        for (int64_t j = 0; j < sg.count; ++j) dst[j] = row[phase + kWinogradTile * j];
       }
     }
   }
@@ -267,26 +268,48 @@ namespace {
 
 constexpr int kLanes = 16;
 
+// kLanes floats as one value (GCC's and Clang's vector extension: one AVX-512 register, or
+// two or four narrower ones; written out, since the compiler's own vectorisation of these
+// loops prefers 256-bit vectors on this CPU).
+using Lanes = float __attribute__((vector_size(kLanes * sizeof(float))));
+
+inline Lanes load_lanes(const float* p) {
+  Lanes v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+inline void store_lanes(float* p, Lanes v) {
+  std::memcpy(p, &v, sizeof v);
+}
+
+// r_i = sum_k G(i, k) a_k for i = 0..5, lane by lane, with G (6x3) of F(4x4, 3x3) (Lavin &
+// Gray, sec. 4.2)
+//   G = [1/4 0 0;  -1/6 -1/6 -1/6;  -1/6 1/6 -1/6;  1/24 1/12 1/6;  1/24 -1/12 1/6;  0 0 1]
+// and its pattern (rows 1 and 2, 3 and 4 differ in the sign of the a_1 term): 11
+// operations where the plain product takes 18.
+inline void apply_g(Lanes a0, Lanes a1, Lanes a2, Lanes r[6]) {
+  const Lanes e = a0 + a2, f = a0 * (1.f / 24) + a2 * (1.f / 6), h = a1 * (1.f / 12);
+  r[0] = a0 * (1.f / 4);
+  r[1] = (e + a1) * (-1.f / 6);
+  r[2] = (e - a1) * (-1.f / 6);
+  r[3] = f + h;
+  r[4] = f - h;
+  r[5] = a2;
+}
+
 // The 36 U(xi) = (G g G^T)(i, j), xi = 6 i + j, of kLanes kernels at once: taps[a 3 + b][l]
-// holds tap (a, b) of kernel l.
-void transform_lanes(const float taps[9][kLanes], float u[kWinogradPositions][kLanes]) {
-  float gg[6][3][kLanes];
-  for (int i = 0; i < 6; ++i)  // G g
-    for (int b = 0; b < 3; ++b) {
-      const float g0 = static_cast<float>(kG[i][0]), g1 = static_cast<float>(kG[i][1]),
-                  g2 = static_cast<float>(kG[i][2]);
-#pragma omp simd
-      for (int l = 0; l < kLanes; ++l)
-        gg[i][b][l] = g0 * taps[b][l] + g1 * taps[3 + b][l] + g2 * taps[6 + b][l];
-    }
-  for (int i = 0; i < 6; ++i)
-    for (int j = 0; j < 6; ++j) {  // (G g) G^T
-      const float g0 = static_cast<float>(kG[j][0]), g1 = static_cast<float>(kG[j][1]),
-                  g2 = static_cast<float>(kG[j][2]);
-#pragma omp simd
-      for (int l = 0; l < kLanes; ++l)
-        u[i * 6 + j][l] = gg[i][0][l] * g0 + gg[i][1][l] * g1 + gg[i][2][l] * g2;
-    }
+// holds tap (a, b) of kernel l; U(xi)'s lanes are written at u + xi stride. With the plain
+// 6 x 3 products (compiled to 256-bit vectors), this was 19 % of ResNet's backward-data at
+// 7 x 7.
+void transform_lanes(const float taps[9][kLanes], float* u, int64_t stride) {
+  Lanes gg[3][6];  // gg[b][i] = (G g)(i, b)
+  for (int b = 0; b < 3; ++b)
+    apply_g(load_lanes(taps[b]), load_lanes(taps[3 + b]), load_lanes(taps[6 + b]), gg[b]);
+  for (int i = 0; i < 6; ++i) {  // (G g) G^T
+    Lanes r[6];
+    apply_g(gg[0][i], gg[1][i], gg[2][i], r);
+    for (int j = 0; j < 6; ++j) store_lanes(u + (i * 6 + j) * stride, r[j]);
+  }
 }
 
 // Taps of the kernel that U(xi)(row, col) transforms into lane l of taps (zeros for a lane
@@ -303,6 +326,26 @@ inline void gather_taps(const float* w, int64_t rows, int64_t cols, bool flip, i
     for (int b = 0; b < 3; ++b) taps[a * 3 + b][l] = flip ? g[(2 - a) * 3 + (2 - b)] : g[a * 3 + b];
 }
 
+// All 16 lanes of taps at once, for kernels that all lie inside the matrix: lane l's kernel
+// starts at base + offset[l]. With AVX-512, one gather per tap (the lane-by-lane scalar
+// copies were most of backward-data's weight transform at 7x7, itself 42 % of the layer).
+inline void gather_taps_inside(const float* base, const int32_t offset[kLanes], bool flip,
+                               float taps[9][kLanes]) {
+#if defined(__AVX512F__)
+  const __m512i index = _mm512_loadu_si512(offset);
+  for (int t = 0; t < 9; ++t)
+    _mm512_storeu_ps(taps[t], _mm512_i32gather_ps(index, base + (flip ? 8 - t : t), 4));
+#else
+  for (int l = 0; l < kLanes; ++l)
+    for (int t = 0; t < 9; ++t) taps[t][l] = base[offset[l] + (flip ? 8 - t : t)];
+#endif
+}
+
+// Where kernel (row, col) of U's matrix starts in w, as gather_taps reads it.
+inline int64_t kernel_offset(int64_t rows, int64_t cols, bool flip, int64_t row, int64_t col) {
+  return (flip ? col * rows + row : row * cols + col) * 9;
+}
+
 }  // namespace
 
 void winograd_transform_weights(const float* w, int64_t Cout, int64_t Cin, bool flip, float* u) {
@@ -310,13 +353,23 @@ void winograd_transform_weights(const float* w, int64_t Cout, int64_t Cin, bool 
   // rows; 16 columns at a time: gather their taps, then U = G g G^T over the 16 lanes
   // (vectorised), written as 36 contiguous runs.
   const int64_t rows = flip ? Cin : Cout, cols = flip ? Cout : Cin;
+  int32_t offset[kLanes];  // of the 16 columns' kernels from the first one's
+  for (int l = 0; l < kLanes; ++l)
+    offset[l] = static_cast<int32_t>(kernel_offset(rows, cols, flip, 0, l));
 #pragma omp parallel for schedule(static)
   for (int64_t row = 0; row < rows; ++row) {
     float taps[9][kLanes], out[kWinogradPositions][kLanes];
     for (int64_t col0 = 0; col0 < cols; col0 += kLanes) {
       const int lanes = static_cast<int>(std::min<int64_t>(kLanes, cols - col0));
-      for (int l = 0; l < kLanes; ++l) gather_taps(w, rows, cols, flip, row, col0 + l, l, taps);
-      transform_lanes(taps, out);
+      if (lanes == kLanes)
+        gather_taps_inside(w + kernel_offset(rows, cols, flip, row, col0), offset, flip, taps);
+      else
+        for (int l = 0; l < kLanes; ++l) gather_taps(w, rows, cols, flip, row, col0 + l, l, taps);
+      if (lanes == kLanes) {  // straight into u
+        transform_lanes(taps, u + row * cols + col0, rows * cols);
+        continue;
+      }
+      transform_lanes(taps, out[0], kLanes);
       for (int xi = 0; xi < kWinogradPositions; ++xi)
         std::copy(out[xi], out[xi] + lanes, u + (xi * rows + row) * cols + col0);
     }
@@ -489,22 +542,28 @@ bool winograd_transform_packed(const ConvGeometry& g, const float* w, bool flip,
   // where Eigen's layout puts them inside one of its 4-row panels and one K block (K blocks
   // are multiples of 8): one 16-float store per xi. At the matrix edges (and for any other
   // panel width, which the offset check catches), element by element.
+  int32_t offset[kLanes];  // of the 4 x 4 kernels from that of (r0, c0)
+  for (int l = 0; l < kLanes; ++l)
+    offset[l] = static_cast<int32_t>(kernel_offset(rows, cols, flip, l % 4, l / 4));
 #pragma omp parallel for schedule(static)
   for (int64_t r0 = 0; r0 < rows; r0 += 4) {
     float taps[9][kLanes], out[kWinogradPositions][kLanes];
     for (int64_t c0 = 0; c0 < cols; c0 += 4) {
-      for (int l = 0; l < kLanes; ++l)
-        gather_taps(w, rows, cols, flip, r0 + l % 4, c0 + l / 4, l, taps);
-      transform_lanes(taps, out);
+      if (r0 + 4 <= rows && c0 + 4 <= cols)
+        gather_taps_inside(w + kernel_offset(rows, cols, flip, r0, c0), offset, flip, taps);
+      else
+        for (int l = 0; l < kLanes; ++l)
+          gather_taps(w, rows, cols, flip, r0 + l % 4, c0 + l / 4, l, taps);
       const int64_t o = layout.packed_offset(r0, c0);
       const bool contiguous =
           r0 + 4 <= rows && c0 + 4 <= cols && layout.packed_offset(r0 + 3, c0 + 3) == o + 15;
+      if (contiguous) {  // straight into the 36 packed matrices
+        transform_lanes(taps, storage + o, u_floats);
+        continue;
+      }
+      transform_lanes(taps, out[0], kLanes);
       for (int64_t xi = 0; xi < kWinogradPositions; ++xi) {
         float* u = storage + xi * u_floats;
-        if (contiguous) {
-          std::copy(out[xi], out[xi] + kLanes, u + o);
-          continue;
-        }
         for (int l = 0; l < kLanes; ++l) {
           const int64_t r = r0 + l % 4, c = c0 + l / 4;
           if (r < rows && c < cols) u[layout.packed_offset(r, c)] = out[xi][l];
@@ -553,38 +612,49 @@ void winograd_conv_backward_data_per_call(const ConvGeometry& g, const float* dy
 
 namespace {
 
+// r_a = sum_i G(i, a) z_i for a = 0..2 (G^T z), lane by lane, with G's pattern.
+inline void apply_gt(const Lanes z[6], Lanes r[3]) {
+  const Lanes s12 = z[1] + z[2], d12 = z[1] - z[2], s34 = z[3] + z[4], d34 = z[3] - z[4];
+  r[0] = z[0] * (1.f / 4) + s12 * (-1.f / 6) + s34 * (1.f / 24);
+  r[1] = d12 * (-1.f / 6) + d34 * (1.f / 12);
+  r[2] = s12 * (-1.f / 6) + s34 * (1.f / 6) + z[5];
+}
+
 // dW(co, ci) += G^T Z(., co, ci) G for co in [co0, co1): Z (36, Cout, Cin) -> dw (Cout, Cin,
-// 3, 3), 16 input channels at a time (Z's rows are contiguous in ci).
+// 3, 3), 16 input channels at a time (Z's rows are contiguous in ci). Written with the
+// plain 6 x 3 products and zero-initialised arrays (memset calls), this and its neighbours
+// were a quarter of ResNet's backward-weights at 7 x 7.
 void weight_gradient_transform(const float* Z, int64_t Cout, int64_t Cin, int64_t co0, int64_t co1,
                                float* dw) {
   const int64_t plane = Cout * Cin;
   for (int64_t co = co0; co < co1; ++co)
     for (int64_t ci0 = 0; ci0 < Cin; ci0 += kLanes) {
       const int lanes = static_cast<int>(std::min<int64_t>(kLanes, Cin - ci0));
-      float zg[6][3][kLanes] = {};  // (Z G)(i, b)
-      for (int i = 0; i < 6; ++i)
+      Lanes zg[3][6];  // zg[b][i] = (Z G)(i, b)
+      for (int i = 0; i < 6; ++i) {
+        Lanes z[6], r[3];
         for (int j = 0; j < 6; ++j) {
-          const float* z = Z + (i * 6 + j) * plane + co * Cin + ci0;
-          const float g0 = static_cast<float>(kG[j][0]), g1 = static_cast<float>(kG[j][1]),
-                      g2 = static_cast<float>(kG[j][2]);
-#pragma omp simd
-          for (int l = 0; l < lanes; ++l) {
-            zg[i][0][l] += z[l] * g0;
-            zg[i][1][l] += z[l] * g1;
-            zg[i][2][l] += z[l] * g2;
+          const float* row = Z + (i * 6 + j) * plane + co * Cin + ci0;
+          if (lanes == kLanes) {
+            z[j] = load_lanes(row);
+          } else {
+            float tail[kLanes] = {};
+            std::copy(row, row + lanes, tail);
+            z[j] = load_lanes(tail);
           }
         }
-      for (int a = 0; a < 3; ++a)
-        for (int b = 0; b < 3; ++b) {
-          float out[kLanes] = {};  // sum_i G(i, a) (Z G)(i, b)
-          for (int i = 0; i < 6; ++i) {
-            const float gi = static_cast<float>(kG[i][a]);
-#pragma omp simd
-            for (int l = 0; l < kLanes; ++l) out[l] += gi * zg[i][b][l];
-          }
-          float* dst = dw + (co * Cin + ci0) * 9 + a * 3 + b;
-          for (int l = 0; l < lanes; ++l) dst[l * 9] += out[l];
-        }
+        apply_gt(z, r);
+        for (int b = 0; b < 3; ++b) zg[b][i] = r[b];
+      }
+      float out[9][kLanes];  // out[a 3 + b] = (G^T Z G)(a, b)
+      for (int b = 0; b < 3; ++b) {
+        Lanes r[3];
+        apply_gt(zg[b], r);
+        for (int a = 0; a < 3; ++a) store_lanes(out[a * 3 + b], r[a]);
+      }
+      float* dst = dw + (co * Cin + ci0) * 9;
+      for (int l = 0; l < lanes; ++l)
+        for (int t = 0; t < 9; ++t) dst[l * 9 + t] += out[t][l];
     }
 }
 
@@ -615,15 +685,15 @@ void winograd_conv_backward_weights(const ConvGeometry& g, const float* x, const
 #pragma omp parallel
     {
       float* mine = scratch + Workspace::slice_stride(s_floats) * omp_get_thread_num();
-      // V = B^T d B of the input tiles, D = A dY A^T of the output-gradient tiles.
+      // V = B^T d B of the input tiles, D = A dY A^T of the output-gradient tiles: each
+      // thread a share of both (an input channel costs more than an output channel; split
+      // as one range, one thread got all the inputs and the other waited for it).
+#pragma omp for schedule(static) nowait
+      for (int64_t c = 0; c < g.Cin; ++c)
+        input_transform_block(g, x, c, blk, V + c * Tb, g.Cin * Tb, mine);
 #pragma omp for schedule(static)
-      for (int64_t c = 0; c < g.Cin + g.Cout; ++c) {
-        if (c < g.Cin)
-          input_transform_block(g, x, c, blk, V + c * Tb, g.Cin * Tb, mine);
-        else
-          output_gradient_transform_block(g, dy, c - g.Cin, blk, D + (c - g.Cin) * Tb, g.Cout * Tb,
-                                          mine);
-      }
+      for (int64_t co = 0; co < g.Cout; ++co)
+        output_gradient_transform_block(g, dy, co, blk, D + co * Tb, g.Cout * Tb, mine);
       // Z(xi) (Cout, Cin) += D(xi) (Cout, Tb) V(xi)^T (Tb, Cin); static: each thread keeps
       // its xi (and their Z) across blocks.
 #pragma omp for schedule(static)
