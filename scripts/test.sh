@@ -1,19 +1,24 @@
 #!/usr/bin/env bash
-# Builds cullnet twice and runs the whole test suite in each build:
-#   build/release   Release (-O3, -march=native unless CULLNET_NATIVE=OFF)
-#   build/sanitize  AddressSanitizer + UndefinedBehaviorSanitizer (-O1 -g)
-# Usage: scripts/test.sh [--release-only] [--sanitize-only]
+# Builds cullnet three times and runs the tests in each build:
+#   build/release   Release (-O3, -march=native unless CULLNET_NATIVE=OFF): every test
+#   build/sanitize  AddressSanitizer + UndefinedBehaviorSanitizer (-O1 -g): every test
+#   build/portable  Release with CULLNET_NATIVE=OFF (x86-64 baseline, no AVX-512): test_nn,
+#                   the kernels' code for other CPUs (Eigen's SSE panels, the fallbacks
+#                   of the intrinsics), which nothing else builds
+# Usage: scripts/test.sh [--release-only] [--sanitize-only] [--portable-only]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 jobs=$(nproc)
 do_release=1
 do_sanitize=1
+do_portable=1
 for arg in "$@"; do
   case "$arg" in
-    --release-only) do_sanitize=0 ;;
-    --sanitize-only) do_release=0 ;;
-    -h|--help) sed -n '2,5p' "$0"; exit 0 ;;
+    --release-only) do_sanitize=0; do_portable=0 ;;
+    --sanitize-only) do_release=0; do_portable=0 ;;
+    --portable-only) do_release=0; do_sanitize=0 ;;
+    -h|--help) sed -n '2,8p' "$0"; exit 0 ;;
     *) echo "test.sh: unknown option $arg" >&2; exit 2 ;;
   esac
 done
@@ -44,5 +49,17 @@ if [ $do_sanitize -eq 1 ]; then
   export CULLNET_SANITIZED=1
   run_suite build/sanitize -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCULLNET_SANITIZE=ON \
     -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g"
+fi
+if [ $do_portable -eq 1 ]; then
+  # (Without it, a static_assert that held only for AVX-512's panel width went unnoticed.)
+  dir=build/portable
+  echo "== configure $dir (CULLNET_NATIVE=OFF)"
+  cmake -S . -B "$dir" -DCULLNET_BUILD_BENCH=OFF -DCMAKE_BUILD_TYPE=Release -DCULLNET_NATIVE=OFF \
+    > "$dir.configure.log" 2>&1 || { cat "$dir.configure.log"; exit 1; }
+  echo "== build $dir (test_nn)"
+  cmake --build "$dir" -j"$jobs" --target test_nn
+  echo "== test $dir (test_nn)"
+  unset CULLNET_SANITIZED
+  "$dir/tests/test_nn"
 fi
 echo "== all tests passed in $(( $(date +%s) - start )) s"

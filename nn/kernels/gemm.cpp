@@ -570,11 +570,13 @@ int64_t b_panel_width(int64_t remaining) {
   using Half = typename ei::unpacket_traits<Packet>::half;
   constexpr int64_t kHalf = ei::unpacket_traits<Half>::size;
   constexpr int64_t kQuarter = ei::unpacket_traits<typename ei::unpacket_traits<Half>::half>::size;
-  static_assert(Traits::mr == 3 * kPacket, "gemm_pack_lhs's widest panel is mr = 3 packets");
-  // gemm_pack_lhs (ColMajor): 3, 2, 1 packets, then a half and a quarter packet where they
-  // are smaller than the one before, then single rows.
+  static_assert(Traits::mr >= kPacket && Traits::mr <= 3 * kPacket && Traits::mr % kPacket == 0,
+                "gemm_pack_lhs packs panels of 1 to 3 packets");
+  // gemm_pack_lhs (ColMajor): 3, 2, 1 packets as far as mr allows (3 with AVX-512 or FMA,
+  // 2 with plain SSE or AVX), then a half and a quarter packet where they are smaller than
+  // the one before, then single rows.
   for (const int64_t w : {3 * kPacket, 2 * kPacket, kPacket})
-    if (remaining >= w) return w;
+    if (Traits::mr >= w && remaining >= w) return w;
   if (kHalf < kPacket && remaining >= kHalf) return kHalf;
   if (kQuarter < kHalf && remaining >= kQuarter) return kQuarter;
   return 1;

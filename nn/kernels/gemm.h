@@ -81,8 +81,8 @@ class BlockSource {
   ~BlockSource() = default;
 };
 // The width of the next panel with `remaining` columns of a block left: the widest of
-// Eigen's lhs panel widths (3, 2 and 1 packets, half and quarter packets, 1) that fits;
-// 48, 32, 16, 8, 4, 1 with AVX-512.
+// Eigen's lhs panel widths (3, 2 and 1 packets as far as its mr goes, half and quarter
+// packets, 1) that fits; 48, 32, 16, 8, 4, 1 with AVX-512, 8, 4, 1 with plain SSE.
 int64_t b_panel_width(int64_t remaining);
 
 // A left operand prepared once for many products with it (all bands of one conv call, all

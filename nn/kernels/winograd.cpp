@@ -272,6 +272,9 @@ constexpr int kLanes = 16;
 // two or four narrower ones; written out, since the compiler's own vectorisation of these
 // loops prefers 256-bit vectors on this CPU).
 using Lanes = float __attribute__((vector_size(kLanes * sizeof(float))));
+// Without AVX-512, GCC warns that passing Lanes by value has another ABI there; these
+// functions have internal linkage, so no call crosses an ABI boundary.
+#pragma GCC diagnostic ignored "-Wpsabi"
 
 inline Lanes load_lanes(const float* p) {
   Lanes v;
