@@ -364,14 +364,12 @@ void winograd_transform_weights(const float* w, int64_t Cout, int64_t Cin, bool 
     float taps[9][kLanes], out[kWinogradPositions][kLanes];
     for (int64_t col0 = 0; col0 < cols; col0 += kLanes) {
       const int lanes = static_cast<int>(std::min<int64_t>(kLanes, cols - col0));
-      if (lanes == kLanes)
-        gather_taps_inside(w + kernel_offset(rows, cols, flip, row, col0), offset, flip, taps);
-      else
-        for (int l = 0; l < kLanes; ++l) gather_taps(w, rows, cols, flip, row, col0 + l, l, taps);
       if (lanes == kLanes) {  // straight into u
+        gather_taps_inside(w + kernel_offset(rows, cols, flip, row, col0), offset, flip, taps);
         transform_lanes(taps, u + row * cols + col0, rows * cols);
         continue;
       }
+      for (int l = 0; l < kLanes; ++l) gather_taps(w, rows, cols, flip, row, col0 + l, l, taps);
       transform_lanes(taps, out[0], kLanes);
       for (int xi = 0; xi < kWinogradPositions; ++xi)
         std::copy(out[xi], out[xi] + lanes, u + (xi * rows + row) * cols + col0);
