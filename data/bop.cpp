@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cctype>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -53,14 +54,15 @@ Eigen::Matrix<double, N, 1> numbers(const json& obj, const std::string& key,
   return out;
 }
 
-// Keys of a BOP per-image map ("0", "1", ...) as sorted integers.
-std::vector<int> image_ids(const json& j, const std::string& where) {
+// Keys of a BOP per-image (or per-object) map ("0", "1", ...) as integers with the key
+// as spelled in the file, sorted by integer.
+std::vector<std::pair<int, std::string>> image_ids(const json& j, const std::string& where) {
   if (!j.is_object()) throw DataError(where + ": expected an object keyed by image id");
-  std::vector<int> ids;
+  std::vector<std::pair<int, std::string>> ids;
   for (auto it = j.begin(); it != j.end(); ++it) {
     try {
       size_t used = 0;
-      ids.push_back(std::stoi(it.key(), &used));
+      ids.emplace_back(std::stoi(it.key(), &used), it.key());
       if (used != it.key().size()) throw std::invalid_argument(it.key());
     } catch (const std::exception&) {
       throw DataError(where + ": key \"" + it.key() + "\" is not an image id");
@@ -104,7 +106,42 @@ void verify_image(const std::string& path, int width, int height, bool grayscale
                     std::to_string(height));
 }
 
-// One scene folder -> samples appended to `out`.
+// One entry of an image's scene_gt.json list (with its scene_gt_info.json entry, if any).
+// Throws DataError "<where>: ..." when it is unusable; counts its rotation in `summary`
+// when that was re-orthogonalised and the instance is kept.
+Instance read_instance(const json& gt, const json* info, const std::string& where,
+                       const std::map<int, ObjectInfo>& objects, const ReadOptions& opt,
+                       ReadSummary& summary) {
+  Instance inst;
+  const double obj_id = number(gt, "obj_id", where);
+  if (obj_id != std::floor(obj_id))
+    throw DataError(where + ": obj_id " + std::to_string(obj_id) + " is not an integer");
+  inst.obj_id = static_cast<int>(obj_id);
+  if (!objects.count(inst.obj_id))
+    throw DataError(where + ": obj_id " + std::to_string(inst.obj_id) +
+                    " is not in models_info.json");
+  const Eigen::Matrix<double, 9, 1> r = numbers<9>(gt, "cam_R_m2c", where);
+  const Eigen::Matrix3d R =
+      Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(r.data());
+  ReadSummary repaired;  // merged into `summary` only when the instance is kept
+  inst.pose.R = repair_rotation(R, opt, where + " cam_R_m2c", repaired);
+  inst.pose.t = numbers<3>(gt, "cam_t_m2c", where) * 1e-3;  // mm -> m
+  if (!inst.pose.t.allFinite() || !(inst.pose.t.z() > 0))
+    throw DataError(where + ": cam_t_m2c z = " + std::to_string(inst.pose.t.z() * 1e3) +
+                    " mm, the object must be in front of the camera");
+  if (info) {
+    // visib_fract is 0 for fully occluded instances; they stay, with their fraction.
+    auto v = info->find("visib_fract");
+    if (v != info->end() && v->is_number()) inst.visib_fract = v->get<double>();
+  }
+  summary.rotations_repaired += repaired.rotations_repaired;
+  summary.max_rotation_error = std::max(summary.max_rotation_error, repaired.max_rotation_error);
+  return inst;
+}
+
+// One scene folder -> samples appended to `out`. A file that is missing or cannot be
+// parsed throws (read_bop skips the scene with skip_bad); a bad image or instance is
+// skipped and reported in out.summary.
 void read_scene(const fs::path& dir, const std::string& split, const CameraJson& cam,
                 const std::map<int, ObjectInfo>& objects, const ReadOptions& opt, Dataset& out) {
   const std::string scene = dir.filename().string();
@@ -112,18 +149,22 @@ void read_scene(const fs::path& dir, const std::string& split, const CameraJson&
                  info_path = dir / "scene_gt_info.json";
   const json jcam = read_json(cam_path);
   const json jgt = read_json(gt_path);
-  json jinfo;
+  if (!jcam.is_object())
+    throw DataError(cam_path.string() + ": expected an object keyed by image id");
+  json jinfo;  // optional
   if (fs::exists(info_path)) jinfo = read_json(info_path);
   const bool has_mask = fs::is_directory(dir / "mask");
   const bool has_visib = fs::is_directory(dir / "mask_visib");
+  ReadSummary& sum = out.summary;
 
-  for (int id : image_ids(jgt, gt_path.string())) {
-    const std::string key = std::to_string(id);
+  for (const auto& [id, key] : image_ids(jgt, gt_path.string())) {
+    const std::string wgt = gt_path.string() + " image " + key;
+    Sample s;
+    s.id = split + "/" + scene + "/" + id6(id);
+    s.width = cam.width;
+    s.height = cam.height;
+    const json* gts = nullptr;
     try {
-      Sample s;
-      s.id = split + "/" + scene + "/" + id6(id);
-      s.width = cam.width;
-      s.height = cam.height;
       const std::string wcam = cam_path.string() + " image " + key;
       auto cit = jcam.find(key);
       if (cit == jcam.end()) throw DataError(wcam + ": no entry");
@@ -141,49 +182,58 @@ void read_scene(const fs::path& dir, const std::string& split, const CameraJson&
       else
         throw DataError(rgb.string() + ": missing image (no .png or .jpg)");
 
-      const json& gts = jgt[key];
-      const std::string wgt = gt_path.string() + " image " + key;
-      if (!gts.is_array()) throw DataError(wgt + ": expected an array of instances");
-      const json* infos = nullptr;
-      if (!jinfo.is_null()) {
-        auto iit = jinfo.find(key);
-        if (iit != jinfo.end() && iit->is_array() && iit->size() == gts.size()) infos = &*iit;
-      }
-      for (size_t g = 0; g < gts.size(); ++g) {
-        const std::string wi = wgt + " instance " + std::to_string(g);
-        Instance inst;
-        inst.obj_id = static_cast<int>(number(gts[g], "obj_id", wi));
-        if (!objects.count(inst.obj_id))
-          throw DataError(wi + ": obj_id " + std::to_string(inst.obj_id) +
-                          " is not in models_info.json");
-        const Eigen::Matrix<double, 9, 1> r = numbers<9>(gts[g], "cam_R_m2c", wi);
-        inst.pose.R = Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(r.data());
-        check_rotation(inst.pose.R, opt.rotation_tol, wi + " cam_R_m2c");
-        inst.pose.t = numbers<3>(gts[g], "cam_t_m2c", wi) * 1e-3;  // mm -> m
+      gts = &jgt.at(key);
+      if (!gts->is_array()) throw DataError(wgt + ": expected an array of instances");
+    } catch (const DataError& e) {
+      ++sum.images_skipped;
+      sum.skipped.push_back(e.what());
+      continue;
+    }
+    const json* infos = nullptr;
+    if (!jinfo.is_null()) {
+      auto iit = jinfo.find(key);
+      if (iit != jinfo.end() && iit->is_array() && iit->size() == gts->size()) infos = &*iit;
+    }
+    for (size_t g = 0; g < gts->size(); ++g) {
+      const std::string wi = wgt + " instance " + std::to_string(g);
+      try {
+        const json* info = infos && (*infos)[g].is_object() ? &(*infos)[g] : nullptr;
+        Instance inst = read_instance((*gts)[g], info, wi, objects, opt, sum);
+        // Masks are named by the instance's index in scene_gt.json, skipped ones included.
         const std::string mname = id6(id) + "_" + id6(static_cast<int>(g)) + ".png";
         if (has_mask && fs::exists(dir / "mask" / mname))
           inst.mask_path = (dir / "mask" / mname).string();
         if (has_visib && fs::exists(dir / "mask_visib" / mname))
           inst.mask_visib_path = (dir / "mask_visib" / mname).string();
-        if (infos) {
-          auto v = (*infos)[g].find("visib_fract");
-          if (v != (*infos)[g].end() && v->is_number()) inst.visib_fract = v->get<double>();
-        }
         s.instances.push_back(std::move(inst));
+      } catch (const DataError& e) {
+        ++sum.instances_skipped;
+        ++s.bad_instances;
+        sum.skipped.push_back(e.what());
       }
-      if (opt.verify_images) {
+    }
+    if (s.instances.empty() && s.bad_instances > 0) {
+      // Every object in it is unlabelled: as a training image it would teach background.
+      ++sum.images_skipped;
+      sum.skipped.push_back(wgt + ": no usable instance left, image skipped");
+      continue;
+    }
+    if (opt.verify_images) {
+      try {
         verify_image(s.image_path, s.width, s.height, false);
         for (const Instance& inst : s.instances) {
           if (!inst.mask_path.empty()) verify_image(inst.mask_path, s.width, s.height, true);
           if (!inst.mask_visib_path.empty())
             verify_image(inst.mask_visib_path, s.width, s.height, true);
         }
+      } catch (const std::runtime_error& e) {
+        if (!opt.skip_bad) throw;
+        ++sum.images_skipped;
+        sum.skipped.push_back(e.what());
+        continue;
       }
-      out.samples.push_back(std::move(s));
-    } catch (const std::runtime_error& e) {
-      if (!opt.skip_bad) throw;
-      out.skipped.push_back(e.what());
     }
+    out.samples.push_back(std::move(s));
   }
 }
 
@@ -198,8 +248,8 @@ std::map<int, ObjectInfo> read_bop_models(const std::string& root) {
   const json j = read_json(path);
   if (!j.is_object()) throw DataError(path.string() + ": expected an object keyed by obj_id");
   std::map<int, ObjectInfo> objects;
-  for (int id : image_ids(j, path.string())) {
-    const json& o = j[std::to_string(id)];
+  for (const auto& [id, key] : image_ids(j, path.string())) {
+    const json& o = j.at(key);
     const std::string w = path.string() + " object " + std::to_string(id);
     ObjectInfo info;
     info.id = id;
@@ -210,8 +260,8 @@ std::map<int, ObjectInfo> read_bop_models(const std::string& root) {
         Eigen::Vector3d(number(o, "size_x", w), number(o, "size_y", w), number(o, "size_z", w)) *
         1e-3;
     if (!(info.diameter > 0)) throw DataError(w + ": diameter must be positive");
-    auto nonempty = [&](const char* key) {
-      auto it = o.find(key);
+    auto nonempty = [&o](const char* name) {
+      auto it = o.find(name);
       return it != o.end() && it->is_array() && !it->empty();
     };
     info.symmetric = nonempty("symmetries_discrete") || nonempty("symmetries_continuous");
@@ -242,14 +292,20 @@ Dataset read_bop(const std::string& root, const std::string& split, const ReadOp
   }
   std::sort(scenes.begin(), scenes.end());
   if (scenes.empty()) throw DataError(split_dir.string() + ": no scene folders");
+  ds.summary.reader = "read_bop";
   for (const auto& [num, dir] : scenes) {
     try {
       read_scene(dir, split, cam, ds.objects, options, ds);
     } catch (const std::runtime_error& e) {
       if (!options.skip_bad) throw;
-      ds.skipped.push_back(e.what());
+      ++ds.summary.scenes_skipped;
+      ds.summary.skipped.push_back(e.what());
     }
   }
+  if (ds.samples.empty() && !ds.summary.skipped.empty() && !options.skip_bad)
+    throw DataError(split_dir.string() + ": no usable image (" +
+                    std::to_string(ds.summary.skipped.size()) +
+                    " entries skipped; the first: " + ds.summary.skipped.front() + ")");
   return ds;
 }
 

@@ -5,7 +5,8 @@
 //   <root>/models/models_info.json          per object: diameter, min_x.., size_x.. (mm),
 //                                           symmetries_discrete / symmetries_continuous
 //   <root>/models/obj_XXXXXX.ply            meshes in millimetres
-//   <root>/<split>/<scene>/scene_camera.json   per image: cam_K (row-major 9)
+//   <root>/<split>/<scene>/scene_camera.json   per image: cam_K (row-major 9); other keys
+//                                              (depth_scale, cam_R_w2c, ...) are ignored
 //   <root>/<split>/<scene>/scene_gt.json       per image: [{cam_R_m2c (row-major 9),
 //                                                           cam_t_m2c (mm), obj_id}]
 //   <root>/<split>/<scene>/scene_gt_info.json  per image and instance: visib_fract (optional)
@@ -25,9 +26,25 @@ namespace cullnet::data {
 // Reads models/models_info.json (and finds each obj_XXXXXX.ply). Throws DataError.
 std::map<int, ObjectInfo> read_bop_models(const std::string& root);
 
-// Reads every scene of one split ("train", "test", "train_pbr", ...). Throws DataError
-// naming the file and the problem; with options.skip_bad, bad images (and scenes whose
-// JSON files are missing or unparsable) are skipped and listed in Dataset::skipped.
+// Reads every scene of one split ("train", "test", "train_pbr", ...).
+//   - Rounded rotations (as BOP stores them) are projected onto the nearest rotation and
+//     counted (repair_rotation, data/dataset.h).
+//   - A bad instance (reflection or clearly non-orthogonal cam_R_m2c, missing or malformed
+//     cam_t_m2c or obj_id, obj_id not in models_info.json, z <= 0) is skipped; an image
+//     without its camera entry or its rgb file, or whose every instance is bad, is
+//     skipped. Each is reported in Dataset::summary (file, image id, instance index, why).
+//   - Images without any instance of some object are kept: selecting an object is the
+//     caller's job.
+//   - Throws DataError naming the file when the split folder, models_info.json,
+//     scene_camera.json or scene_gt.json is missing, when a JSON file cannot be parsed,
+//     when no image of the split is usable, or when an image fails options.verify_images.
+//     With options.skip_bad, a scene whose JSON files are missing or unparsable and an
+//     image that fails verification are skipped and reported instead, and a split with
+//     no usable image gives an empty Dataset (the split folder and models_info.json must
+//     still be there).
+// Other keys of the BOP files (cam_R_w2c, cam_t_w2c, depth_scale, elev, mode, bbox_*,
+// px_count_*) and other files (test_targets_bop19.json, depth/) are ignored; a missing
+// scene_gt_info.json leaves visib_fract at 1.
 Dataset read_bop(const std::string& root, const std::string& split,
                  const ReadOptions& options = {});
 

@@ -48,28 +48,63 @@ struct Sample {
   pose::Intrinsics K;
   std::vector<Instance> instances;
   std::string id;  // "<split>/<scene>/<image>" or "<obj>/<stem>", for messages
+  // Annotated instances dropped as bad (ReadSummary::skipped names them): their objects
+  // are in the image but not in `instances`.
+  int bad_instances = 0;
+};
+
+// What a reader repaired and skipped, so that a run on real data says how far the files
+// were from what it read (summary_line) instead of stopping on the first bad entry.
+struct ReadSummary {
+  std::string reader;             // "read_bop", "read_linemod"
+  int rotations_repaired = 0;     // near-rotations projected onto the nearest rotation
+  double max_rotation_error = 0;  // largest max |R^T R - I| among them
+  int instances_skipped = 0;      // bad instances dropped from images that were kept or not
+  int images_skipped = 0;         // images dropped (missing file, bad camera, no good instance)
+  int scenes_skipped = 0;         // whole scenes dropped (only with ReadOptions::skip_bad)
+  // One message per skipped entry, naming the file, image, instance and the problem.
+  std::vector<std::string> skipped;
 };
 
 struct Dataset {
   std::map<int, ObjectInfo> objects;
   std::vector<Sample> samples;
-  // Entries skipped because they were bad (only with ReadOptions::skip_bad), one
-  // message each naming the file and the problem.
-  std::vector<std::string> skipped;
+  ReadSummary summary;
 };
 
 struct ReadOptions {
-  // Skip bad entries (and count them in Dataset::skipped) instead of throwing.
+  // Also skip (and report) whole scenes whose JSON files are missing or unparsable, and
+  // images that fail verify_images, instead of throwing. Bad instances, and images with a
+  // missing file or camera entry, are always skipped and reported.
   bool skip_bad = false;
   // Load every image (and mask) while reading to check that it exists, decodes and has
   // the size the dataset declares. Slow; off by default (load_sample checks again).
   bool verify_images = false;
-  // A pose is a rotation when |R^T R - I|_max <= tol and |det R - 1| <= tol.
-  double rotation_tol = 1e-3;
+  // Stored rotations are rounded (BOP: max |R^T R - I| up to about 1e-2, det up to
+  // 1.014); those within this distance of a rotation are projected onto the nearest one.
+  // A matrix further off has been scaled or sheared, not rounded, and is rejected.
+  double max_rotation_error = 0.1;
 };
 
-// Throws DataError "<where>: ..." unless R is a rotation within `tol` (see ReadOptions).
-void check_rotation(const Eigen::Matrix3d& R, double tol, const std::string& where);
+// A rotation matrix below this max |R^T R - I| is used as stored (not counted as repaired):
+// written at full double precision, not rounded.
+constexpr double kExactRotationTol = 1e-10;
+
+// The nearest rotation to a stored, rounded one (SVD R = U S V^T -> U V^T). Throws
+// DataError "<where>: ..." for non-finite entries, a reflection or singular matrix
+// (det <= 0) or max |R^T R - I| > max_error. `*error` (when given) receives max |R^T R - I|
+// of the input.
+Eigen::Matrix3d nearest_rotation(const Eigen::Matrix3d& R, double max_error,
+                                 const std::string& where, double* error = nullptr);
+
+// Projects a stored rotation (nearest_rotation) and counts it in `summary` when it was not
+// exact. Throws like nearest_rotation.
+Eigen::Matrix3d repair_rotation(const Eigen::Matrix3d& R, const ReadOptions& options,
+                                const std::string& where, ReadSummary& summary);
+
+// One line for stderr: "read_bop: 1214 images, 9712 instances; 1214 rotations
+// re-orthogonalised (max |R^T R - I| 0.0098); 2 instances skipped: <first messages>".
+std::string summary_line(const Dataset& ds, size_t max_messages = 3);
 
 // The 9 model-frame keypoints of the paper from an object's 3D bounding box:
 // (3, 9), column 0 = box centre, column 1 + j = corner j (pose/keypoints.h order).

@@ -88,30 +88,35 @@ Dataset read_linemod(const std::string& root, const std::string& object, const s
 
   Dataset ds;
   ds.objects[info.id] = info;
+  ds.summary.reader = "read_linemod";
+  ReadSummary& sum = ds.summary;
   std::string line;
   int line_no = 0;
   while (std::getline(in, line)) {
     ++line_no;
     while (!line.empty() && (line.back() == '\r' || line.back() == ' ')) line.pop_back();
     if (line.empty()) continue;
+    const std::string stem = fs::path(line).stem().string();
+    Sample s;
+    s.id = object + "/" + stem;
+    s.width = opt.width;
+    s.height = opt.height;
+    s.K = opt.K;
+    const fs::path jpg = dir / "JPEGImages" / (stem + ".jpg"),
+                   png = dir / "JPEGImages" / (stem + ".png");
+    if (fs::exists(jpg)) {
+      s.image_path = jpg.string();
+    } else if (fs::exists(png)) {
+      s.image_path = png.string();
+    } else {
+      ++sum.images_skipped;
+      sum.skipped.push_back(list_path.string() + " line " + std::to_string(line_no) +
+                            ": missing image " + jpg.string() + " (or .png)");
+      continue;
+    }
+    // The image's one instance: a bad label drops the image.
+    const fs::path label_path = dir / "labels" / (stem + ".txt");
     try {
-      const std::string stem = fs::path(line).stem().string();
-      Sample s;
-      s.id = object + "/" + stem;
-      s.width = opt.width;
-      s.height = opt.height;
-      s.K = opt.K;
-      const fs::path jpg = dir / "JPEGImages" / (stem + ".jpg"),
-                     png = dir / "JPEGImages" / (stem + ".png");
-      if (fs::exists(jpg))
-        s.image_path = jpg.string();
-      else if (fs::exists(png))
-        s.image_path = png.string();
-      else
-        throw DataError(list_path.string() + " line " + std::to_string(line_no) +
-                        ": missing image " + jpg.string());
-
-      const fs::path label_path = dir / "labels" / (stem + ".txt");
       const std::vector<double> v = read_label(label_path);
       Eigen::Matrix2Xd uv(2, pose::kNumKeypoints);  // pixels, single-shot pose order
       for (int k = 0; k < pose::kNumKeypoints; ++k) {
@@ -129,10 +134,11 @@ Dataset read_linemod(const std::string& root, const std::string& object, const s
             << "reprojection error " << r.reprojection_error << " px after PnP)";
         throw DataError(msg.str());
       }
-      check_rotation(r.pose.R, opt.read.rotation_tol, label_path.string());
       Instance inst;
       inst.obj_id = info.id;
       inst.pose = r.pose;
+      inst.pose.R =
+          repair_rotation(r.pose.R, opt.read, label_path.string() + " (pose by PnP)", sum);
       inst.mask_path = find_mask(dir / "mask", stem);
       try {
         inst.keypoints_2d = pose::from_singleshotpose_2d(uv);
@@ -140,21 +146,35 @@ Dataset read_linemod(const std::string& root, const std::string& object, const s
         throw DataError(label_path.string() + ": " + e.what());
       }
       s.instances.push_back(std::move(inst));
-      if (opt.read.verify_images) {
+    } catch (const DataError& e) {
+      ++sum.instances_skipped;
+      ++sum.images_skipped;
+      sum.skipped.push_back(e.what());
+      continue;
+    }
+    if (opt.read.verify_images) {
+      try {
         const render::Image im = render::load_image(s.image_path);
         if (im.width != s.width || im.height != s.height)
           throw DataError(s.image_path + ": image is " + std::to_string(im.width) + "x" +
                           std::to_string(im.height) + ", expected " + std::to_string(s.width) +
                           "x" + std::to_string(s.height));
+      } catch (const std::runtime_error& e) {
+        if (!opt.read.skip_bad) throw;
+        ++sum.images_skipped;
+        sum.skipped.push_back(e.what());
+        continue;
       }
-      ds.samples.push_back(std::move(s));
-    } catch (const std::runtime_error& e) {
-      if (!opt.read.skip_bad) throw;
-      ds.skipped.push_back(e.what());
     }
+    ds.samples.push_back(std::move(s));
   }
-  if (ds.samples.empty() && ds.skipped.empty())
-    throw DataError(list_path.string() + ": lists no images");
+  if (ds.samples.empty()) {
+    if (sum.skipped.empty()) throw DataError(list_path.string() + ": lists no images");
+    if (!opt.read.skip_bad)
+      throw DataError(list_path.string() + ": no usable image (" +
+                      std::to_string(sum.skipped.size()) +
+                      " entries skipped; the first: " + sum.skipped.front() + ")");
+  }
   return ds;
 }
 

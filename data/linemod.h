@@ -37,8 +37,12 @@ struct LinemodOptions {
 };
 
 // Reads one object folder's list ("train" -> train.txt, "test" -> test.txt, or a file
-// name inside the folder). Throws DataError naming the file and the problem (or, with
-// read.skip_bad, skips and counts bad entries).
+// name inside the folder). A listed image that is missing, or whose label is bad (not 21
+// numbers, no pose, reprojection error above the limit), is skipped and reported in
+// Dataset::summary; the rotation found by PnP goes through repair_rotation (data/dataset.h).
+// Throws DataError naming the file and the problem when the folder, list or model is
+// missing, when no listed image is usable, or (without read.skip_bad) when an image fails
+// read.verify_images.
 Dataset read_linemod(const std::string& root, const std::string& object, const std::string& list,
                      const LinemodOptions& options = {});
 

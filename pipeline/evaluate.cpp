@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <limits>
@@ -95,6 +96,22 @@ std::string format_number(double x) {
   return b;
 }
 
+// What the reader repaired and skipped, and the images without the evaluated object.
+nlohmann::ordered_json data_report(const data::Dataset& ds, size_t without_object) {
+  const data::ReadSummary& s = ds.summary;
+  nlohmann::ordered_json j;
+  j["images_read"] = ds.samples.size();
+  j["images_without_object"] = without_object;
+  j["rotations_repaired"] = s.rotations_repaired;
+  j["max_rotation_error"] = s.max_rotation_error;
+  j["instances_skipped"] = s.instances_skipped;
+  j["images_skipped"] = s.images_skipped;
+  j["scenes_skipped"] = s.scenes_skipped;
+  nlohmann::ordered_json msgs = nlohmann::ordered_json::array();
+  for (size_t i = 0; i < std::min<size_t>(s.skipped.size(), 20); ++i) msgs.push_back(s.skipped[i]);
+  j["skipped_first"] = msgs;
+  return j;
+}
 
 }  // namespace
 
@@ -105,6 +122,7 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   for (int k : o.ks)
     if (k < 1) throw std::invalid_argument("eval: k must be >= 1, got " + std::to_string(k));
   const data::Dataset ds = data::read_bop(o.dataset, o.split);
+  std::fprintf(stderr, "%s\n", data::summary_line(ds).c_str());
   const Target tg = find_object(ds, o.object_id, o.dataset);
   const bool with_cull = !o.cullnet.empty();
   PoseEstimatorOptions eo;
@@ -142,9 +160,12 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   std::vector<double> timing_total;
   if (o.overlays > 0) fs::create_directories(fs::path(o.out_dir) / "overlays");
   fs::create_directories(o.out_dir);
+  // Multi-object splits (Occlusion LINEMOD) have images without the object: not errors,
+  // only counted in the report.
   std::vector<int> samples;
   for (size_t s = 0; s < ds.samples.size(); ++s)
     if (instance_of(ds.samples[s], tg.obj)) samples.push_back(static_cast<int>(s));
+  const size_t without_object = ds.samples.size() - samples.size();
   if (o.max_images >= 0 && static_cast<int>(samples.size()) > o.max_images)
     samples.resize(static_cast<size_t>(o.max_images));
   if (samples.empty())
@@ -221,6 +242,7 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   out["split"] = o.split;
   out["object"] = tg.obj;
   out["images"] = samples.size();
+  out["data"] = data_report(ds, without_object);
   out["diameter_m"] = diameter;
   out["symmetric"] = tg.info->symmetric;
   out["bias_z_offset_m"] = bias;
@@ -301,6 +323,8 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   std::snprintf(corr, sizeof corr, "\n%zu test images; mean latency %.1f ms per image.\n",
                 samples.size(), mean(timing_total));
   md += corr;
+  md += "\nData: " + std::to_string(without_object) + " images of the split without object " +
+        std::to_string(tg.obj) + " skipped. " + data::summary_line(ds) + "\n";
 
   // Plots.
   std::vector<PlotSeries> s2d, sadd;
@@ -355,6 +379,7 @@ double compute_bias(const BiasOptions& o) {
   if (o.dataset.empty() || o.kpn.empty() || o.out.empty())
     throw std::invalid_argument("bias: dataset, KPN weights and output file are required");
   const data::Dataset ds = data::read_bop(o.dataset, o.split);
+  std::fprintf(stderr, "%s\n", data::summary_line(ds).c_str());
   const Target tg = find_object(ds, o.object_id, o.dataset);
   PoseEstimatorOptions eo;
   eo.k = o.k;
@@ -368,6 +393,9 @@ double compute_bias(const BiasOptions& o) {
     if (instance_of(sample, tg.obj) != nullptr &&
         (o.max_images < 0 || static_cast<int>(samples.size()) < o.max_images))
       samples.push_back(&sample);
+  if (samples.empty())
+    throw std::invalid_argument("bias: no image of object " + std::to_string(tg.obj) + " in '" +
+                                o.dataset + "/" + o.split + "'");
   ProgressBar bar("bias", static_cast<int64_t>(samples.size()), 0, o.progress ? stderr : nullptr);
   int n = 0;
   for (const data::Sample* sample : samples) {

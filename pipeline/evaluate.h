@@ -11,6 +11,10 @@
 // confidence of every top-k proposal against its true calibrated confidence (eq. 2-3), with
 // Pearson and Spearman correlations.
 //
+// Images of the split without the object are skipped and counted. What the reader
+// repaired and skipped (data::ReadSummary) goes to stderr as one line, to metrics.json's
+// "data" entry and to the end of metrics.md.
+//
 // Files written to out_dir: metrics.json, metrics.md (the table), curve_2d.svg,
 // curve_add.svg, confidence_scatter.svg, learning_curves.svg (when logs are given) and
 // overlays/ (the first `overlays` test images: estimate green, ground truth blue).

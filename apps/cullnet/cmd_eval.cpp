@@ -29,8 +29,12 @@ void add_eval_command(CLI::App& app) {
   cmd->add_option("--overlays", o->overlays, "Overlay images to write")->capture_default_str();
   cmd->add_flag("!--no-progress", o->progress, "No progress bar");
   cmd->callback([o]() {
-    pipeline::evaluate(*o);
-    std::printf("eval: report in %s (metrics.md, metrics.json, *.svg)\n", o->out_dir.c_str());
+    const auto m = pipeline::evaluate(*o);
+    std::printf(
+        "eval: %d images of object %d (%d without it skipped); report in %s "
+        "(metrics.md, metrics.json, *.svg)\n",
+        m["images"].get<int>(), m["object"].get<int>(),
+        m["data"]["images_without_object"].get<int>(), o->out_dir.c_str());
   });
 }
 

@@ -184,8 +184,20 @@ TEST_F(CliErrors, MalformedLabelsForTrainKpn) {
     fs::copy(data_, data, fs::copy_options::recursive);
     write_text(data + gt_rel, c.text);
     const std::string out = root_ + "/train_bad_labels";
-    expect_failure(train_kpn_args(data, out), {data + gt_rel, c.says});
-    EXPECT_FALSE(fs::exists(out));
+    fs::remove_all(out);
+    if (c.name == "cut") {  // a file that does not parse: an error naming it, nothing written
+      expect_failure(train_kpn_args(data, out), {data + gt_rel, c.says});
+      EXPECT_FALSE(fs::exists(out));
+      continue;
+    }
+    // A bad instance is skipped and reported (file, key), and the rest of the split trains
+    // (real BOP data is imperfect: one bad entry must not stop a run).
+    std::vector<std::string> args = train_kpn_args(data, out);
+    args.insert(args.end(), {"--max-iterations", "2"});
+    const Outcome o = run_cullnet(args, root_, "run");
+    EXPECT_EQ(o.exit_code, 0) << describe(args, o);
+    for (const std::string& s : {data + gt_rel, c.says, std::string("skipped")})
+      EXPECT_NE(o.err.find(s), std::string::npos) << "stderr does not name '" << s << "'";
   }
 }
 

@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <Eigen/LU>
 #include <filesystem>
 #include <fstream>
 
@@ -80,39 +81,67 @@ TEST(Linemod, PoseFromLabelsByPnP) {
     // Labels are written with ~6 significant digits: pose to about 1e-4.
     EXPECT_LT((inst.pose.R - poses[i].R).cwiseAbs().maxCoeff(), 2e-3) << i;
     EXPECT_LT((inst.pose.t - poses[i].t).norm(), 2e-3) << i;
+    EXPECT_LT(
+        (inst.pose.R.transpose() * inst.pose.R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff(),
+        1e-12)
+        << i;
+    EXPECT_NEAR(inst.pose.R.determinant(), 1.0, 1e-12) << i;
     EXPECT_NE(inst.mask_path.find("mask"), std::string::npos);
     EXPECT_EQ(fs::path(inst.mask_path).filename().string().size(), 8u);  // 0000.png
     // Converted keypoints (box centre first) match our keypoints projected by the pose.
     const Eigen::Matrix2Xd ours = pose::project(s.K, poses[i], bbox_keypoints(o));
     EXPECT_LT((inst.keypoints_2d - ours).cwiseAbs().maxCoeff(), 0.05) << i;
   }
+  EXPECT_TRUE(ds.summary.skipped.empty());
 }
 
-TEST(Linemod, BadLabelsAreNamedAndCanBeSkipped) {
+bool contains(const std::string& text, const std::string& part) {
+  return text.find(part) != std::string::npos;
+}
+
+TEST(Linemod, BadLabelsAndMissingImagesAreSkippedAndReported) {
   TempDir dir;
-  write_linemod(dir.path(), 3);
-  const fs::path label = dir.path() / "ape" / "labels" / "000001.txt";
-  std::ofstream(label) << "0 0.5 0.5 0.1\n";
-  try {
-    read_linemod(dir.str(), "ape", "train");
-    FAIL() << "expected an error";
-  } catch (const DataError& e) {
-    EXPECT_NE(std::string(e.what()).find("000001.txt"), std::string::npos) << e.what();
-    EXPECT_NE(std::string(e.what()).find("21 numbers"), std::string::npos) << e.what();
-  }
+  write_linemod(dir.path(), 4);
+  const fs::path obj = dir.path() / "ape";
+  std::ofstream(obj / "labels" / "000001.txt") << "0 0.5 0.5 0.1\n";
   // Points that are no projection of the box: rejected by the reprojection check.
-  std::ofstream out(dir.path() / "ape" / "labels" / "000002.txt");
+  std::ofstream out(obj / "labels" / "000002.txt");
   out << "0";
   Rng rng(1);
   for (int k = 0; k < 9; ++k) out << ' ' << rng.uniform(0.2, 0.8) << ' ' << rng.uniform(0.2, 0.8);
   out << " 0.1 0.1\n";
   out.close();
+  fs::remove(obj / "JPEGImages" / "000003.jpg");
+
+  const Dataset ds = read_linemod(dir.str(), "ape", "train");
+  ASSERT_EQ(ds.samples.size(), 1u);  // the good image still loads
+  EXPECT_EQ(ds.samples[0].id, "ape/000000");
+  EXPECT_EQ(ds.summary.reader, "read_linemod");
+  EXPECT_EQ(ds.summary.images_skipped, 3);
+  EXPECT_EQ(ds.summary.instances_skipped, 2);
+  ASSERT_EQ(ds.summary.skipped.size(), 3u);
+  const auto& m = ds.summary.skipped;
+  EXPECT_TRUE(contains(m[0], "000001.txt") && contains(m[0], "21 numbers")) << m[0];
+  EXPECT_TRUE(contains(m[1], "000002.txt") && contains(m[1], "reprojection")) << m[1];
+  EXPECT_TRUE(contains(m[2], "train.txt line 4") && contains(m[2], "000003.jpg")) << m[2];
+  const std::string line = summary_line(ds);
+  EXPECT_TRUE(contains(line,
+                       "read_linemod: 1 images, 1 instances; 3 images skipped, "
+                       "2 instances skipped: "))
+      << line;
+
+  // Nothing usable: an error naming the list and the first problem; with skip_bad, empty.
+  fs::remove(obj / "JPEGImages" / "000000.jpg");
+  try {
+    read_linemod(dir.str(), "ape", "train");
+    FAIL() << "expected an error";
+  } catch (const DataError& e) {
+    EXPECT_TRUE(contains(e.what(), "train.txt: no usable image")) << e.what();
+    EXPECT_TRUE(contains(e.what(), "000000.jpg")) << e.what();
+  }
   LinemodOptions opt;
   opt.read.skip_bad = true;
-  const Dataset ds = read_linemod(dir.str(), "ape", "train", opt);
-  EXPECT_EQ(ds.samples.size(), 1u);
-  ASSERT_EQ(ds.skipped.size(), 2u);
-  EXPECT_NE(ds.skipped[1].find("000002.txt"), std::string::npos) << ds.skipped[1];
+  EXPECT_TRUE(read_linemod(dir.str(), "ape", "train", opt).samples.empty());
 }
 
 TEST(Linemod, MissingFilesAreNamed) {
