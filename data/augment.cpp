@@ -33,6 +33,7 @@ AugmentParams sample_augment(int width, int height, const AugmentOptions& opt, R
   p.sat = rng.scale_factor(opt.saturation);
   p.exposure = rng.scale_factor(opt.exposure);
   p.replace_background = rng.coin(opt.background_probability);
+  p.occlude = rng.coin(opt.occlusion_probability);
   return p;
 }
 
@@ -108,6 +109,80 @@ void replace_background(render::Image& image, const render::Image& mask,
       for (int c = 0; c < C; ++c) image.data[i * C + c] = background.data[i * C + c];
 }
 
+namespace {
+
+// Even-odd rule for a closed polygon (xs, ys).
+bool inside_polygon(const double* xs, const double* ys, int n, double x, double y) {
+  bool in = false;
+  for (int i = 0, j = n - 1; i < n; j = i++)
+    if ((ys[i] > y) != (ys[j] > y) && x < xs[j] + (y - ys[j]) * (xs[i] - xs[j]) / (ys[i] - ys[j]))
+      in = !in;
+  return in;
+}
+
+}  // namespace
+
+void paste_occluders(render::Image& image, const render::Image& mask, const AugmentOptions& opt,
+                     const BackgroundSource* backgrounds, Rng& rng) {
+  if (mask.width != image.width || mask.height != image.height || mask.channels != 1 ||
+      image.channels != 3)
+    throw std::invalid_argument("paste_occluders: needs an RGB image and a mask of its size");
+  if (!(opt.occlusion_min >= 0 && opt.occlusion_min <= opt.occlusion_max) ||
+      !std::isfinite(opt.occlusion_max) || opt.occluders_max < 1)
+    throw std::invalid_argument(
+        "paste_occluders: need 0 <= occlusion_min <= occlusion_max and occluders_max >= 1");
+  int x0 = image.width, y0 = image.height, x1 = -1, y1 = -1;
+  for (int y = 0; y < mask.height; ++y)
+    for (int x = 0; x < mask.width; ++x)
+      if (mask.data[static_cast<size_t>(y) * mask.width + x]) {
+        x0 = std::min(x0, x), x1 = std::max(x1, x);
+        y0 = std::min(y0, y), y1 = std::max(y1, y);
+      }
+  if (x1 < 0) return;
+  const double bw = x1 - x0 + 1, bh = y1 - y0 + 1;
+  const int n = 1 + static_cast<int>(rng.below(static_cast<uint64_t>(opt.occluders_max)));
+  for (int k = 0; k < n; ++k) {
+    const double area = rng.uniform(opt.occlusion_min, opt.occlusion_max) * bw * bh;
+    const double aspect = std::exp(rng.uniform(-0.5, 0.5));
+    // Semi-axes of an ellipse of that area; the polygon's vertices lie at 0.6..1.2 of them,
+    // which gives it about the same area.
+    const double rx = std::sqrt(area / M_PI * aspect), ry = std::sqrt(area / M_PI / aspect);
+    const double cx = rng.uniform(x0, x1 + 1), cy = rng.uniform(y0, y1 + 1);
+    const bool ellipse = rng.coin();
+    constexpr int kMaxVertices = 10;
+    double px[kMaxVertices], py[kMaxVertices];
+    const int m = 5 + static_cast<int>(rng.below(kMaxVertices - 4));  // 5..10 vertices
+    const double turn = rng.uniform(0, 2 * M_PI);
+    for (int i = 0; i < m; ++i) {
+      const double a = turn + 2 * M_PI * (i + rng.uniform(-0.3, 0.3)) / m;
+      const double r = rng.uniform(0.6, 1.2);
+      px[i] = cx + r * rx * std::cos(a);
+      py[i] = cy + r * ry * std::sin(a);
+    }
+    const double ex = ellipse ? rx : 1.2 * rx, ey = ellipse ? ry : 1.2 * ry;  // extent
+    const int ox0 = std::max(0, static_cast<int>(std::floor(cx - ex))),
+              ox1 = std::min(image.width - 1, static_cast<int>(std::ceil(cx + ex)));
+    const int oy0 = std::max(0, static_cast<int>(std::floor(cy - ey))),
+              oy1 = std::min(image.height - 1, static_cast<int>(std::ceil(cy + ey)));
+    if (ox1 < ox0 || oy1 < oy0) continue;
+    const int fw = ox1 - ox0 + 1, fh = oy1 - oy0 + 1;
+    const render::Image fill =
+        backgrounds ? backgrounds->sample(fw, fh, rng)
+                    : procedural_background(fw, fh, static_cast<ProceduralKind>(rng.below(3)), rng);
+    for (int y = oy0; y <= oy1; ++y)
+      for (int x = ox0; x <= ox1; ++x) {
+        bool in;
+        if (ellipse) {
+          const double dx = (x - cx) / rx, dy = (y - cy) / ry;
+          in = dx * dx + dy * dy <= 1;
+        } else {
+          in = inside_polygon(px, py, m, x, y);
+        }
+        if (in) std::copy_n(fill.pixel(x - ox0, y - oy0), 3, image.pixel(x, y));
+      }
+  }
+}
+
 ImageTransform augment(const render::Image& image, const render::Image& mask, int out_w, int out_h,
                        const AugmentParams& p, const AugmentOptions& opt,
                        const BackgroundSource* backgrounds, Rng& rng, render::Image& out,
@@ -125,6 +200,7 @@ ImageTransform augment(const render::Image& image, const render::Image& mask, in
     resample(mask, T.inverse_x(), T.inverse_y(), Interp::kNearest, nullptr, out_mask);
     if (p.replace_background && backgrounds)
       replace_background(out, out_mask, backgrounds->sample(out_w, out_h, rng));
+    if (p.occlude) paste_occluders(out, out_mask, opt, backgrounds, rng);
   } else {
     out_mask = render::Image();
   }

@@ -5,7 +5,13 @@
 //    the intrinsics, not of the pose: a pixel u maps to u' = s u + b, so
 //    fx' = s fx, cx' = s cx + b (same for y) and every keypoint projects to u' (the pose
 //    is unchanged; keypoints and K stay consistent);
-//  - the background of a training image replaced using its object mask.
+//  - the background of a training image replaced using its object mask (the paper pastes
+//    SUN397 / PASCAL VOC images; here any photo folder, data/background.h);
+//  - not in the paper: occluders pasted over part of the object (random ellipses and
+//    star-shaped polygons filled with a crop of a background photo or a procedural
+//    texture), because the real test images (LM-O) show objects partly hidden by others
+//    while the renders never do. The keypoint targets stay those of the whole object: it
+//    is still there, behind the occluder, and the network is asked to find it as in LM-O.
 // Everything is deterministic for the Rng's state.
 #pragma once
 
@@ -48,6 +54,10 @@ struct AugmentOptions {
   double jitter = 0.2;                  // max |scale - 1| and max |shift| / image size
   double background_probability = 0.5;  // chance to replace the background (needs a mask)
   uint8_t fill[3] = {127, 127, 127};    // colour of pixels shifted in from outside
+  // Occlusion (needs a mask: the occluders go over its bounding box); 0 disables it.
+  double occlusion_probability = 0.4;
+  int occluders_max = 3;                            // 1..occluders_max per image
+  double occlusion_min = 0.1, occlusion_max = 0.5;  // each: fraction of the box's area
 };
 
 // Random draws of one augmentation, in a fixed order so a seed gives the same result.
@@ -55,6 +65,7 @@ struct AugmentParams {
   double scale = 1, shift_x = 0, shift_y = 0;  // shift in pixels of the source image
   double dhue = 0, sat = 1, exposure = 1;
   bool replace_background = false;
+  bool occlude = false;
 };
 AugmentParams sample_augment(int width, int height, const AugmentOptions& opt, Rng& rng);
 
@@ -68,10 +79,19 @@ void color_jitter(render::Image& image, double dhue, double sat, double exposure
 void replace_background(render::Image& image, const render::Image& mask,
                         const render::Image& background);
 
+// Pastes 1..opt.occluders_max occluders over the bounding box of `mask`'s non-zero pixels
+// in `image` (nothing when the mask is empty), each an ellipse or a star-shaped polygon of
+// about occlusion_min..occlusion_max of the box's area, centred in the box and filled with
+// backgrounds->sample() of its size (a photo crop, or procedural when the source has no
+// folder or is null). The mask is left as it is.
+void paste_occluders(render::Image& image, const render::Image& mask, const AugmentOptions& opt,
+                     const BackgroundSource* backgrounds, Rng& rng);
+
 // One augmented view at (out_w, out_h): the source warped by T = resize o jitter in one
-// resampling pass, background replaced (when drawn and a mask is given), colours
-// jittered. `mask` may be empty; `out_mask` is then cleared. Returns T (apply it to K or
-// to keypoints). out and out_mask buffers are reused.
+// resampling pass, background replaced (when drawn and a mask is given), occluders pasted
+// (when drawn and a mask is given; out_mask stays the object's), colours jittered. `mask` may be
+// empty; `out_mask` is then cleared. Returns T (apply it to K or to keypoints). out and out_mask
+// buffers are reused.
 ImageTransform augment(const render::Image& image, const render::Image& mask, int out_w, int out_h,
                        const AugmentParams& p, const AugmentOptions& opt,
                        const BackgroundSource* backgrounds, Rng& rng, render::Image& out,

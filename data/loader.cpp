@@ -27,12 +27,19 @@ Loader::Loader(const Dataset& dataset, const LoaderOptions& options)
         "Loader: width, height, batch_size and prefetch must be > 0 and "
         "workers >= 0");
   if (dataset_.samples.empty()) throw std::invalid_argument("Loader: the dataset has no samples");
+  const AugmentOptions& ao = opt_.augment_options;
+  if (!(ao.occlusion_probability >= 0 && ao.occlusion_probability <= 1) ||
+      !(ao.occlusion_min >= 0 && ao.occlusion_min <= ao.occlusion_max) || ao.occluders_max < 1)
+    throw std::invalid_argument(
+        "Loader: occlusion probability must be in [0, 1], 0 <= occlusion_min <= occlusion_max "
+        "and occluders_max >= 1");
   if (opt_.shard_count < 1 || opt_.shard_index < 0 || opt_.shard_index >= opt_.shard_count)
     throw std::invalid_argument("Loader: shard " + std::to_string(opt_.shard_index) + " of " +
                                 std::to_string(opt_.shard_count) + " does not exist");
   int k = 0;
   for (const auto& [id, info] : dataset_.objects) class_index_[id] = k++;
   ring_.resize(opt_.prefetch);
+  cache_.resize(dataset_.samples.size());
   start_epoch(0);
 }
 
@@ -78,19 +85,9 @@ void Loader::prepare(Batch& batch, int b) const {
 
 void Loader::load_into(int sample, uint64_t seed, int n, Batch& batch) const {
   const Sample& s = dataset_.samples[sample];
-  const render::Image image = load_checked(s.image_path, s.width, s.height, false);
-
-  // Union of the instances' masks (visible part by default).
-  render::Image mask;
-  for (const Instance& inst : s.instances) {
-    const std::string& path =
-        opt_.visible_mask && !inst.mask_visib_path.empty() ? inst.mask_visib_path : inst.mask_path;
-    if (path.empty()) continue;
-    const render::Image m = load_checked(path, image.width, image.height, true);
-    if (mask.empty()) mask = render::Image(image.width, image.height, 1);
-    for (size_t i = 0; i < m.data.size(); ++i)
-      if (m.data[i]) mask.data[i] = 255;
-  }
+  const std::shared_ptr<const Decoded> d = decoded(sample);
+  const render::Image& image = d->image;
+  const render::Image& mask = d->mask;
 
   Rng rng(seed);
   AugmentParams p;  // identity unless augmenting
@@ -127,6 +124,34 @@ void Loader::load_into(int sample, uint64_t seed, int n, Batch& batch) const {
     t.keypoints = pose::project(K, inst.pose, bbox_keypoints(it->second));
     targets.push_back(std::move(t));
   }
+}
+
+std::shared_ptr<const Loader::Decoded> Loader::decoded(int sample) const {
+  {
+    std::lock_guard<std::mutex> lock(cache_mu_);
+    if (cache_[static_cast<size_t>(sample)]) return cache_[static_cast<size_t>(sample)];
+  }
+  const Sample& s = dataset_.samples[sample];
+  auto d = std::make_shared<Decoded>();
+  d->image = load_checked(s.image_path, s.width, s.height, false);
+  // Union of the instances' masks (visible part by default).
+  for (const Instance& inst : s.instances) {
+    const std::string& path =
+        opt_.visible_mask && !inst.mask_visib_path.empty() ? inst.mask_visib_path : inst.mask_path;
+    if (path.empty()) continue;
+    const render::Image m = load_checked(path, d->image.width, d->image.height, true);
+    if (d->mask.empty()) d->mask = render::Image(d->image.width, d->image.height, 1);
+    for (size_t i = 0; i < m.data.size(); ++i)
+      if (m.data[i]) d->mask.data[i] = 255;
+  }
+  const size_t bytes = d->image.data.size() + d->mask.data.size();
+  std::lock_guard<std::mutex> lock(cache_mu_);
+  auto& slot = cache_[static_cast<size_t>(sample)];
+  if (!slot && cached_bytes_ + bytes <= opt_.cache_bytes) {
+    slot = d;
+    cached_bytes_ += bytes;
+  }
+  return d;
 }
 
 void Loader::stop() {

@@ -2,8 +2,9 @@
 // of the training step.
 //
 // Each image is decoded, warped to the network input (width, height) in one resampling
-// pass (resize o random scale/shift, data/augment.h), its background optionally replaced
-// and its colours jittered; K and the keypoints are transformed with it.
+// pass (resize o random scale/shift, data/augment.h), its background optionally replaced,
+// occluders optionally pasted over the object and its colours jittered; K and the keypoints
+// are transformed with it (occluders leave them as they are).
 //
 // Determinism: the order of an epoch is a shuffle seeded by (seed, epoch), and the
 // augmentation of position k of epoch e is seeded by (seed, e, k). Batches therefore
@@ -42,8 +43,14 @@ struct LoaderOptions {
   bool drop_last = false;  // drop a final partial batch
   bool augment = true;
   AugmentOptions augment_options;
-  std::string backgrounds;   // folder for background replacement; empty = procedural
+  // Photo folder(s) for background replacement and occluder fills, read recursively
+  // (data/background.h); empty = procedural.
+  std::string backgrounds;
   bool visible_mask = true;  // use mask_visib/ (else mask/) for the target mask
+  // Decoded images and masks kept in memory after their first use, up to this many bytes
+  // (0: decode every time). Decoding a PNG is much of a worker's time, and the workers
+  // share the cores with the training step (docs/kernels.md, "Loader cache").
+  size_t cache_bytes = size_t{4} << 30;
   uint64_t seed = 0;
   // Data-parallel shards (pipeline/distributed.h): the epoch's order is cut into global
   // batches of batch_size * shard_count positions and this loader serves part
@@ -66,7 +73,8 @@ struct Batch {
   int epoch = 0, index = 0;
   // (N, 3, H, W) RGB in [0, 1] (byte / 255, no mean subtraction, as YOLO / single-shot pose).
   nn::Tensor images;
-  // (N, 1, H, W): 1 on pixels of any instance's mask, else 0 (all 0 when a sample has none).
+  // (N, 1, H, W): 1 on pixels of any instance's mask, else 0 (all 0 when a sample has none);
+  // pasted occluders are not cut out of it.
   nn::Tensor masks;
   std::vector<pose::Intrinsics> K;                 // (N) at the network input
   std::vector<std::vector<ObjectTarget>> targets;  // (N) instances per image
@@ -101,9 +109,16 @@ class Loader {
     std::exception_ptr error;
   };
 
+  // A sample's decoded image and the union of its instances' masks.
+  struct Decoded {
+    render::Image image, mask;
+  };
+
   // Decodes and augments dataset sample `sample` (augmentation seeded by `seed`) into
   // image n of a prepared batch: what the workers run.
   void load_into(int sample, uint64_t seed, int n, Batch& batch) const;
+  // The decoded sample, from the cache or decoded now (and cached while it fits).
+  std::shared_ptr<const Decoded> decoded(int sample) const;
   int batch_count(int b) const;      // images in batch b
   int global_position(int k) const;  // position in the epoch's order of local position k
   void prepare(Batch& batch, int b) const;
@@ -125,6 +140,9 @@ class Loader {
   std::mutex mu_;
   std::condition_variable cv_work_, cv_done_;
   std::vector<std::thread> threads_;
+  mutable std::mutex cache_mu_;
+  mutable std::vector<std::shared_ptr<const Decoded>> cache_;  // by sample
+  mutable size_t cached_bytes_ = 0;
 };
 
 }  // namespace cullnet::data

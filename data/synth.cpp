@@ -38,6 +38,8 @@ void to_xywh(const render::PixelBox& b, int out[4]) {
   out[0] = b.x0, out[1] = b.y0, out[2] = b.width(), out[3] = b.height();
 }
 
+constexpr uint64_t kLookStream = 0x4C4F4F4BULL;  // "LOOK"
+
 std::string id6(int id) {
   char buf[16];
   std::snprintf(buf, sizeof buf, "%06d", id);
@@ -103,11 +105,23 @@ SynthSummary synthesize(const pose::Mesh& mesh, const std::string& out_dir,
         obj.mesh = &mesh;
         obj.pose = view.pose;
         obj.material = material;
+        // The look has its own stream, so views and backgrounds are those of a plain render.
+        Rng look_rng(mix_seed(opt.seed, static_cast<uint64_t>(i), kLookStream));
+        const SynthLook look = sample_look(opt, look_rng);
         render::Light light;
         light.direction = view.light_dir;
         light.ambient = static_cast<float>(view.ambient);
         light.diffuse = static_cast<float>(view.diffuse);
+        light.specular = static_cast<float>(look.specular);
+        light.shininess = static_cast<float>(look.shininess);
+        light.color = look.light_color.cast<float>();
         renderer.render(background, opt.K, {obj}, light, out);
+        render::SensorEffects sensor;
+        sensor.blur_sigma = look.blur_sigma;
+        sensor.noise_sigma = look.noise_sigma;
+        sensor.jpeg_quality = look.jpeg_quality;
+        sensor.seed = look.noise_seed;
+        render::apply_sensor_effects(out.rgb, sensor);
 
         const std::string name = id6(image_id);
         const fs::path& scene = scenes[split];

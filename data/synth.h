@@ -1,8 +1,9 @@
 // Synthetic training data: the object rendered by the shaded renderer (render/renderer.h)
 // at random views (data/synth_view.h) over random backgrounds (data/background.h),
 // written in the BOP layout so data/bop.h reads it back and real and synthetic data
-// share one reader. Image i draws everything from Rng(mix(seed, i)): a seed gives
-// byte-identical files.
+// share one reader. Image i draws its view and background from Rng(mix(seed, i)) and its
+// look (highlights, light colour, blur, noise, JPEG; data/synth_view.h) from a second
+// stream of (seed, i): a seed gives byte-identical files.
 #pragma once
 
 #include <string>

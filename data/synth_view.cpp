@@ -62,6 +62,15 @@ SynthRange synth_range(const Eigen::Matrix3Xd& vertices, const SynthOptions& opt
     throw std::invalid_argument("synth: need -90 <= elevation_min < elevation_max <= 90 degrees, "
                                 "got " + std::to_string(opt.elevation_min) + ", " +
                                 std::to_string(opt.elevation_max));
+  if (opt.effects &&
+      !(opt.specular_min >= 0 && opt.specular_min <= opt.specular_max &&
+        opt.shininess_min > 0 && opt.shininess_min <= opt.shininess_max && opt.tint_max >= 0 &&
+        opt.tint_max < 1 && opt.blur_max >= 0 && opt.noise_max >= 0 &&
+        opt.jpeg_probability >= 0 && opt.jpeg_probability <= 1 && opt.jpeg_quality_min >= 1 &&
+        opt.jpeg_quality_min <= opt.jpeg_quality_max && opt.jpeg_quality_max <= 100))
+    throw std::invalid_argument(
+        "synth: look ranges must be ordered and non-negative (shininess > 0, tint < 1, "
+        "JPEG quality in 1..100, probability in [0, 1])");
   if (!(opt.inplane_max >= 0 && opt.inplane_max <= 180))
     throw std::invalid_argument("synth: in-plane rotation limit must be in [0, 180] degrees, got " +
                                 std::to_string(opt.inplane_max));
@@ -130,6 +139,24 @@ SynthView sample_view(const Eigen::Vector3d& box_centre, const SynthRange& range
   v.ambient = rng.uniform(opt.ambient_min, opt.ambient_max);
   v.diffuse = rng.uniform(opt.diffuse_min, opt.diffuse_max);
   return v;
+}
+
+SynthLook sample_look(const SynthOptions& opt, Rng& rng) {
+  SynthLook look;
+  if (!opt.effects) return look;
+  look.specular = rng.uniform(opt.specular_min, opt.specular_max);
+  look.shininess = std::exp(rng.uniform(std::log(opt.shininess_min), std::log(opt.shininess_max)));
+  const double t = rng.uniform(-opt.tint_max, opt.tint_max);
+  look.light_color = Eigen::Vector3d(1 + t, 1, 1 - t);
+  look.blur_sigma = rng.uniform(0, opt.blur_max);
+  look.noise_sigma = rng.uniform(0, opt.noise_max);
+  const bool jpeg = rng.coin(opt.jpeg_probability);
+  const int q = opt.jpeg_quality_min +
+                static_cast<int>(rng.below(static_cast<uint64_t>(
+                    std::max(1, opt.jpeg_quality_max - opt.jpeg_quality_min + 1))));
+  look.jpeg_quality = jpeg ? q : 0;
+  look.noise_seed = rng.next();
+  return look;
 }
 
 }  // namespace cullnet::data

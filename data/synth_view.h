@@ -12,6 +12,12 @@
 // lies inside all four side planes of the view frustum, so the object is always fully in
 // view. Light: direction uniform over the hemisphere facing the camera, ambient and
 // diffuse strengths uniform in their ranges.
+//
+// Look (sample_look, its own random stream so views and backgrounds do not depend on it):
+// what makes a render resemble a photograph of the real object (LINEMOD / LM-O are Kinect
+// photographs of glossy objects under room light): a Blinn-Phong highlight of random
+// strength and shininess, a warm or cool light colour (colour temperature), and the
+// camera's blur, noise and JPEG compression (render/renderer.h).
 #pragma once
 
 #include <Eigen/Core>
@@ -40,6 +46,17 @@ struct SynthOptions {
   double inplane_max = 180;  // degrees; < 180: image up within +-inplane_max of `up`
   double ambient_min = 0.2, ambient_max = 0.5;
   double diffuse_min = 0.5, diffuse_max = 1.0;
+  // Look (sample_look). effects = false: Lambertian white light, no blur, noise or JPEG.
+  bool effects = true;
+  double specular_min = 0.0, specular_max = 0.5;
+  double shininess_min = 4, shininess_max = 128;  // drawn log-uniformly
+  // Colour temperature as a light RGB gain (1 + t, 1, 1 - t), t uniform in +-tint_max:
+  // t > 0 warm (tungsten), t < 0 cool (daylight / shade), after the camera's white balance.
+  double tint_max = 0.15;
+  double blur_max = 1.0;          // Gaussian sigma uniform in [0, blur_max] pixels
+  double noise_max = 6.0;         // noise sigma uniform in [0, noise_max], 0..255 units
+  double jpeg_probability = 0.5;  // chance of JPEG re-compression
+  int jpeg_quality_min = 40, jpeg_quality_max = 95;
   // Albedo of meshes without vertex colours (the glmark2 meshes have none).
   Eigen::Vector3f color{0.8f, 0.55f, 0.3f};
   bool jpeg = false;  // rgb/ as .jpg (quality of OpenCV's default) instead of .png
@@ -51,6 +68,14 @@ struct SynthView {
   pose::Pose pose;
   Eigen::Vector3d light_dir;  // unit, camera frame, pointing from the surface to the light
   double ambient = 0, diffuse = 0;
+};
+
+struct SynthLook {
+  double specular = 0, shininess = 32;
+  Eigen::Vector3d light_color{1, 1, 1};
+  double blur_sigma = 0, noise_sigma = 0;
+  int jpeg_quality = 0;  // 0: none
+  uint64_t noise_seed = 0;
 };
 
 struct SynthRange {
@@ -69,5 +94,8 @@ bool sphere_in_view(const Eigen::Vector3d& c, double r, const SynthOptions& opt)
 // One random view from `rng`.
 SynthView sample_view(const Eigen::Vector3d& box_centre, const SynthRange& range,
                       const SynthOptions& opt, Rng& rng);
+
+// One random look from `rng` (no draws and the neutral look when !opt.effects).
+SynthLook sample_look(const SynthOptions& opt, Rng& rng);
 
 }  // namespace cullnet::data

@@ -12,6 +12,10 @@ packages=(
   nlohmann-json3-dev libnanoflann-dev libcli11-dev
   libopenmpi-dev openmpi-bin
   glmark2-data
+  # Photographs for synth/train-kpn --backgrounds (the paper uses SUN397 / PASCAL VOC, which
+  # Debian does not ship): mate-backgrounds' nature/ folder is 12 photos; the Plasma
+  # wallpapers add about 10 more photos among drawn art.
+  mate-backgrounds plasma-workspace-wallpapers
 )
 
 missing=()

@@ -20,7 +20,7 @@ struct SynthArgs {
   int count = 0, obj_id = 1;
   uint64_t seed = 0;
   double mesh_scale = 1.0, split_test = 0.2, min_fill = 0.25, max_fill = 0.6, inplane = 180;
-  bool symmetric = false, jpeg = false, quiet = false;
+  bool symmetric = false, jpeg = false, quiet = false, no_effects = false;
 };
 
 void parse_size(const std::string& s, int& w, int& h) {
@@ -88,6 +88,7 @@ void run_synth(const SynthArgs& a) {
   opt.min_fill = a.min_fill;
   opt.max_fill = a.max_fill;
   opt.jpeg = a.jpeg;
+  opt.effects = !a.no_effects;
   opt.up = parse_up(a.up);
   parse_range(a.elevation, opt.elevation_min, opt.elevation_max);
   opt.inplane_max = a.inplane;
@@ -118,7 +119,8 @@ void add_synth_command(CLI::App& app) {
       "synth",
       "Render a synthetic dataset of one mesh (random views over the sphere or a range of "
       "elevations, random light, "
-      "random or procedural backgrounds) in the BOP layout: camera.json, models/, "
+      "random or procedural backgrounds, highlights, light colour, camera blur, noise and "
+      "JPEG) in the BOP layout: camera.json, models/, "
       "train/000001/ and test/000001/ with rgb/, mask/, mask_visib/ and scene_*.json");
   cmd->add_option("--mesh", args->mesh, "mesh file (PLY/OBJ/3DS/... via assimp)")->required();
   cmd->add_option("--out", args->out, "output folder (BOP layout)")->required();
@@ -128,7 +130,10 @@ void add_synth_command(CLI::App& app) {
   cmd->add_option("--seed", args->seed, "random seed; the same seed gives identical files")
       ->capture_default_str();
   cmd->add_option("--backgrounds", args->backgrounds,
-                  "folder of JPEG/PNG backgrounds (default: procedural noise, gradients, shapes)");
+                  "folder of photographs, read recursively (JPEG/PNG/WebP; several folders "
+                  "separated by ':'), e.g. /usr/share/backgrounds/mate/nature (Debian "
+                  "mate-backgrounds; add :/usr/share/wallpapers for plasma-workspace-wallpapers); "
+                  "default: procedural noise, gradients, shapes");
   cmd->add_option("--size", args->size, "image size WIDTHxHEIGHT")->capture_default_str();
   cmd->add_option("--camera", args->camera,
                   "intrinsics fx,fy,cx,cy in pixels (default: LINEMOD's, scaled to --size)");
@@ -162,6 +167,9 @@ void add_synth_command(CLI::App& app) {
       ->check(CLI::Range(0.0, 180.0));
   cmd->add_flag("--symmetric", args->symmetric, "mark the object symmetric in models_info.json");
   cmd->add_flag("--jpeg", args->jpeg, "write rgb/ as JPEG instead of PNG");
+  cmd->add_flag("--no-effects", args->no_effects,
+                "Lambertian white light only: no highlights, light colour, blur, noise or JPEG "
+                "re-compression (the plain renders)");
   cmd->add_flag("--quiet", args->quiet, "no progress on stderr");
   cmd->callback([args] { run_synth(*args); });
 }

@@ -2,7 +2,12 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+
 #include "data/dataset.h"
+#include "data_test_util.h"
 
 namespace cullnet::data {
 namespace {
@@ -68,6 +73,7 @@ TEST(Augment, KeypointStaysOnTheMarker) {
   Rng rng(5);
   AugmentOptions opt;
   opt.background_probability = 1.0;
+  opt.occlusion_probability = 0;  // an occluder may hide the marker (Occlusion tests below)
   const BackgroundSource procedural;
   for (int trial = 0; trial < 30; ++trial) {
     pose::Pose p;
@@ -138,6 +144,139 @@ TEST(Background, ProceduralKindsDifferAndAreDeterministic) {
     EXPECT_GT(hi - lo, 10) << "kind " << kind;
   }
   EXPECT_THROW(BackgroundSource("/nonexistent-folder-for-test"), DataError);
+}
+
+// A (w, h) image of random colours saved at `path`.
+void write_random_image(const std::filesystem::path& path, int w, int h, uint64_t seed) {
+  render::Image im(w, h, 3);
+  Rng rng(seed);
+  for (auto& v : im.data) v = static_cast<uint8_t>(rng.below(256));
+  std::filesystem::create_directories(path.parent_path());
+  render::save_image(path.string(), im);
+}
+
+void write_bytes(const std::filesystem::path& path, const std::string& bytes) {
+  std::filesystem::create_directories(path.parent_path());
+  std::ofstream(path, std::ios::binary) << bytes;
+}
+
+// Wallpaper packages nest folders and link one photo under several names; a broken file
+// must not stop training.
+TEST(Background, ReadsAFolderTreeAndSkipsWhatDoesNotDecode) {
+  namespace fs = std::filesystem;
+  testing::TempDir dir;
+  const fs::path root = dir.path();
+  write_random_image(root / "a" / "one.png", 40, 30, 1);
+  write_random_image(root / "a" / "b" / "c" / "two.jpg", 50, 20, 2);
+  write_random_image(root / "THREE.PNG", 30, 30, 3);
+  write_bytes(root / "a" / "garbage.jpg", "this is not an image");
+  // A valid PNG signature with nothing after it: recognised, then fails to decode.
+  write_bytes(root / "b" / "truncated.png", std::string("\x89PNG\r\n\x1a\n", 8) + "xx");
+  write_bytes(root / "notes.txt", "not an image extension");
+  fs::create_symlink(root / "a" / "one.png", root / "b" / "one_link.png");
+  const BackgroundSource src(root.string());
+  std::vector<std::string> names;
+  for (const std::string& f : src.files()) names.push_back(fs::path(f).filename().string());
+  EXPECT_EQ(names, (std::vector<std::string>{"THREE.PNG", "two.jpg", "one.png", "truncated.png"}));
+  EXPECT_EQ(src.image(3), nullptr);  // truncated: skipped at decode time
+  ASSERT_NE(src.image(0), nullptr);
+  EXPECT_EQ(src.image(0)->width, 30);
+  EXPECT_EQ(src.image(0), src.image(0));  // cached
+  // Sampling never returns the undecodable file and is deterministic for the Rng.
+  Rng a(7), b(7);
+  for (int k = 0; k < 20; ++k) {
+    const render::Image x = src.sample(16, 12, a), y = src.sample(16, 12, b);
+    ASSERT_EQ(x.width, 16);
+    ASSERT_EQ(x.data, y.data);
+  }
+  // Several folders separated by ':'.
+  EXPECT_EQ(BackgroundSource((root / "a").string() + ":" + (root / "b").string()).num_files(), 3u);
+  // Nothing decodable: an error naming the folder.
+  testing::TempDir bad;
+  write_bytes(bad.path() / "x" / "garbage.png", "nope");
+  EXPECT_THROW(BackgroundSource(bad.str()), DataError);
+  testing::TempDir truncated;
+  write_bytes(truncated.path() / "t.png", std::string("\x89PNG\r\n\x1a\n", 8));
+  const BackgroundSource only_truncated(truncated.str());
+  Rng r(1);
+  EXPECT_THROW(only_truncated.sample(8, 8, r), DataError);
+}
+
+TEST(Background, DownscalesBigImagesOnLoad) {
+  testing::TempDir dir;
+  render::Image big(400, 100, 3);
+  for (int y = 0; y < 100; ++y)
+    for (int x = 0; x < 400; ++x) {
+      uint8_t* p = big.pixel(x, y);
+      p[0] = x < 200 ? 0 : 200, p[1] = 100, p[2] = static_cast<uint8_t>((x + y) % 2 ? 250 : 50);
+    }
+  render::save_image((dir.path() / "big.png").string(), big);
+  BackgroundLimits limits;
+  limits.max_side = 100;
+  const BackgroundSource src(dir.str(), limits);
+  const auto im = src.image(0);
+  ASSERT_NE(im, nullptr);
+  EXPECT_EQ(im->width, 100);
+  EXPECT_EQ(im->height, 25);
+  // Area average: the checkerboard in blue averages to 150, the halves keep their red.
+  EXPECT_EQ(im->pixel(10, 10)[0], 0);
+  EXPECT_EQ(im->pixel(90, 10)[0], 200);
+  EXPECT_EQ(im->pixel(50, 12)[1], 100);
+  EXPECT_NEAR(im->pixel(30, 12)[2], 150, 1);
+  // Past the cache's budget images are decoded each time, with the same result.
+  limits.cache_bytes = 0;
+  const BackgroundSource uncached(dir.str(), limits);
+  EXPECT_EQ(uncached.image(0)->data, im->data);
+  EXPECT_NE(uncached.image(0), uncached.image(0));
+}
+
+// A red square object (mask) on grey: occluders change pixels inside the object's box and
+// nothing outside their own extent; with probability 0 nothing changes.
+TEST(Occlusion, PastesOverTheObjectOnly) {
+  render::Image im(64, 64, 3, 128), mask(64, 64, 1, 0);
+  for (int y = 20; y < 44; ++y)
+    for (int x = 16; x < 48; ++x) {
+      uint8_t* p = im.pixel(x, y);
+      p[0] = 220, p[1] = 10, p[2] = 10;
+      mask.pixel(x, y)[0] = 255;
+    }
+  AugmentOptions opt;
+  opt.background_probability = 0;
+  opt.hue = 0, opt.saturation = 1, opt.exposure = 1, opt.jitter = 0;
+  const BackgroundSource procedural;
+  int occluded_trials = 0;
+  for (int trial = 0; trial < 20; ++trial) {
+    for (double prob : {0.0, 1.0}) {
+      opt.occlusion_probability = prob;
+      Rng rng(100 + trial);
+      const AugmentParams a = sample_augment(64, 64, opt, rng);
+      EXPECT_EQ(a.occlude, prob == 1.0);
+      render::Image out, out_mask;
+      const ImageTransform T = augment(im, mask, 64, 64, a, opt, &procedural, rng, out, out_mask);
+      EXPECT_EQ(T.sx, 1.0);
+      EXPECT_EQ(T.bx, 0.0);
+      EXPECT_EQ(out_mask.data, mask.data);  // the object's mask is kept
+      int changed_inside = 0;
+      for (int y = 20; y < 44; ++y)
+        for (int x = 16; x < 48; ++x)
+          changed_inside += !std::equal(out.pixel(x, y), out.pixel(x, y) + 3, im.pixel(x, y));
+      if (prob == 0) {
+        EXPECT_EQ(out.data, im.data);
+      } else {
+        // An occluder of >= 10 % of the box is centred in it (part may hang outside).
+        EXPECT_GT(changed_inside, 10) << "trial " << trial;
+        ++occluded_trials;
+      }
+    }
+  }
+  EXPECT_EQ(occluded_trials, 20);
+  // No mask, no occluders.
+  render::Image copy = im;
+  Rng rng(1);
+  paste_occluders(copy, render::Image(64, 64, 1, 0), opt, &procedural, rng);
+  EXPECT_EQ(copy.data, im.data);
+  opt.occlusion_min = 0.6, opt.occlusion_max = 0.5;
+  EXPECT_THROW(paste_occluders(copy, mask, opt, &procedural, rng), std::invalid_argument);
 }
 
 }  // namespace

@@ -99,6 +99,7 @@ TEST_F(LoaderTest, KeypointsFollowTheAugmentation) {
   LoaderOptions o = small_options(2);
   o.augment_options.hue = 0;
   o.augment_options.background_probability = 0.5;
+  o.augment_options.occlusion_probability = 0;  // occluders may hide the marker
   Loader loader(ds_, o);
   int checked = 0;
   for (int epoch = 0; epoch < 3; ++epoch) {
@@ -124,6 +125,49 @@ TEST_F(LoaderTest, KeypointsFollowTheAugmentation) {
   EXPECT_GT(checked, 20);
 }
 
+// Occluders (probability 1) change the object's pixels but not K, the keypoint targets or
+// the mask; probability 0 gives the batches of a loader without occlusion.
+TEST_F(LoaderTest, OcclusionChangesObjectPixelsNotTargets) {
+  LoaderOptions plain = small_options(0);
+  plain.augment_options.occlusion_probability = 0;
+  // The marker objects are only a few pixels wide: occluders the size of their box.
+  plain.augment_options.occlusion_min = plain.augment_options.occlusion_max = 1.0;
+  LoaderOptions occluded = plain;
+  occluded.augment_options.occlusion_probability = 1;
+  Loader a(ds_, plain), b(ds_, occluded);
+  const std::vector<Batch> ba = epoch_batches(a, 0), bb = epoch_batches(b, 0);
+  ASSERT_EQ(ba.size(), bb.size());
+  int images = 0, changed_images = 0;
+  for (size_t i = 0; i < ba.size(); ++i) {
+    ASSERT_EQ(ba[i].samples, bb[i].samples);
+    for (int n = 0; n < ba[i].size(); ++n) {
+      EXPECT_EQ(ba[i].K[n].fx, bb[i].K[n].fx);
+      EXPECT_EQ(ba[i].K[n].cx, bb[i].K[n].cx);
+      EXPECT_EQ(ba[i].targets[n][0].keypoints, bb[i].targets[n][0].keypoints);
+      int changed = 0, object = 0;
+      for (int y = 0; y < plain.height; ++y)
+        for (int x = 0; x < plain.width; ++x) {
+          EXPECT_EQ(ba[i].masks.at(n, 0, y, x), bb[i].masks.at(n, 0, y, x));
+          if (ba[i].masks.at(n, 0, y, x) == 0) continue;
+          ++object;
+          for (int c = 0; c < 3; ++c)
+            if (ba[i].images.at(n, c, y, x) != bb[i].images.at(n, c, y, x)) {
+              ++changed;
+              break;
+            }
+        }
+      if (object == 0) continue;  // shifted out of view
+      ++images;
+      changed_images += changed > 0;
+    }
+  }
+  EXPECT_GT(images, 5);
+  EXPECT_EQ(changed_images, images);
+  LoaderOptions bad = plain;
+  bad.augment_options.occlusion_probability = 1.5;
+  EXPECT_THROW(Loader(ds_, bad), std::invalid_argument);
+}
+
 TEST_F(LoaderTest, BadImageIsReportedByNext) {
   const std::string bad = ds_.samples[3].image_path;
   render::save_image(bad, render::Image(20, 20, 3));  // wrong size
@@ -139,6 +183,27 @@ TEST_F(LoaderTest, BadImageIsReportedByNext) {
     EXPECT_NE(std::string(e.what()).find("20x20"), std::string::npos) << e.what();
   }
   EXPECT_TRUE(loader.next(b));  // the loader goes on with the next batch
+}
+
+// Decoded images and masks are kept: a later epoch reads no file (here they are gone) and
+// gives the batches that decoding again gives; with cache_bytes 0 every epoch decodes.
+TEST_F(LoaderTest, KeepsDecodedImagesWithinItsBudget) {
+  LoaderOptions o = small_options(2);
+  Loader cached(ds_, o);
+  o.cache_bytes = 0;
+  Loader uncached(ds_, o);
+  epoch_batches(cached, 0);  // decodes every sample once
+  const auto reference = epoch_batches(uncached, 1);
+  for (const Sample& s : ds_.samples) {
+    std::filesystem::remove(s.image_path);
+    for (const Instance& inst : s.instances) std::filesystem::remove(inst.mask_visib_path);
+  }
+  const auto again = epoch_batches(cached, 1);
+  ASSERT_EQ(again.size(), reference.size());
+  for (size_t i = 0; i < again.size(); ++i) expect_same(again[i], reference[i]);
+  uncached.start_epoch(2);
+  Batch b;
+  EXPECT_THROW(uncached.next(b), std::runtime_error);
 }
 
 TEST_F(LoaderTest, StopsCleanlyMidEpoch) {

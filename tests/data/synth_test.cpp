@@ -112,6 +112,51 @@ TEST(Synth, SameSeedSameFiles) {
   EXPECT_NE(ta.at("train/000001/rgb/000000.png"), tc.at("train/000001/rgb/000000.png"));
 }
 
+// The look (highlights, light colour, blur, noise, JPEG) changes the pixels but not the
+// geometry: views, masks and ground truth are those of the plain render of the same seed.
+TEST(Synth, EffectsChangePixelsNotGeometry) {
+  TempDir a, b;
+  SynthOptions plain = small_options(4);
+  plain.effects = false;
+  SynthOptions look = small_options(4);
+  look.jpeg_probability = 1.0;
+  synthesize(coloured_box(), a.str(), plain);
+  synthesize(coloured_box(), b.str(), look);
+  const auto ta = tree(a.path()), tb = tree(b.path());
+  ASSERT_EQ(ta.size(), tb.size());
+  int rgb = 0;
+  for (const auto& [name, bytes] : ta) {
+    if (name.find("/rgb/") != std::string::npos) {
+      EXPECT_NE(bytes, tb.at(name)) << name;
+      ++rgb;
+    } else {
+      EXPECT_EQ(bytes, tb.at(name)) << name;  // masks, scene_gt, camera, models
+    }
+  }
+  EXPECT_EQ(rgb, plain.count);
+  look.jpeg_quality_min = 0;
+  EXPECT_THROW(synthesize(coloured_box(), b.str(), look), std::invalid_argument);
+}
+
+// --backgrounds reads a folder tree and skips files that are not images.
+TEST(Synth, BackgroundsFromAFolderTree) {
+  TempDir bg, out;
+  render::Image photo(80, 60, 3);
+  for (int y = 0; y < 60; ++y)
+    for (int x = 0; x < 80; ++x) {
+      uint8_t* p = photo.pixel(x, y);
+      p[0] = static_cast<uint8_t>(3 * x), p[1] = static_cast<uint8_t>(4 * y), p[2] = 60;
+    }
+  fs::create_directories(bg.path() / "nature" / "deep");
+  render::save_image((bg.path() / "nature" / "deep" / "photo.jpg").string(), photo);
+  std::ofstream(bg.path() / "nature" / "broken.png") << "not a png";
+  SynthOptions opt = small_options(3);
+  opt.count = 2;
+  opt.backgrounds = bg.str();
+  const SynthSummary sum = synthesize(coloured_box(), out.str(), opt);
+  EXPECT_EQ(sum.train + sum.test, 2);
+}
+
 TEST(Synth, FeedsTheLoader) {
   TempDir dir;
   synthesize(coloured_box(), dir.str(), small_options(2));

@@ -210,5 +210,132 @@ TEST(Renderer, BadInputThrows) {
                std::invalid_argument);
 }
 
+// Blinn-Phong: a quad facing the camera, lit from the camera, has n . h = 1 at the image
+// centre: the highlight adds `specular` there and falls off away from it; the light's
+// colour scales every term.
+TEST(Renderer, SpecularHighlightAndLightColour) {
+  const pose::Mesh quad = make_grid_quad(0.2, 0.2, 2, 2);
+  const Eigen::Vector3f albedo(0.4f, 0.4f, 0.4f);
+  Light light;
+  light.ambient = 0.0f;
+  light.diffuse = 0.5f;
+  light.direction = {0, 0, -1};
+  const Image bg(640, 480, 3, 40);
+  Renderer r;
+  RenderResult matte, glossy;
+  const std::vector<RenderObject> objs = {object(quad, make_pose({0, 0, 0}, {0, 0, 1}), albedo)};
+  r.render(bg, vga_camera(), objs, light, matte);
+  light.specular = 0.5f;
+  light.shininess = 100.0f;
+  r.render(bg, vga_camera(), objs, light, glossy);
+  const int cx = static_cast<int>(std::lround(vga_camera().cx)),
+            cy = static_cast<int>(std::lround(vga_camera().cy));
+  EXPECT_EQ(matte.rgb.pixel(cx, cy)[0], 51);                  // 255 * 0.4 * 0.5
+  EXPECT_NEAR(glossy.rgb.pixel(cx, cy)[0], 51 + 127.5, 1.0);  // + 255 * 0.5
+  // 90 px off centre (f = 500) the half vector is 5.1 degrees off n: cos^100 = 0.67 of
+  // the peak.
+  EXPECT_LT(glossy.rgb.pixel(cx + 90, cy)[0], glossy.rgb.pixel(cx, cy)[0] - 20);
+  EXPECT_GT(glossy.rgb.pixel(cx + 90, cy)[0], matte.rgb.pixel(cx + 90, cy)[0] + 50);
+  EXPECT_EQ(glossy.rgb.pixel(10, 10)[0], 40);  // background untouched
+  EXPECT_EQ(glossy.full_masks[0].count(), matte.full_masks[0].count());
+  // A light from behind the face gives no highlight (ambient only).
+  light.direction = {0, 0, 1};
+  light.ambient = 0.25f;
+  r.render(bg, vga_camera(), objs, light, glossy);
+  EXPECT_NEAR(glossy.rgb.pixel(cx, cy)[0], 25.5, 1.0);  // 255 * 0.4 * 0.25
+  // Warm light: red up, blue down.
+  light.direction = {0, 0, -1};
+  light.ambient = 0;
+  light.specular = 0;
+  light.color = {1.5f, 1.0f, 0.5f};
+  r.render(bg, vga_camera(), objs, light, glossy);
+  EXPECT_NEAR(glossy.rgb.pixel(cx, cy)[0], 76.5, 1.0);  // 51 * 1.5
+  EXPECT_EQ(glossy.rgb.pixel(cx, cy)[1], 51);
+  EXPECT_NEAR(glossy.rgb.pixel(cx, cy)[2], 25.5, 1.0);
+  light.shininess = 0;
+  EXPECT_THROW(r.render(bg, vga_camera(), objs, light, glossy), std::invalid_argument);
+}
+
+// A half black, half white image with a flat grey band.
+Image edge_image() {
+  Image im(64, 48, 3);
+  for (int y = 0; y < 48; ++y)
+    for (int x = 0; x < 64; ++x)
+      for (int c = 0; c < 3; ++c) im.pixel(x, y)[c] = y >= 40 ? 128 : (x < 32 ? 0 : 255);
+  return im;
+}
+
+TEST(SensorEffects, BlurSoftensEdgesOnly) {
+  Image im = edge_image();
+  gaussian_blur(im, 0.0);
+  EXPECT_EQ(im.data, edge_image().data);  // sigma 0: unchanged
+  gaussian_blur(im, 1.0);
+  EXPECT_GT(im.pixel(31, 10)[0], 20);   // the dark side of the edge brightens
+  EXPECT_LT(im.pixel(32, 10)[0], 235);  // the bright side darkens
+  EXPECT_EQ(im.pixel(5, 10)[0], 0);     // far from edges: unchanged
+  EXPECT_EQ(im.pixel(60, 20)[1], 255);
+  EXPECT_EQ(im.pixel(10, 45)[2], 128);
+  EXPECT_THROW(gaussian_blur(im, -1), std::invalid_argument);
+}
+
+TEST(SensorEffects, NoiseIsDeterministicPerSeedWithTheGivenSigma) {
+  Image a(200, 100, 3, 128), b = a, c = a;
+  add_noise(a, 5.0, 11);
+  add_noise(b, 5.0, 11);
+  add_noise(c, 5.0, 12);
+  EXPECT_EQ(a.data, b.data);
+  EXPECT_NE(a.data, c.data);
+  double sum = 0, sq = 0;
+  for (uint8_t v : a.data) sum += v - 128.0, sq += (v - 128.0) * (v - 128.0);
+  const double n = static_cast<double>(a.data.size());
+  EXPECT_NEAR(sum / n, 0.0, 0.1);
+  EXPECT_NEAR(std::sqrt(sq / n - (sum / n) * (sum / n)), 5.0, 0.3);  // rounding adds 1/12
+  Image d(20, 10, 3, 128);
+  add_noise(d, 0.0, 11);
+  EXPECT_EQ(d.data, Image(20, 10, 3, 128).data);
+}
+
+TEST(SensorEffects, JpegRecompressionLosesDetail) {
+  Image im = edge_image();
+  add_noise(im, 20.0, 3);
+  const Image noisy = im;
+  jpeg_recompress(im, 0);
+  EXPECT_EQ(im.data, noisy.data);
+  jpeg_recompress(im, 30);
+  double diff = 0;
+  for (size_t i = 0; i < im.data.size(); ++i) diff += std::abs(im.data[i] - noisy.data[i]);
+  EXPECT_GT(diff / static_cast<double>(im.data.size()), 2.0);
+  EXPECT_THROW(jpeg_recompress(im, 101), std::invalid_argument);
+}
+
+// The composite of apply_sensor_effects: the same seed gives the same bytes; each effect
+// on its own changes the image.
+TEST(SensorEffects, AllTogetherDeterministic) {
+  const Image src = edge_image();
+  auto run = [&](SensorEffects e) {
+    Image im = src;
+    apply_sensor_effects(im, e);
+    return im.data;
+  };
+  SensorEffects e;
+  EXPECT_EQ(run(e), src.data);
+  e.blur_sigma = 0.7, e.noise_sigma = 3, e.jpeg_quality = 80, e.seed = 5;
+  EXPECT_EQ(run(e), run(e));
+  SensorEffects only = {};
+  only.blur_sigma = 0.7;
+  EXPECT_NE(run(only), src.data);
+  only = {};
+  only.noise_sigma = 3;
+  EXPECT_NE(run(only), src.data);
+  only = {};
+  only.jpeg_quality = 80;
+  only.seed = 5;
+  Image noisy = src;
+  add_noise(noisy, 10, 1);
+  Image re = noisy;
+  apply_sensor_effects(re, only);
+  EXPECT_NE(re.data, noisy.data);
+}
+
 }  // namespace
 }  // namespace cullnet::render
