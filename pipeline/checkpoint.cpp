@@ -43,6 +43,14 @@ void write_counters(nn::TensorFile& file, const TrainCounters& c) {
   file.metadata["train/iteration"] = std::to_string(c.iteration);
   file.metadata["train/seed"] = std::to_string(c.seed);
   if (c.stage > 0) file.metadata["train/stage"] = std::to_string(c.stage);
+  if (!c.plan.empty()) {
+    file.metadata["train/plan_iterations"] = std::to_string(c.plan.iterations);
+    file.metadata["train/plan_stage2"] = std::to_string(c.plan.stage2_iteration);
+    std::string steps;
+    for (int64_t v : c.plan.lr_steps) steps += (steps.empty() ? "" : ",") + std::to_string(v);
+    file.metadata["train/plan_lr_steps"] = steps;
+    file.metadata["train/plan_scaled"] = c.plan.scaled ? "1" : "0";
+  }
 }
 
 TrainCounters read_counters(const nn::TensorFile& file, const std::string& source,
@@ -61,6 +69,28 @@ TrainCounters read_counters(const nn::TensorFile& file, const std::string& sourc
   c.seed = parse_u64(file, "train/seed", source);
   if (file.metadata.count("train/stage"))
     c.stage = static_cast<int>(parse_u64(file, "train/stage", source));
+  if (file.metadata.count("train/plan_iterations")) {
+    c.plan.iterations = static_cast<int64_t>(parse_u64(file, "train/plan_iterations", source));
+    const std::string& s2 = file.metadata.at("train/plan_stage2");
+    c.plan.stage2_iteration =
+        s2 == "-1" ? -1 : static_cast<int64_t>(parse_u64(file, "train/plan_stage2", source));
+    std::stringstream steps(file.metadata.count("train/plan_lr_steps")
+                                ? file.metadata.at("train/plan_lr_steps")
+                                : std::string());
+    std::string item;
+    while (std::getline(steps, item, ',')) {
+      char* end = nullptr;
+      const long long v = std::strtoll(item.c_str(), &end, 10);
+      if (item.empty() || end != item.c_str() + item.size() || v < 0 ||
+          (!c.plan.lr_steps.empty() && v <= c.plan.lr_steps.back()))
+        throw nn::FormatError(source + ": metadata 'train/plan_lr_steps' = '" +
+                              file.metadata.at("train/plan_lr_steps") +
+                              "' is not an ascending list of counts");
+      c.plan.lr_steps.push_back(v);
+    }
+    c.plan.scaled =
+        file.metadata.count("train/plan_scaled") && file.metadata.at("train/plan_scaled") == "1";
+  }
   return c;
 }
 
@@ -106,6 +136,14 @@ TrainCounters Checkpointer::start(bool resume, const std::vector<nn::NamedTensor
   // Only now that everything has been read and checked: bad input leaves no folder behind.
   if (writer_) std::filesystem::create_directories(std::filesystem::path(path_).parent_path());
   return counters;
+}
+
+TrainCounters Checkpointer::peek(bool resume) const {
+  TrainCounters counters;
+  counters.kind = run_.kind;
+  counters.seed = run_.seed;
+  if (!resume || !std::filesystem::exists(path_)) return counters;
+  return read_counters(nn::load_tensor_file(path_), path_, run_.kind);
 }
 
 void Checkpointer::save(const std::vector<nn::NamedTensor>& tensors, const nn::Sgd& sgd,

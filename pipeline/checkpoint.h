@@ -20,6 +20,7 @@
 #include "nn/io/tensor_file.h"
 #include "nn/optim/sgd.h"
 #include "pipeline/distributed.h"
+#include "pipeline/schedule_plan.h"
 
 namespace cullnet::pipeline {
 
@@ -32,10 +33,14 @@ struct TrainCounters {
   // The loss stage reached, for trainers with a staged loss (KPN: 1 or 2, which a time
   // budget may switch early); 0: none. Written only when > 0.
   int stage = 0;
+  // The schedule in iterations (pipeline/schedule_plan.h), once a trainer has fixed it (a
+  // time budget shortens it after a warm-up); empty: not fixed yet. A resumed run keeps it.
+  SchedulePlan plan;
 };
 
-// Metadata keys: train/kind, train/epoch, train/batch, train/iteration, train/seed, and
-// train/stage when counters.stage > 0.
+// Metadata keys: train/kind, train/epoch, train/batch, train/iteration, train/seed,
+// train/stage when counters.stage > 0, and train/plan_iterations, train/plan_stage2,
+// train/plan_lr_steps (comma-separated), train/plan_scaled when the plan is not empty.
 void write_counters(nn::TensorFile& file, const TrainCounters& counters);
 // Throws nn::FormatError naming `source` when a key is missing or not a number, or when
 // the kind differs from `expected_kind`. A missing train/stage reads as 0.
@@ -69,6 +74,10 @@ class Checkpointer {
   // no output before start() has checked its input).
   TrainCounters start(bool resume, const std::vector<nn::NamedTensor>& tensors, nn::Sgd& sgd,
                       Communicator& comm) const;
+
+  // The counters of the checkpoint when `resume` and it exists (nothing is applied), so a
+  // trainer can rebuild its schedule before start(); otherwise default counters.
+  TrainCounters peek(bool resume) const;
 
   // Writes the network metadata, train/global_batch, every tensor, the SGD state and the
   // counters into the checkpoint, atomically. Does nothing when not the writer.

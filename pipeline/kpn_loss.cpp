@@ -1,5 +1,6 @@
 #include "pipeline/kpn_loss.h"
 
+#include <algorithm>
 #include <cmath>
 #include <map>
 #include <stdexcept>
@@ -49,7 +50,8 @@ KpnScaleTargets KpnLoss::build_targets(const nn::Tensor& output,
 
   KpnScaleTargets t;
   t.grid = G;
-  std::map<std::tuple<int64_t, int64_t, int64_t>, size_t> index;  // (n, i, j) -> cells
+  std::vector<std::vector<Eigen::Matrix2Xd>> truth(static_cast<size_t>(N));  // pixels
+  std::map<std::tuple<int64_t, int64_t, int64_t>, size_t> index;             // (n, i, j) -> cells
   for (int64_t n = 0; n < N; ++n) {
     for (const KpnInstance& inst : instances[static_cast<size_t>(n)]) {
       const int64_t K = inst.keypoints.cols();
@@ -62,6 +64,7 @@ KpnScaleTargets KpnLoss::build_targets(const nn::Tensor& output,
                                     " outside [0, " + std::to_string(channels_of(K, C)) + ")");
       if (!inst.keypoints.allFinite())
         throw std::invalid_argument("KPN loss: non-finite ground-truth keypoints");
+      truth[static_cast<size_t>(n)].push_back(inst.keypoints);
       // Responsible cell: the one containing the projected centre (keypoint 0).
       const double gx = inst.keypoints(0, 0) / cell, gy = inst.keypoints(1, 0) / cell;
       const int64_t j = static_cast<int64_t>(std::floor(gx));
@@ -94,6 +97,30 @@ KpnScaleTargets KpnLoss::build_targets(const nn::Tensor& output,
         t.cells[it->second] = std::move(c);
     }
   }
+  if (options_.noobj_target == KpnConfidenceTarget::kPaper) {
+    // Eq. 6 as the paper writes it: every cell's target is eq. 1 of its own keypoints.
+    const float* o = output.data();
+    const int64_t plane = G * G, K = options_.keypoints;
+    const pose::ConfidenceParams params{options_.alpha, options_.d_th};
+    t.noobj_confidence.assign(static_cast<size_t>(N * plane), 0.f);
+    Eigen::Matrix2Xd predicted(2, K);
+    for (int64_t n = 0; n < N; ++n) {
+      if (truth[static_cast<size_t>(n)].empty()) continue;
+      for (int64_t p = 0; p < plane; ++p) {
+        const int64_t i = p / G, j = p % G, base = n * C * plane + p;
+        for (int64_t k = 0; k < K; ++k) {
+          double x = o[base + (2 * k) * plane], y = o[base + (2 * k + 1) * plane];
+          if (k == 0) x = sigmoid(x), y = sigmoid(y);  // kpn_loss.h: the centre's offset
+          predicted(0, k) = (static_cast<double>(j) + x) * cell;
+          predicted(1, k) = (static_cast<double>(i) + y) * cell;
+        }
+        double c = 0;
+        for (const Eigen::Matrix2Xd& g : truth[static_cast<size_t>(n)])
+          if (g.cols() == K) c = std::max(c, pose::keypoint_confidence(predicted, g, params));
+        t.noobj_confidence[static_cast<size_t>(n * plane + p)] = static_cast<float>(c);
+      }
+    }
+  }
   return t;
 }
 
@@ -114,7 +141,11 @@ double kpn_scale_loss(const T* out, int64_t N, int64_t C, int64_t G, int64_t key
   for (const auto& c : targets.cells)
     responsible[static_cast<size_t>(c.n * plane + c.i * G + c.j)] = 1;
 
-  // Eq. 6, no-object part: every non-responsible cell's confidence towards 0.
+  // Eq. 6, no-object part: every non-responsible cell's confidence towards c^(b): 0
+  // (kZero), or the detached eq. 1 of its own keypoints (kPaper, built with the targets).
+  const bool paper = !targets.noobj_confidence.empty();
+  if (paper && static_cast<int64_t>(targets.noobj_confidence.size()) != N * plane)
+    throw std::invalid_argument("KPN loss: no-object targets for another output size");
   double noobj = 0;
   if (n_noobj > 0) {
     const double w = options.lambda_noobj / static_cast<double>(n_noobj);
@@ -123,8 +154,12 @@ double kpn_scale_loss(const T* out, int64_t N, int64_t C, int64_t G, int64_t key
         if (responsible[static_cast<size_t>(n * plane + p)]) continue;
         const int64_t q = (n * C + conf_ch) * plane + p;
         const T s = sigmoid(out[q]);
-        noobj += static_cast<double>(s * s);
-        if (grad != nullptr && stage2) grad[q] = T(2 * w) * s * s * (T(1) - s);
+        const T c_b =
+            paper ? static_cast<T>(targets.noobj_confidence[static_cast<size_t>(n * plane + p)])
+                  : T(0);
+        const T d = s - c_b;
+        noobj += static_cast<double>(d * d);
+        if (grad != nullptr && stage2) grad[q] = T(2 * w) * d * s * (T(1) - s);
       }
     }
     noobj /= static_cast<double>(n_noobj);

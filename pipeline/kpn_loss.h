@@ -15,13 +15,18 @@
 // and B the other cells, over the whole batch:
 //   L_pt    = 1/|R| sum_{r in R} sum_k |x_k(r) - x^_k(r)|^2            (eq. 5, grid units)
 //   L_obj   = 1/|R| sum_{r in R} (sigmoid(o_conf(r)) - c^(r))^2           (eq. 6, object)
-//   L_noobj = 1/|B| sum_{b in B} sigmoid(o_conf(b))^2                     (eq. 6, no object)
+//   L_noobj = 1/|B| sum_{b in B} (sigmoid(o_conf(b)) - c^(b))^2          (eq. 6, no object)
 //   L_id    = 1/|R| sum_{r in R} -log softmax(o_cls(r))[class(r)]        (eq. 7)
 //   L       = sum over scales of lambda_pt L_pt + lambda_obj L_obj + lambda_noobj L_noobj
 //             + lambda_id L_id                                            (eq. 4)
 // c^(r) is the confidence function of eq. 1 (pose/confidence.h) of the predicted keypoints
 // against the ground truth, in pixels of the network input, averaged over the keypoints.
 // It is a target: no gradient flows through it (as in YOLO-6D).
+// c^(b) of a no-object cell depends on KpnConfidenceTarget: kPaper (eq. 6 as written and
+// as the authors' code does it) gives it eq. 1 of that cell's own predicted keypoints
+// against the image's object (the best match when there are several), so a cell whose
+// keypoints happen to land on the object is not pushed to 0; kZero (YOLO-6D's form) uses
+// c^(b) = 0.
 // Staged schedule (paper: 50 + 50 epochs): stage 1 uses only L_pt and L_id (the
 // predictions are too poor for a meaningful confidence target), stage 2 all terms.
 #pragma once
@@ -41,6 +46,9 @@ struct KpnInstance {
   int class_id = 0;
 };
 
+// The confidence target of the no-object cells (eq. 6): see the header comment.
+enum class KpnConfidenceTarget { kZero, kPaper };
+
 struct KpnLossOptions {
   // Our defaults. The per-count normalisation of eq. 6 gives each of the |B| no-object
   // cells 1/|B| of lambda_noobj, against 1/|R| of lambda_obj for an object cell; with
@@ -55,6 +63,9 @@ struct KpnLossOptions {
   double lambda_obj = 5.0;
   double lambda_noobj = 30.0;
   double lambda_id = 1.0;
+  // kZero with lambda_obj 5 / lambda_noobj 30 is our default; the paper's loss is kPaper
+  // with lambda_obj = lambda_noobj = 1 (`train-kpn --conf-loss paper`).
+  KpnConfidenceTarget noobj_target = KpnConfidenceTarget::kZero;
   int stage = 2;       // 1: L_pt + L_id; 2: all terms
   double alpha = 2.0;  // eq. 1 sharpness
   double d_th = 30.0;  // eq. 1 distance threshold, pixels of the network input
@@ -79,6 +90,10 @@ struct KpnScaleTargets {
     int class_id = 0;
   };
   std::vector<Cell> cells;  // responsible cells, unique (n, i, j)
+  // kPaper only: c^(b) of every cell (N, G, G), eq. 1 of the cell's predicted keypoints
+  // against the image's objects (the best match), from the output the targets were built
+  // from (detached); empty under kZero (c^(b) = 0).
+  std::vector<float> noobj_confidence;
 };
 
 class KpnLoss {

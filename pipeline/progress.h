@@ -30,6 +30,8 @@ class ProgressBar {
   void update(int64_t iteration, int64_t items, const Terms& terms);
   // Ends the line.
   void finish();
+  // The run's total changed (a schedule fitted to a time budget).
+  void set_total(int64_t total) { total_ = total; }
 
   // "1:02:03" or "02:03".
   static std::string format_duration(double seconds);

@@ -12,6 +12,7 @@
 #include "nn/optim/sgd.h"
 #include "pipeline/checkpoint.h"
 #include "pipeline/progress.h"
+#include "pipeline/schedule_plan.h"
 
 namespace cullnet::pipeline {
 namespace fs = std::filesystem;
@@ -59,6 +60,7 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   const std::string log_path = (fs::path(o.out_dir) / "kpn_log.jsonl").string();
 
   const data::Dataset dataset = data::read_bop(o.dataset, o.split);
+  if (root) std::fprintf(stderr, "%s\n", data::summary_line(dataset).c_str());
   if (dataset.samples.empty())
     throw std::invalid_argument("train-kpn: split '" + o.split + "' of '" + o.dataset +
                                 "' has no images");
@@ -81,19 +83,8 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   net.set_input_gradient(false);  // only the parameters learn
   std::vector<nn::NamedTensor> tensors = net.collect();
 
-  nn::SgdOptions so;
-  so.momentum = o.momentum;
-  so.weight_decay = o.weight_decay;
-  so.schedule.lr0 = o.lr;
-  so.schedule.gamma = 0.1;
-  so.schedule.milestones.assign(o.lr_steps.begin(), o.lr_steps.end());
-  so.schedule.unit = nn::ScheduleUnit::kEpoch;
-  nn::Sgd sgd(tensors, so);
-
   const Checkpointer checkpoint(ckpt, root ? log_path : std::string(),
                                 {"kpn", o.seed, plan.global, net.metadata()}, root);
-  TrainCounters counters = checkpoint.start(o.resume, tensors, sgd, comm);
-  auto save_checkpoint = [&]() { checkpoint.save(tensors, sgd, counters); };
 
   data::LoaderOptions lo;
   lo.width = lo.height = static_cast<int>(o.input_size);
@@ -101,19 +92,43 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   lo.shard_index = comm.rank();
   lo.shard_count = comm.size();
   lo.workers = o.workers;
+  lo.cache_bytes = static_cast<size_t>(std::max(0.0, o.cache_gb) * double(size_t{1} << 30));
   lo.shuffle = true;
   lo.drop_last = static_cast<int>(dataset.samples.size()) >= o.batch_size;
   lo.augment = o.augment;
+  lo.backgrounds = o.backgrounds;
+  lo.augment_options.occlusion_probability = o.occlusion;
   lo.seed = o.seed;
   data::Loader loader(dataset, lo);
+  const int epochs = o.epochs_stage1 + o.epochs_stage2;
+  const int64_t per_epoch = loader.batches_per_epoch();
+
+  // The schedule in iterations (pipeline/schedule_plan.h): the epoch schedule, or the one a
+  // resumed run fixed. With a time budget and no fixed plan yet, the epoch schedule runs
+  // for a warm-up and is then fitted to what the budget allows (below).
+  const SchedulePlan full = epoch_plan(per_epoch, epochs, o.epochs_stage1, o.lr_steps);
+  const TrainCounters peeked = checkpoint.peek(o.resume);
+  SchedulePlan schedule = peeked.plan.empty() ? full : peeked.plan;
+  const bool fit_pending = peeked.plan.empty() && o.max_seconds > 0;
+
+  nn::SgdOptions so;
+  so.momentum = o.momentum;
+  so.weight_decay = o.weight_decay;
+  so.schedule.lr0 = o.lr;
+  so.schedule.gamma = 0.1;
+  so.schedule.milestones = schedule.lr_steps;
+  so.schedule.unit = nn::ScheduleUnit::kIteration;
+  nn::Sgd sgd(tensors, so);
+
+  TrainCounters counters = checkpoint.start(o.resume, tensors, sgd, comm);
+  if (!fit_pending) counters.plan = schedule;
+  auto save_checkpoint = [&]() { checkpoint.save(tensors, sgd, counters); };
 
   KpnLossOptions lopt = o.loss;
   lopt.keypoints = cfg.keypoints;
   KpnLoss loss(lopt);
 
-  const int epochs = o.epochs_stage1 + o.epochs_stage2;
-  const int64_t per_epoch = loader.batches_per_epoch();
-  ProgressBar bar("train-kpn", epochs * per_epoch, counters.iteration,
+  ProgressBar bar("train-kpn", schedule.iterations, counters.iteration,
                   root && o.progress ? stderr : nullptr);
   JsonlLog log(root ? log_path : std::string(), o.resume);
   if (root && (o.progress || comm.size() > 1))
@@ -126,25 +141,31 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   nn::Tensor micro_images;  // (m, 3, S, S): one micro-batch of the rank's batch
   GradientAccumulator accumulator;
   std::vector<std::vector<KpnInstance>> instances;
-  while (counters.epoch < epochs) {
-    // A stage 2 started early by the time budget (below) stays on; the checkpoint keeps it.
-    int stage = std::max(counters.epoch < o.epochs_stage1 ? 1 : 2, counters.stage);
-    counters.stage = stage;
-    loss.set_stage(stage);
+  const WarmupWindow warmup;
+  std::chrono::steady_clock::time_point warmup_start = start;
+  // The step at which the current rate window began (-1: the warm-up has not begun).
+  int64_t warmup_it = counters.plan.empty() ? -1 : counters.iteration;
+  std::chrono::steady_clock::time_point last_fit = start;  // the latest (re)fit
+  // Ends the run after the step just taken: checkpoint, weights, result.
+  auto finish_run = [&](bool finished) {
+    bar.finish();
+    save_checkpoint();
+    if (root) nn::models::save_network(weights, net);
+    result.iterations = counters.iteration;
+    result.weights_path = weights;
+    result.finished = finished;
+    return result;
+  };
+  while (counters.epoch < epochs && counters.iteration < schedule.iterations) {
     sgd.set_epoch(counters.epoch);
     loader.start_epoch(static_cast<int>(counters.epoch), static_cast<int>(counters.batch));
     auto step_start = std::chrono::steady_clock::now();
     while (loader.next(batch)) {
-      // With a time budget, stage 2 starts at the latest when half of it is spent, so a run
-      // cut short still trains the confidence (a time-dependent switch: such runs resume
-      // exactly only from checkpoints written after it, which record stage 2).
-      if (stage == 1 && o.max_seconds > 0 &&
-          any_rank(comm,
-                   std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() >
-                       0.5 * o.max_seconds)) {
-        stage = counters.stage = 2;
-        loss.set_stage(2);
-      }
+      // Stage 1 (keypoints + class) until the plan's switch, then every term (eq. 4).
+      const int stage =
+          schedule.stage2_iteration >= 0 && counters.iteration >= schedule.stage2_iteration ? 2 : 1;
+      counters.stage = stage;
+      loss.set_stage(stage);
       // The rank's batch in micro-batches of m images (a final one may be smaller); each
       // one's gradient lands in grad, summed over micro-batches by the accumulator.
       const int64_t n_images = batch.size();
@@ -222,18 +243,64 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
         result.iterations = counters.iteration;
         return result;
       }
+      // The budget: the rate over the warm-up's steps (skip, skip + measure] fixes the plan,
+      // and every refit_s seconds the rate since the warm-up fits it again (a shared
+      // machine's speed changes), so that the schedule ends within the budget.
+      if (o.max_seconds > 0 && (fit_pending || schedule.scaled)) {
+        const bool first = counters.plan.empty();
+        if (first && counters.iteration == warmup.skip)
+          warmup_start = now, warmup_it = counters.iteration;
+        const double since = std::chrono::duration<double>(now - warmup_start).count();
+        const double refit_s = std::max(30.0, 0.02 * o.max_seconds);
+        if ((first && counters.iteration == warmup.skip + warmup.measure) ||
+            (!first && warmup_it >= 0 &&
+             now - last_fit >= std::chrono::duration<double>(refit_s))) {
+          // The rate over the whole run so far, not the last interval: a burst of other
+          // work on a shared machine must not pull an lr step forward for good.
+          std::vector<double> m = {
+              static_cast<double>(counters.iteration - warmup_it) / since,
+              o.max_seconds - std::chrono::duration<double>(now - start).count()};
+          comm.average(m);  // every rank fixes the same plan
+          const SchedulePlan before = schedule;
+          schedule = first ? fit_plan(full, counters.iteration, m[0], m[1])
+                           : refit_plan(schedule, full, counters.iteration, m[0], m[1]);
+          counters.plan = schedule;
+          last_fit = now;
+          if (schedule.lr_steps != before.lr_steps) {
+            nn::StepSchedule fitted = so.schedule;
+            fitted.milestones = schedule.lr_steps;
+            sgd.set_schedule(fitted);
+          }
+          bar.set_total(schedule.iterations);
+          const std::string what =
+              (schedule.scaled ? "shortened to " : "the epoch schedule fits: ") +
+              schedule.describe() +
+              (schedule.scaled ? " (epoch schedule: " + full.describe() + ")" : std::string());
+          if (root && first)
+            std::fprintf(stderr, "\ntrain-kpn: budget %.0f s at %.2f it/s: %s\n", o.max_seconds,
+                         m[0], what.c_str());
+          log.write(counters.iteration, counters.epoch, {{"rate_it_per_s", m[0]}},
+                    {{"plan", what}});
+        }
+      }
+      if (schedule.scaled && counters.iteration >= schedule.iterations) {
+        if (root && schedule.scaled)
+          std::fprintf(stderr, "\ntrain-kpn: the budget's schedule finished at iteration %lld\n",
+                       static_cast<long long>(counters.iteration));
+        return finish_run(true);
+      }
       if (counters.iteration % o.checkpoint_every == 0) save_checkpoint();
       if (o.max_seconds >= 0 &&
           any_rank(comm, std::chrono::duration<double>(now - start).count() >= o.max_seconds)) {
-        bar.finish();
-        save_checkpoint();
-        if (root) nn::models::save_network(weights, net);
-        result.iterations = counters.iteration;
-        result.weights_path = weights;
+        // The plan had a margin; only a machine that slowed down after the warm-up (or a
+        // run shorter than the warm-up) gets here, with its schedule unfinished.
         if (root)
-          std::fprintf(stderr, "train-kpn: time budget of %.0f s reached at iteration %lld\n",
-                       o.max_seconds, static_cast<long long>(counters.iteration));
-        return result;
+          std::fprintf(stderr,
+                       "\ntrain-kpn: time budget of %.0f s reached at iteration %lld of the "
+                       "plan's %lld: schedule NOT finished\n",
+                       o.max_seconds, static_cast<long long>(counters.iteration),
+                       static_cast<long long>(schedule.iterations));
+        return finish_run(false);
       }
     }
     // Epoch finished: the checkpoint points at the start of the next one.
@@ -241,12 +308,7 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
     counters.batch = 0;
     save_checkpoint();
   }
-  bar.finish();
-  if (root) nn::models::save_network(weights, net);
-  result.iterations = counters.iteration;
-  result.weights_path = weights;
-  result.finished = true;
-  return result;
+  return finish_run(true);
 }
 
 }  // namespace cullnet::pipeline

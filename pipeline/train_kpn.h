@@ -15,9 +15,12 @@
 // `resume` continues from kpn_checkpoint.cnt exactly: same batches, same augmentation,
 // same losses bit for bit as a run that was never interrupted (the log is cut back to the
 // checkpoint's iteration first), checked to be of the same network, seed and global batch
-// (pipeline/checkpoint.h). The checkpoint records the loss stage, so a stage 2 that
-// max_seconds started early goes on after a resume; whether and when such a time-based
-// switch happens is itself not reproducible. A non-finite loss or gradient throws
+// (pipeline/checkpoint.h). With `max_seconds`, the first steps measure the rate and the
+// schedule is fitted to the budget (pipeline/schedule_plan.h): when the epoch schedule does
+// not fit, the run is shortened and its stage switch and lr steps keep their fractions of
+// it, so a slower machine runs a shorter but complete schedule. The checkpoint records
+// the plan, and a resumed run keeps it; the plan itself depends on the measured rate, so
+// two budgeted runs are reproducible only given the same plan. A non-finite loss or gradient throws
 // TrainingDiverged before the optimiser step, leaving the last good checkpoint in place.
 #pragma once
 
@@ -59,12 +62,15 @@ struct KpnTrainOptions {
   int log_every = 1;           // iterations between log lines
   bool resume = false;
   int64_t max_iterations = -1;  // stop after this many iterations in total (<0: no limit)
-  double max_seconds = -1;      // stop (with a checkpoint) after this wall time (<0: none);
-                                // stage 2 then starts at the latest at half of it
+  double max_seconds = -1;      // time budget (<0: none): the schedule is fitted to it after
+                                // a warm-up (above); a hard stop with a checkpoint at the end
   int workers = 2;              // loader threads
+  double cache_gb = 4;          // decoded images kept in memory (data/loader.h), GiB
   bool augment = true;
-  KpnLossOptions loss;   // keypoints and stage are set by the trainer
-  bool progress = true;  // progress bar on stderr
+  std::string backgrounds;  // photo folder(s) for background replacement (data/background.h)
+  double occlusion = 0.4;   // chance of pasting occluders over the object (0: never)
+  KpnLossOptions loss;      // keypoints and stage are set by the trainer
+  bool progress = true;     // progress bar on stderr
   // Called with the network's tensors after backward, before the optimiser step (e.g. to
   // average gradients across processes).
   std::function<void(std::vector<nn::NamedTensor>&)> gradient_hook;

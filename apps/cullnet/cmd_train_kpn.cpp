@@ -32,8 +32,13 @@ void add_train_kpn_command(CLI::App& app) {
   auto mpi = std::make_shared<MpiArgs>();
   add_mpi_options(cmd, *mpi);
   cmd->add_option("--lr", o->lr, "Learning rate")->capture_default_str();
-  cmd->add_option("--lr-steps", o->lr_steps, "Epochs at which lr is divided by 10 (a,b,..)")
-      ->delimiter(',');
+  CLI::Option* lr_steps =
+      cmd->add_option("--lr-steps", o->lr_steps,
+                      "Epochs at which lr is divided by 10 (a,b,..; default: the paper's 50 % "
+                      "and 75 % of all epochs)")
+          ->delimiter(',');
+  auto constant_lr = std::make_shared<bool>(false);
+  cmd->add_flag("--constant-lr", *constant_lr, "No lr steps")->excludes(lr_steps);
   cmd->add_option("--momentum", o->momentum, "SGD momentum")->capture_default_str();
   cmd->add_option("--weight-decay", o->weight_decay, "SGD weight decay")->capture_default_str();
   cmd->add_option("--seed", o->seed, "Random seed")->capture_default_str();
@@ -47,17 +52,52 @@ void add_train_kpn_command(CLI::App& app) {
   cmd->add_option("--max-iterations", o->max_iterations,
                   "Stop after this many iterations without writing (testing)");
   cmd->add_option("--max-seconds", o->max_seconds,
-                  "Time budget: checkpoint, save and stop after this many seconds");
+                  "Time budget in seconds: after a warm-up the schedule (stage switch, lr steps) "
+                  "is shortened to fit it, keeping its fractions");
   cmd->add_option("--workers", o->workers, "Loader threads")->capture_default_str();
+  cmd->add_option("--cache-gb", o->cache_gb,
+                  "Decoded training images kept in memory, GiB (0: decode every time)")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
   cmd->add_flag("!--no-augment", o->augment, "Disable augmentation");
+  cmd->add_option("--backgrounds", o->backgrounds,
+                  "Photographs for background replacement and occluders, read recursively "
+                  "(JPEG/PNG/WebP; folders separated by ':'); suggested: "
+                  "/usr/share/backgrounds/mate/nature (Debian mate-backgrounds, installed by "
+                  "scripts/install-deps.sh), plus :/usr/share/wallpapers for more; default: "
+                  "procedural backgrounds");
+  cmd->add_option("--occlusion", o->occlusion,
+                  "Chance of pasting 1-3 occluders over the object (keypoint targets unchanged, "
+                  "as in LM-O); 0 disables")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 1.0));
   cmd->add_option("--lambda-pt", o->loss.lambda_pt, "Keypoint loss weight")->capture_default_str();
-  cmd->add_option("--lambda-obj", o->loss.lambda_obj, "Object confidence loss weight")
-      ->capture_default_str();
-  cmd->add_option("--lambda-noobj", o->loss.lambda_noobj, "No-object confidence loss weight")
+  CLI::Option* lambda_obj =
+      cmd->add_option("--lambda-obj", o->loss.lambda_obj, "Object confidence loss weight")
+          ->capture_default_str();
+  CLI::Option* lambda_noobj =
+      cmd->add_option("--lambda-noobj", o->loss.lambda_noobj, "No-object confidence loss weight")
+          ->capture_default_str();
+  auto conf_loss = std::make_shared<std::string>("zero");
+  cmd->add_option("--conf-loss", *conf_loss,
+                  "No-object confidence target (eq. 6): zero (YOLO-6D; lambda-obj 5, "
+                  "lambda-noobj 30) or paper (eq. 1 of each cell's own keypoints; weights 1 "
+                  "and 1 unless given)")
+      ->check(CLI::IsMember({"zero", "paper"}))
       ->capture_default_str();
   cmd->add_option("--lambda-id", o->loss.lambda_id, "Class loss weight")->capture_default_str();
   cmd->add_flag("!--no-progress", o->progress, "No progress bar");
-  cmd->callback([o, mpi]() {
+  cmd->callback([o, mpi, lr_steps, constant_lr, conf_loss, lambda_obj, lambda_noobj]() {
+    if (lr_steps->count() == 0 && !*constant_lr) {
+      // The paper: lr / 10 at 50 % and 75 % of training (epochs 50 and 75 of 100).
+      const int epochs = o->epochs_stage1 + o->epochs_stage2;
+      o->lr_steps = {epochs / 2, (3 * epochs) / 4};
+    }
+    if (*conf_loss == "paper") {
+      o->loss.noobj_target = pipeline::KpnConfidenceTarget::kPaper;
+      if (lambda_obj->count() == 0) o->loss.lambda_obj = 1.0;
+      if (lambda_noobj->count() == 0) o->loss.lambda_noobj = 1.0;
+    }
     pipeline::Communicator comm(pipeline::Communicator::Launch::kFromEnvironment, mpi->options());
     o->comm = &comm;
     const auto r = pipeline::train_kpn(*o);

@@ -111,6 +111,11 @@ void Sgd::set_epoch(int64_t epoch) {
   epoch_ = epoch;
 }
 
+void Sgd::set_schedule(const StepSchedule& schedule) {
+  schedule.validate();
+  options_.schedule = schedule;
+}
+
 void Sgd::step() {
   const float lr = static_cast<float>(this->lr());
   const float mu = static_cast<float>(options_.momentum);

@@ -39,6 +39,9 @@ class Sgd {
   void zero_grad();
   // Epoch schedules: the (0-based) epoch about to run. Iteration schedules ignore it.
   void set_epoch(int64_t epoch);
+  // Replaces the schedule (a trainer that fits its schedule to a time budget after a
+  // warm-up). Throws std::invalid_argument when it is invalid.
+  void set_schedule(const StepSchedule& schedule);
 
   // The rate the next step uses: schedule.lr_at(epoch() or step_count()).
   double lr() const;

@@ -49,6 +49,26 @@ KpnLossOptions options(int stage) {
   return o;
 }
 
+// dL/d(out) of one scale against a double-precision central difference, the targets
+// built from `out` and then held fixed (they are detached, as in training).
+void expect_gradient_matches(const KpnLoss& loss, const nn::Tensor& out,
+                             const std::vector<std::vector<KpnInstance>>& instances) {
+  const int64_t G = out.h();
+  const KpnScaleTargets targets = loss.build_targets(out, instances, kInput);
+  ASSERT_FALSE(targets.cells.empty());
+  std::vector<float> analytic(static_cast<size_t>(out.numel()));
+  kpn_scale_loss<float>(out.data(), 2, kC, G, kKeypoints, targets, loss.options(), analytic.data(),
+                        nullptr);
+  auto f = [&](const std::vector<double>& theta) {
+    return kpn_scale_loss<double>(theta.data(), 2, kC, G, kKeypoints, targets, loss.options(),
+                                  nullptr, nullptr);
+  };
+  const auto r = test::check_gradient(
+      f, test::to_double(out.data(), static_cast<size_t>(out.numel())), analytic, 1e-5);
+  EXPECT_LT(r.relative(), 1e-4) << "max abs error " << r.max_abs_error;
+  EXPECT_GT(r.max_numeric, 1e-3);
+}
+
 // The gradient of the loss w.r.t. the raw network outputs, per scale and per
 // stage, against a double-precision central difference with the targets held
 // fixed.
@@ -58,22 +78,57 @@ TEST(KpnLoss, GradientMatchesFiniteDifferences) {
     KpnLoss loss(options(stage));
     for (int64_t G : {2, 4, 8}) {
       SCOPED_TRACE("stage " + std::to_string(stage) + " grid " + std::to_string(G));
-      nn::Tensor out = random_output(G, static_cast<uint32_t>(G * 10 + stage));
-      const KpnScaleTargets targets = loss.build_targets(out, instances, kInput);
-      ASSERT_FALSE(targets.cells.empty());
-      std::vector<float> analytic(static_cast<size_t>(out.numel()));
-      kpn_scale_loss<float>(out.data(), 2, kC, G, kKeypoints, targets, loss.options(),
-                            analytic.data(), nullptr);
-      auto f = [&](const std::vector<double>& theta) {
-        return kpn_scale_loss<double>(theta.data(), 2, kC, G, kKeypoints, targets, loss.options(),
-                                      nullptr, nullptr);
-      };
-      const auto r = test::check_gradient(
-          f, test::to_double(out.data(), static_cast<size_t>(out.numel())), analytic, 1e-5);
-      EXPECT_LT(r.relative(), 1e-4) << "max abs error " << r.max_abs_error;
-      EXPECT_GT(r.max_numeric, 1e-3);
+      expect_gradient_matches(loss, random_output(G, static_cast<uint32_t>(G * 10 + stage)),
+                              instances);
     }
   }
+}
+
+// The paper's eq. 6 (no-object cells target eq. 1 of their own keypoints): the gradient
+// check in double, and the targets themselves.
+TEST(KpnLoss, PaperConfidenceTargetGradientMatchesFiniteDifferences) {
+  const auto instances = make_instances(11);
+  KpnLossOptions o = options(2);
+  o.noobj_target = KpnConfidenceTarget::kPaper;
+  o.d_th = 40;
+  KpnLoss loss(o);
+  for (int64_t G : {2, 4, 8}) {
+    SCOPED_TRACE("grid " + std::to_string(G));
+    const nn::Tensor out = random_output(G, static_cast<uint32_t>(G * 17));
+    EXPECT_EQ(loss.build_targets(out, instances, kInput).noobj_confidence.size(),
+              static_cast<size_t>(2 * G * G));
+    expect_gradient_matches(loss, out, instances);
+  }
+}
+
+// A confident no-object cell whose keypoints mostly sit on the object: under the paper's
+// loss its target is eq. 1 of them (2/3 here), under ours 0.
+TEST(KpnLoss, PaperConfidenceTargetOfANoObjectCellOnTheObject) {
+  const int64_t G = 4, cell = kInput / G;
+  KpnInstance inst;
+  inst.keypoints.resize(2, kKeypoints);
+  inst.keypoints << 2.5 * cell, 3.0 * cell, 1.0 * cell, 1.25 * cell, 0.5 * cell, 2.0 * cell;
+  inst.class_id = 0;
+  nn::Tensor out({1, kC, G, G});
+  out.fill(-30);
+  // Cell (0, 0), not responsible, predicts keypoints 1 and 2 exactly, confidence ~ 1.
+  auto at = [&](int64_t ch) -> float& { return out.at(0, ch, 0, 0); };
+  at(0) = 30.f, at(1) = 30.f;  // sigmoid ~ 1: centre at (1, 1) grid units, not 2.5: off
+  at(2) = 3.0f, at(3) = 0.5f, at(4) = 1.0f, at(5) = 2.0f;
+  at(2 * kKeypoints) = 30.f;
+  KpnLossOptions paper = options(2), zero = options(2);
+  paper.noobj_target = KpnConfidenceTarget::kPaper;
+  KpnLoss lp(paper), lz(zero);
+  KpnLossTerms tp, tz;
+  kpn_scale_loss<float>(out.data(), 1, kC, G, kKeypoints, lp.build_targets(out, {{inst}}, kInput),
+                        paper, nullptr, &tp);
+  kpn_scale_loss<float>(out.data(), 1, kC, G, kKeypoints, lz.build_targets(out, {{inst}}, kInput),
+                        zero, nullptr, &tz);
+  // Under ours the confident cell (0, 0) costs (1 - 0)^2 / |B|; under the paper's far less:
+  // two of its three keypoints are exact, so its target is 2/3 (d_th 20 px).
+  EXPECT_NEAR(tz.noobj, 1.0 / 15, 1e-4);
+  EXPECT_LT(tp.noobj, 0.5 * tz.noobj);
+  EXPECT_GT(tp.noobj, (1.0 / 9) / 15);  // at least (1 - 2/3)^2 / |B|
 }
 
 TEST(KpnLoss, StageOneIgnoresConfidence) {

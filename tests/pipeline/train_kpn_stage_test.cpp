@@ -1,6 +1,6 @@
-// train-kpn keeps the loss stage across a resume: a checkpoint that records stage 2 (as
-// one written after --max-seconds switched it early) resumes in stage 2 even within the
-// stage-1 epochs; one that records stage 1 resumes in stage 1.
+// train-kpn keeps its schedule across a resume: the stage switch comes from the plan the
+// checkpoint records (pipeline/schedule_plan.h; a time budget may have moved it), not from
+// the epoch counts; and a budget fits the plan after the warm-up and records it.
 #include <gtest/gtest.h>
 
 #include <filesystem>
@@ -25,7 +25,7 @@ std::vector<std::string> logged_stages(const std::string& path) {
   return stages;
 }
 
-TEST(TrainKpnStage, ResumeKeepsTheStageOfTheCheckpoint) {
+TEST(TrainKpnStage, ResumeKeepsTheStageSwitchOfTheCheckpointsPlan) {
   const std::string root = test::scratch_dir("train_kpn_stage");
   test::make_tiny_dataset(root + "/data", {{"train", 4}}, 64, 64, 5);
   KpnTrainOptions o;
@@ -38,6 +38,7 @@ TEST(TrainKpnStage, ResumeKeepsTheStageOfTheCheckpoint) {
   o.workers = 1;
   o.progress = false;
   o.checkpoint_every = 100;  // checkpoints at epoch ends only
+  // saved_stage 1: the plan as written (stage 2 from step 4); 2: moved to step 2.
   for (const int saved_stage : {1, 2}) {
     SCOPED_TRACE(saved_stage);
     o.out_dir = root + "/stage" + std::to_string(saved_stage);
@@ -49,7 +50,9 @@ TEST(TrainKpnStage, ResumeKeepsTheStageOfTheCheckpoint) {
     TrainCounters c = read_counters(file, ckpt, "kpn");
     ASSERT_EQ(c.iteration, 2);
     ASSERT_EQ(c.stage, 1);
-    c.stage = saved_stage;
+    ASSERT_EQ(c.plan.iterations, 6);
+    ASSERT_EQ(c.plan.stage2_iteration, 4);
+    if (saved_stage == 2) c.plan.stage2_iteration = 2;
     write_counters(file, c);
     nn::save_tensor_file(ckpt, file);
 
@@ -70,6 +73,46 @@ TEST(TrainKpnStage, ResumeKeepsTheStageOfTheCheckpoint) {
     else
       EXPECT_GT(confidence, 1e-6);
   }
+  fs::remove_all(root);
+}
+
+TEST(TrainKpnStage, ABudgetFitsThePlanAfterTheWarmupAndRecordsIt) {
+  const std::string root = test::scratch_dir("train_kpn_budget");
+  test::make_tiny_dataset(root + "/data", {{"train", 4}}, 64, 64, 5);
+  KpnTrainOptions o;
+  o.dataset = root + "/data";
+  o.out_dir = root + "/run";
+  o.width = 1.0 / 32;
+  o.input_size = 64;
+  o.batch_size = 1;  // 4 steps per epoch, 40 in all: more than the 30-step warm-up
+  o.epochs_stage1 = 2;
+  o.epochs_stage2 = 8;
+  o.lr_steps = {5, 8};
+  o.workers = 1;
+  o.progress = false;
+  o.max_seconds = 1e6;  // everything fits: the epoch schedule is kept
+  const KpnTrainResult r = train_kpn(o);
+  EXPECT_TRUE(r.finished);
+  EXPECT_EQ(r.iterations, 40);
+  const std::string ckpt = o.out_dir + "/kpn_checkpoint.cnt";
+  const TrainCounters c = read_counters(nn::load_tensor_file(ckpt), ckpt, "kpn");
+  EXPECT_EQ(c.plan.iterations, 40);
+  EXPECT_EQ(c.plan.stage2_iteration, 8);
+  EXPECT_EQ(c.plan.lr_steps, (std::vector<int64_t>{20, 32}));
+  EXPECT_FALSE(c.plan.scaled);
+  // The log says when the plan was fixed (after step 30) and what it is.
+  std::ifstream in(o.out_dir + "/kpn_log.jsonl");
+  std::string line, plan;
+  int64_t at = -1;
+  double lr_last = 0;
+  while (std::getline(in, line)) {
+    const auto j = nlohmann::json::parse(line);
+    if (j.contains("plan")) plan = j.at("plan"), at = j.at("iteration");
+    if (j.contains("lr")) lr_last = j.at("lr");
+  }
+  EXPECT_EQ(at, 30);
+  EXPECT_NE(plan.find("the epoch schedule fits: 40 iterations"), std::string::npos) << plan;
+  EXPECT_NEAR(lr_last, 1e-5, 1e-12);  // both lr steps were applied
   fs::remove_all(root);
 }
 
