@@ -198,8 +198,12 @@ std::vector<PoseHypothesis> PoseEstimator::propose(const render::Image& image,
 
 const nn::Tensor& PoseEstimator::make_patches(const render::Image& image, const pose::Intrinsics& K,
                                               std::vector<PoseHypothesis>& hyps,
-                                              EstimateTimings* timings) {
+                                              EstimateTimings* timings,
+                                              const std::vector<render::CropJitter>* jitter) {
   check_input(image, K);
+  if (jitter != nullptr && jitter->size() != hyps.size())
+    throw std::invalid_argument("PoseEstimator::make_patches: " + std::to_string(jitter->size()) +
+                                " crop jitters for " + std::to_string(hyps.size()) + " hypotheses");
   Impl& m = *impl_;
   EstimateTimings local;
   EstimateTimings& t = timings ? *timings : local;
@@ -217,7 +221,8 @@ const nn::Tensor& PoseEstimator::make_patches(const render::Image& image, const 
       m.mask.reset(render::PixelBox{});
     t.masks += ms_since(t0);
     t0 = Clock::now();
-    const render::PatchInfo pi = m.patches.make_patch(image, m.mask, out);
+    const render::PatchInfo pi =
+        m.patches.make_patch(image, m.mask, out, jitter ? (*jitter)[i] : render::CropJitter{});
     hyps[i].mask_empty = pi.status != render::PatchStatus::kOk;
     if (hyps[i].mask_empty) std::fill(out, out + 4 * size * size, 0.f);
     t.patches += ms_since(t0);

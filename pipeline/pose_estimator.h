@@ -25,6 +25,10 @@
 #include "pose/mesh.h"
 #include "render/image.h"
 
+namespace cullnet::render {
+struct CropJitter;
+}
+
 namespace cullnet::pipeline {
 
 struct PoseEstimatorOptions {
@@ -82,10 +86,13 @@ class PoseEstimator {
                                       EstimateTimings* timings = nullptr);
   // step 3 alone: the (k, 4, S_c, S_c) patches of the hypotheses (sets mask_empty; an
   // invalid or empty-mask hypothesis gets an all-zero patch). Owned by the estimator,
-  // overwritten by the next call. Used by train-cull, whose CullNet is in training.
+  // overwritten by the next call. Used by train-cull, whose CullNet is in training;
+  // `crop_jitter` (null: none; else one per hypothesis) changes each crop window for
+  // training-time augmentation (render/patch.h).
   const nn::Tensor& make_patches(const render::Image& image, const pose::Intrinsics& K,
                                  std::vector<PoseHypothesis>& hypotheses,
-                                 EstimateTimings* timings = nullptr);
+                                 EstimateTimings* timings = nullptr,
+                                 const std::vector<render::CropJitter>* crop_jitter = nullptr);
   // steps 3-4 on any poses: fills cullnet_confidence and mask_empty (needs CullNet).
   void score(const render::Image& image, const pose::Intrinsics& K,
              std::vector<PoseHypothesis>& hypotheses, EstimateTimings* timings = nullptr);

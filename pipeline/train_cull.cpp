@@ -1,9 +1,12 @@
 #include "pipeline/train_cull.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <filesystem>
+#include <memory>
 
+#include "data/augment.h"
 #include "data/bop.h"
 #include "data/random.h"
 #include "nn/io/tensor_file.h"
@@ -17,6 +20,7 @@
 #include "pipeline/train_kpn.h"
 #include "pose/confidence.h"
 #include "pose/rotation.h"
+#include "render/patch.h"
 
 namespace cullnet::pipeline {
 namespace fs = std::filesystem;
@@ -43,22 +47,123 @@ pose::Pose perturb(const pose::Pose& p, double sigma_rad, double frac, data::Rng
   return q;
 }
 
+// A pose around the truth as the CullNet authors' code draws it: each Euler angle
+// (z-y-x, camera frame) changed by rot U(-1, 1), x and y by xy U(-1, 1), z by z U(-1, 1)
+// (metres); with `spread` the whole change scaled by one factor U(0, 1).
+pose::Pose perturb_truth(const pose::Pose& p, double rot, double xy, double z, bool spread,
+                         data::Rng& rng) {
+  const double f = spread ? rng.uniform() : 1.0;
+  const double a = f * rot * rng.uniform(-1, 1), b = f * rot * rng.uniform(-1, 1),
+               c = f * rot * rng.uniform(-1, 1);
+  pose::Pose q;
+  q.R = pose::so3_exp(a * Eigen::Vector3d::UnitZ()) * pose::so3_exp(b * Eigen::Vector3d::UnitY()) *
+        pose::so3_exp(c * Eigen::Vector3d::UnitX()) * p.R;
+  const double dx = xy * rng.uniform(-1, 1), dy = xy * rng.uniform(-1, 1),
+               dz = z * rng.uniform(-1, 1);
+  q.t = p.t + f * Eigen::Vector3d(dx, dy, dz);
+  return q;
+}
+
+int64_t pose_count(const TrainImage& ti, const CullTrainOptions& o) {
+  const auto n = static_cast<int64_t>(ti.proposals.size());
+  return o.perturb_proposals ? 2 * n : n + 1 + o.truth_perturbations;
+}
+
+// The training poses of one image in one epoch (see train_cull.h), drawn from
+// (seed, epoch, image) alone so that a resumed run draws the same.
+std::vector<pose::Pose> epoch_poses(const TrainImage& ti, const CullTrainOptions& o,
+                                    double diameter, int64_t epoch) {
+  data::Rng rng(
+      data::mix_seed(o.seed, static_cast<uint64_t>(epoch), static_cast<uint64_t>(ti.sample) + 1));
+  std::vector<pose::Pose> poses = ti.proposals;
+  if (o.perturb_proposals) {
+    for (const auto& p : ti.proposals)
+      poses.push_back(perturb(p, o.rotation_noise_deg * M_PI / 180, o.translation_noise, rng));
+  } else {
+    poses.push_back(ti.truth);
+    for (int i = 0; i < o.truth_perturbations; ++i)
+      poses.push_back(perturb_truth(ti.truth, o.truth_rotation_deg * M_PI / 180,
+                                    o.truth_shift_xy * diameter, o.truth_shift_z * diameter,
+                                    o.perturbation_spread, rng));
+  }
+  return poses;
+}
+
+// Sec. 4.1 augmentation of one image's patches in one epoch: a colour jitter of the
+// image (as the KPN's, data/augment.h) and a random scale and shift of every crop window.
+void augment_patches(const CullTrainOptions& o, int64_t epoch, int sample, render::Image& image,
+                     size_t poses, std::vector<render::CropJitter>& crops) {
+  data::Rng rng(data::mix_seed(o.seed ^ 0xa1167e47ULL, static_cast<uint64_t>(epoch),
+                               static_cast<uint64_t>(sample) + 1));
+  const double dhue = rng.uniform(-o.hue, o.hue);
+  const double sat = rng.scale_factor(o.saturation);
+  const double exposure = rng.scale_factor(o.exposure);
+  data::color_jitter(image, dhue, sat, exposure);
+  crops.resize(poses);
+  for (auto& c : crops) {
+    c.scale = rng.uniform(1 - o.crop_jitter, 1 + o.crop_jitter);
+    c.shift_x = rng.uniform(-o.crop_jitter, o.crop_jitter);
+    c.shift_y = rng.uniform(-o.crop_jitter, o.crop_jitter);
+  }
+}
+
 }  // namespace
+
+BudgetPlan plan_budget(double budget, double elapsed, int64_t done, double rate, double fraction,
+                       int64_t per_epoch, int64_t epoch_iterations) {
+  if (!(rate > 0) || !std::isfinite(rate) || per_epoch < 1 || done < 0)
+    throw std::invalid_argument("plan_budget: need a rate > 0, done >= 0 and per_epoch >= 1");
+  BudgetPlan p;
+  const double left = std::max(0.0, budget - elapsed);
+  p.iterations = done + static_cast<int64_t>(std::floor(std::min(left * rate, 1e15)));
+  // A budget larger than the epoch schedule needs does not lengthen it.
+  if (epoch_iterations > 0) p.iterations = std::min(p.iterations, epoch_iterations);
+  if (fraction >= 1) {
+    p.lr_step = -1;  // the epoch schedule has no step either
+    p.iterations = std::max(p.iterations, done + 1);
+  } else if (fraction <= 0) {
+    p.lr_step = 0;
+    p.iterations = std::max(p.iterations, done + 1);
+  } else {
+    // The step after the steps already taken at lr0 and before the last one, so that the
+    // lr / 10 phase always runs (Sec. 4.1: lr 0.01, / 10 after 10 of 15 epochs).
+    p.lr_step = std::max(
+        static_cast<int64_t>(std::llround(fraction * static_cast<double>(p.iterations))), done + 1);
+    p.iterations = std::max(p.iterations, p.lr_step + 1);
+  }
+  p.epochs = static_cast<double>(p.iterations) / static_cast<double>(per_epoch);
+  return p;
+}
 
 CullTrainResult train_cull(const CullTrainOptions& o) {
   if (o.dataset.empty() || o.kpn_weights.empty() || o.out_dir.empty())
     throw std::invalid_argument("train-cull: dataset, KPN weights and output folder are required");
-  if (o.k < 1 || o.batch_size < 1 || o.epochs < 1 || o.checkpoint_every < 1 || o.log_every < 1)
-    throw std::invalid_argument("train-cull: k, batch size, epochs and intervals must be >= 1");
+  if (o.k < 1 || o.batch_size < 1 || o.epochs < 1 || o.checkpoint_every < 1 || o.log_every < 1 ||
+      o.budget_probe_iterations < 1)
+    throw std::invalid_argument(
+        "train-cull: k, batch size, epochs, intervals and probe iterations must be >= 1");
+  if (o.truth_perturbations < 0 || !(o.truth_rotation_deg >= 0) || !(o.truth_shift_xy >= 0) ||
+      !(o.truth_shift_z >= 0))
+    throw std::invalid_argument("train-cull: truth perturbations and their ranges must be >= 0");
+  if (o.augment && (!(o.hue >= 0) || !(o.saturation >= 1) || !(o.exposure >= 1) ||
+                    !(o.crop_jitter >= 0 && o.crop_jitter < 1)))
+    throw std::invalid_argument(
+        "train-cull: augmentation needs hue >= 0, saturation and exposure >= 1, crop jitter in "
+        "[0, 1)");
   Communicator single_process(Communicator::Launch::kSingleProcess);
   Communicator& comm = o.comm != nullptr ? *o.comm : single_process;
-  const BatchPlan plan = make_batch_plan(o.batch_size, comm.size(), o.micro_batch);
+  // A micro-batch at least the rank's batch is no accumulation (the default 32 with a
+  // smaller --batch).
+  const int64_t micro =
+      o.micro_batch >= o.batch_size / std::max(1, comm.size()) ? 0 : o.micro_batch;
+  const BatchPlan plan = make_batch_plan(o.batch_size, comm.size(), micro);
   const bool root = comm.is_root();
   const std::string ckpt = (fs::path(o.out_dir) / "cullnet_checkpoint.cnt").string();
   const std::string weights = (fs::path(o.out_dir) / "cullnet.cnt").string();
   const std::string log_path = (fs::path(o.out_dir) / "cullnet_log.jsonl").string();
 
   const data::Dataset ds = data::read_bop(o.dataset, o.split);
+  if (root) std::fprintf(stderr, "%s\n", data::summary_line(ds).c_str());
   if (ds.objects.empty())
     throw std::invalid_argument("train-cull: '" + o.dataset + "' has no objects");
   const int obj = o.object_id > 0 ? o.object_id : ds.objects.begin()->first;
@@ -75,6 +180,7 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
   eo.class_id = static_cast<int>(std::distance(ds.objects.begin(), oit));
   PoseEstimator estimator(o.kpn_weights, "", oit->second.model_path, eo);
   const Eigen::Matrix3Xd& vertices = estimator.mesh().vertices;
+  const double diameter = estimator.object_diameter();  // metres, as the poses
 
   nn::models::CullNetConfig cfg;
   cfg.input_size = o.patch_size;
@@ -85,16 +191,42 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
   net.set_training(true);
   net.set_input_gradient(false);  // only the parameters learn
   std::vector<nn::NamedTensor> tensors = net.collect();
+
+  // A budget's plan, once made, is in the checkpoint (TrainCounters::plan): a resumed run
+  // finishes it (even without --max-seconds). Read ahead of the optimiser, whose schedule
+  // it sets. Resumed (or checked) before the KPN pass, so a bad checkpoint fails fast.
+  const Checkpointer checkpoint(ckpt, root ? log_path : std::string(),
+                                {"cullnet", o.seed, plan.global, net.metadata()}, root);
+  BudgetPlan budget;
+  if (const SchedulePlan stored = checkpoint.peek(o.resume).plan; !stored.empty()) {
+    budget.iterations = stored.iterations;
+    budget.lr_step = stored.lr_steps.empty() ? -1 : stored.lr_steps.front();
+  }
+  const bool budgeted = budget.iterations > 0 || o.max_seconds >= 0;
+  // The epoch schedule's lr step as a fraction of the run, for a budget's plan.
+  const double step_fraction = static_cast<double>(o.lr_step) / o.epochs;
+  // With a budget the schedule counts iterations; until the plan, no step (or the step at
+  // 0 that lr_step 0 asks for).
+  auto iteration_schedule = [&](const BudgetPlan& p) {
+    nn::StepSchedule sch;
+    sch.lr0 = o.lr;
+    sch.unit = nn::ScheduleUnit::kIteration;
+    if (p.lr_step >= 0) sch.milestones = {p.lr_step};
+    return sch;
+  };
   nn::SgdOptions so;
   so.momentum = o.momentum;
   so.weight_decay = o.weight_decay;
   so.schedule.lr0 = o.lr;
   so.schedule.milestones = {o.lr_step};
+  if (budget.iterations > 0) {
+    so.schedule = iteration_schedule(budget);
+  } else if (budgeted) {
+    BudgetPlan unplanned;
+    unplanned.lr_step = step_fraction <= 0 ? 0 : -1;
+    so.schedule = iteration_schedule(unplanned);
+  }
   nn::Sgd sgd(tensors, so);
-
-  // Resumed (or checked) before the KPN pass over the images, so a bad checkpoint fails fast.
-  const Checkpointer checkpoint(ckpt, root ? log_path : std::string(),
-                                {"cullnet", o.seed, plan.global, net.metadata()}, root);
   TrainCounters counters = checkpoint.start(o.resume, tensors, sgd, comm);
   auto save_checkpoint = [&]() { checkpoint.save(tensors, sgd, counters); };
 
@@ -113,6 +245,11 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
     ti.truth = inst->pose;
     for (const auto& h : estimator.propose(img, sample.K, o.k))
       if (h.valid) ti.proposals.push_back(h.pose);
+    if (ti.proposals.empty() && o.truth_fallback && !o.perturb_proposals) {
+      ++fallback_images;  // the truth and its perturbations still make patches
+      images.push_back(std::move(ti));
+      continue;
+    }
     if (ti.proposals.empty() && o.truth_fallback) {
       // No usable proposal (an early, poor KPN): k poses around the ground truth instead,
       // with the noise doubled, so CullNet still sees good and bad poses of this image.
@@ -128,9 +265,9 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
     throw std::runtime_error("train-cull: the KPN gave no valid pose on any image of '" +
                              o.dataset + "/" + o.split + "'");
 
-  // Patches per epoch: each image gives its proposals and as many perturbed copies.
+  // Patches per epoch: each image gives pose_count() poses.
   int64_t per_epoch_patches = 0;
-  for (const auto& ti : images) per_epoch_patches += 2 * static_cast<int64_t>(ti.proposals.size());
+  for (const auto& ti : images) per_epoch_patches += pose_count(ti, o);
   const int64_t per_epoch = comm.size() > 1 ? plan.batches_per_epoch(per_epoch_patches)
                                             : (per_epoch_patches + o.batch_size - 1) / o.batch_size;
   if (per_epoch == 0)
@@ -138,27 +275,79 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
                                 " patches per epoch are fewer than the global batch " +
                                 std::to_string(plan.global) + " of " + std::to_string(comm.size()) +
                                 " ranks");
-  ProgressBar bar("train-cull", o.epochs * per_epoch, counters.iteration,
-                  root && o.progress ? stderr : nullptr);
+  if (budget.iterations > 0)
+    budget.epochs = static_cast<double>(budget.iterations) / static_cast<double>(per_epoch);
+  ProgressBar bar("train-cull", budget.iterations > 0 ? budget.iterations : o.epochs * per_epoch,
+                  counters.iteration, root && o.progress ? stderr : nullptr);
   JsonlLog log(root ? log_path : std::string(), o.resume);
   if (root && (o.progress || comm.size() > 1))
     std::fprintf(stderr, "%s; %s\n", batch_report("train-cull", plan, o.lr, false).c_str(),
                  comm.description().c_str());
-  const auto start = std::chrono::steady_clock::now();
   CullTrainResult result;
   result.images = static_cast<int>(images.size());
   result.truth_fallback_images = fallback_images;
+  result.plan = budget;
   if (fallback_images > 0 && o.progress && root)
     std::fprintf(stderr,
                  "train-cull: %d of %zu images had no valid KPN pose; used poses around "
                  "the ground truth\n",
                  fallback_images, images.size());
 
+  // The targets of this epoch's poses (eq. 2-3), so a user sees whether they span [0, 1]:
+  // a calibrated CullNet can only learn the range it is shown.
+  {
+    result.target_histogram.assign(10, 0);
+    result.target_min = 1, result.target_max = 0;
+    for (const auto& ti : images) {
+      const data::Sample& sample = ds.samples[static_cast<size_t>(ti.sample)];
+      for (const auto& p : epoch_poses(ti, o, diameter, counters.epoch)) {
+        const double c = pose::calibrated_confidence(sample.K, vertices, p, ti.truth);
+        ++result.target_histogram[static_cast<size_t>(std::clamp(static_cast<int>(c * 10), 0, 9))];
+        result.target_min = std::min(result.target_min, c);
+        result.target_max = std::max(result.target_max, c);
+      }
+    }
+    if (root && o.progress) {
+      std::string bins;
+      for (int64_t n : result.target_histogram) bins += " " + std::to_string(n);
+      std::fprintf(stderr,
+                   "train-cull: %lld patches per epoch (%s); targets in [%.3f, %.3f], per "
+                   "0.1 bin from 0:%s\n",
+                   static_cast<long long>(per_epoch_patches),
+                   o.perturb_proposals ? "k proposals + k perturbed"
+                                       : "k proposals + truth + perturbed truth",
+                   result.target_min, result.target_max, bins.c_str());
+    }
+  }
+  auto report_plan = [&](const BudgetPlan& p) {
+    if (root && o.progress) {
+      std::string step = p.lr_step >= 0 ? ", lr / 10 after iteration " + std::to_string(p.lr_step)
+                                        : std::string(", no lr step");
+      const std::string from = o.max_seconds >= 0
+                                   ? "budget " + std::to_string(std::lround(o.max_seconds)) + " s"
+                                   : std::string("the checkpoint's budget");
+      std::fprintf(stderr, "train-cull: %s -> %lld iterations (%.1f epochs)%s\n", from.c_str(),
+                   static_cast<long long>(p.iterations), p.epochs, step.c_str());
+    }
+  };
+  if (budget.iterations > 0) report_plan(budget);
+  const auto start = std::chrono::steady_clock::now();
+  int64_t probe_steps = 0;  // steps of this call, until the budget's plan
+  bool plan_done = false;   // the budget's planned iterations are all run
+
   const int64_t S = o.patch_size, patch_floats = 4 * S * S;
   nn::Tensor batch, target, dlogits;
   GradientAccumulator accumulator;
   std::vector<PoseHypothesis> hyps;
-  while (counters.epoch < o.epochs) {
+  std::vector<render::CropJitter> crops;
+  // Without a budget, the epoch schedule; with one, until it is planned, epochs without
+  // end; then its planned iterations.
+  auto running = [&]() {
+    if (plan_done) return false;
+    if (budget.iterations > 0) return counters.iteration < budget.iterations;
+    return budgeted || counters.epoch < o.epochs;
+  };
+  while (running()) {
     sgd.set_epoch(counters.epoch);
     // The epoch's image order: a seeded shuffle (Fisher-Yates).
     std::vector<int> order(images.size());
@@ -171,7 +360,8 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
     int64_t fill = 0;
     batch.resize(nn::Shape{o.batch_size, 4, S, S});
     target.resize(nn::Shape{o.batch_size, 1});
-    auto run_batch = [&](int64_t n) -> bool {  // false: stop now
+    bool stepping = true;  // false: stop now (run_batch returned false)
+    auto run_batch = [&](int64_t n) -> bool {
       // With several ranks, rank r takes rows [r b, (r+1) b) of each full global batch
       // (a partial one is dropped); each part in micro-batches of m rows.
       if (comm.size() > 1 && n < o.batch_size) return true;
@@ -213,55 +403,68 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
       comm.average_gradients(tensors, static_cast<int>(micro_count));
       check_gradients_finite(tensors, it, ckpt);
       if (o.gradient_hook) o.gradient_hook(tensors);
+      const double lr = sgd.lr();
       sgd.step();
       ++counters.iteration;
       ++counters.batch;
       result.losses.push_back(loss);
-      const Terms shown = {{"loss", loss}, {"lr", sgd.lr()}};
+      const Terms shown = {{"loss", loss}, {"lr", lr}};
       bar.update(counters.iteration, n, shown);
       if (counters.iteration % o.log_every == 0)
         log.write(counters.iteration, counters.epoch, shown);
-      if (o.max_iterations >= 0 && counters.iteration >= o.max_iterations) return false;
-      if (counters.iteration % o.checkpoint_every == 0) save_checkpoint();
-      if (o.max_seconds >= 0 &&
-          any_rank(comm, std::chrono::duration<double>(std::chrono::steady_clock::now() - start)
-                                 .count() >= o.max_seconds)) {
+      if (budgeted && budget.iterations == 0 && ++probe_steps == o.budget_probe_iterations) {
+        // The budget's plan from the rate of this call's first steps (their mean over the
+        // ranks, so that every rank plans the same), stored in the checkpoint at once.
+        std::vector<double> timing = {
+            std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count()};
+        comm.average(timing);
+        budget = plan_budget(o.max_seconds, timing[0], counters.iteration,
+                             static_cast<double>(probe_steps) / std::max(timing[0], 1e-9),
+                             step_fraction, per_epoch, o.epochs * per_epoch);
+        // The step lies after the steps taken, so the rate so far is unchanged.
+        sgd.set_schedule(iteration_schedule(budget));
+        counters.plan.iterations = budget.iterations;
+        counters.plan.lr_steps.clear();
+        if (budget.lr_step >= 0) counters.plan.lr_steps.push_back(budget.lr_step);
+        counters.plan.scaled = budget.iterations < o.epochs * per_epoch;
+        result.plan = budget;
+        bar.set_total(budget.iterations);
+        if (root && o.progress) std::fprintf(stderr, "\n");
+        report_plan(budget);
         save_checkpoint();
-        if (root) nn::models::save_network(weights, net);
-        result.weights_path = weights;
-        if (root)
-          std::fprintf(stderr, "\ntrain-cull: time budget of %.0f s reached at iteration %lld\n",
-                       o.max_seconds, static_cast<long long>(counters.iteration));
+      }
+      if (budget.iterations > 0 && counters.iteration >= budget.iterations) {
+        plan_done = true;
+        stepping = false;
         return false;
       }
+      if (o.max_iterations >= 0 && counters.iteration >= o.max_iterations) {
+        stepping = false;
+        return false;
+      }
+      if (counters.iteration % o.checkpoint_every == 0) save_checkpoint();
       return true;
     };
 
     for (int idx : order) {
       const TrainImage& ti = images[static_cast<size_t>(idx)];
-      const int64_t count = 2 * static_cast<int64_t>(ti.proposals.size());
+      const int64_t count = pose_count(ti, o);
       if (skip >= count) {
         skip -= count;
         continue;
       }
       const data::Sample& sample = ds.samples[static_cast<size_t>(ti.sample)];
-      data::Rng rng(data::mix_seed(o.seed, static_cast<uint64_t>(counters.epoch),
-                                   static_cast<uint64_t>(ti.sample) + 1));
       hyps.clear();
-      for (const auto& p : ti.proposals) {
+      for (const auto& p : epoch_poses(ti, o, diameter, counters.epoch)) {
         PoseHypothesis h;
         h.valid = true;
         h.pose = p;
         hyps.push_back(h);
       }
-      for (const auto& p : ti.proposals) {
-        PoseHypothesis h;
-        h.valid = true;
-        h.pose = perturb(p, o.rotation_noise_deg * M_PI / 180, o.translation_noise, rng);
-        hyps.push_back(h);
-      }
-      const render::Image img = render::load_image(sample.image_path);
-      const nn::Tensor& patches = estimator.make_patches(img, sample.K, hyps);
+      render::Image img = render::load_image(sample.image_path);
+      if (o.augment) augment_patches(o, counters.epoch, ti.sample, img, hyps.size(), crops);
+      const nn::Tensor& patches =
+          estimator.make_patches(img, sample.K, hyps, nullptr, o.augment ? &crops : nullptr);
       for (int64_t i = skip; i < count; ++i) {
         std::copy(patches.data() + i * patch_floats, patches.data() + (i + 1) * patch_floats,
                   batch.data() + fill * patch_floats);
@@ -270,19 +473,21 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
             sample.K, vertices, hyps[static_cast<size_t>(i)].pose, ti.truth));
         if (++fill == o.batch_size) {
           fill = 0;
-          if (!run_batch(o.batch_size)) {
-            bar.finish();
-            result.iterations = counters.iteration;
-            return result;
-          }
+          if (!run_batch(o.batch_size)) break;
         }
       }
       skip = 0;
+      if (!stepping) break;
     }
-    if (fill > 0 && !run_batch(fill)) {
+    if (stepping && fill > 0) run_batch(fill);
+    if (!stepping && !plan_done) {  // max_iterations: stop, writing nothing more
       bar.finish();
       result.iterations = counters.iteration;
       return result;
+    }
+    if (plan_done && counters.batch > 0) {  // the plan ends within an epoch
+      save_checkpoint();
+      break;
     }
     ++counters.epoch;
     counters.batch = 0;

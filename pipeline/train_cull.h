@@ -1,14 +1,24 @@
 // Training CullNet: `cullnet train-cull` (CullNet paper Sec. 3.2-3.3, 4.1).
 //
-// For every training image, the trained KPN's top-k proposals give poses by EPnP
-// (computed once: the KPN is fixed); each epoch adds as many again by perturbing those
-// poses (a random rotation of angle ~ |N(0, rotation_noise_deg)| about a uniform axis and a
-// translation of N(0, (translation_noise * t_z)^2) per axis), seeded by (seed, epoch,
-// image). Every pose becomes a (4, S, S) RGB + mask patch (render/patch.h); its target is
-// the calibrated confidence of eq. 2-3 against the ground truth (pose/confidence.h).
-// Patches are taken in the epoch's image order and cut into batches of `batch_size`;
-// CullNet (ResNet-50-GN) is trained with sigmoid + MSE (nn/loss/sigmoid_mse.h) and SGD
-// (lr 0.01, divided by 10 after `lr_step` epochs; momentum 0.9, weight decay 5e-4).
+// Training poses, per image (the CullNet authors' code): the trained KPN's top-k
+// proposals turned into poses by EPnP (computed once: the KPN is fixed), the ground-truth
+// pose, and `truth_perturbations` perturbed copies of it, drawn afresh each epoch (seeded
+// by (seed, epoch, image)). The truth and its neighbours give CullNet targets near 1 that
+// a weak KPN never proposes, so the scores it learns span the whole range of eq. 2-3.
+// The paper's alternative (`perturb_proposals`): the top-k and as many perturbed copies
+// of them. Every pose becomes a (4, S, S) RGB + mask patch (render/patch.h), optionally
+// augmented (colour jitter of the image, a random scale and shift of the crop window;
+// Sec. 4.1); its target is the calibrated confidence of eq. 2-3 against the ground truth
+// (pose/confidence.h). Patches are taken in the epoch's image order and cut into batches
+// of `batch_size`; CullNet (ResNet-50-GN) is trained with sigmoid + MSE
+// (nn/loss/sigmoid_mse.h) and SGD (lr 0.01, divided by 10 after `lr_step` epochs;
+// momentum 0.9, weight decay 5e-4).
+//
+// A time budget (max_seconds) scales the schedule instead of cutting it: after
+// `budget_probe_iterations` steps the measured rate gives the number of iterations that
+// fit the rest of the budget, and the lr step goes to the same fraction of them as
+// lr_step / epochs (plan_budget()). The plan is stored in the checkpoint, so a resumed run
+// finishes the same schedule.
 //
 // Files in out_dir: cullnet_checkpoint.cnt, cullnet.cnt, cullnet_log.jsonl, with the
 // checkpoint / resume / divergence behaviour of train-kpn (pipeline/train_kpn.h).
@@ -29,22 +39,50 @@ struct CullTrainOptions {
   int object_id = 0;    // BOP obj_id; 0: the dataset's first object
   double width = 0.25;  // CullNet width multiplier (1.0 = ResNet-50)
   int64_t patch_size = 112;
-  int k = 6;  // KPN proposals per image (and as many perturbed)
+  int k = 16;  // KPN proposals per image (authors' code: 16 in training; 6 at test time)
+  // Poses around the ground truth (authors' code): each Euler angle changed by
+  // U(-truth_rotation_deg, +truth_rotation_deg), x and y by U(-1, 1) truth_shift_xy d,
+  // z by U(-1, 1) truth_shift_z d (d: the object's diameter, metres like t).
+  int truth_perturbations = 15;
+  double truth_rotation_deg = 12;
+  double truth_shift_xy = 0.1, truth_shift_z = 0.2;
+  // Each perturbation scaled as a whole by a factor U(0, 1) (our addition): on LINEMOD-like
+  // views (object of 0.1-0.3 m at about 1 m, f about 570 px) the authors' full ranges
+  // move the vertices by several to 20 px on average, while eq. 1 exceeds 0.9 only below
+  // 1.4 px, so almost no target lies between the truth's 1 and about 0.8. The factor
+  // fills that gap and keeps the authors' ranges as the largest perturbations.
+  bool perturbation_spread = true;
+  // The paper's scheme instead: the k proposals and k perturbed copies of them (a
+  // rotation of angle |N(0, rotation_noise_deg)| about a uniform axis, a translation of
+  // N(0, (translation_noise t_z)^2) per axis); no truth pose.
+  bool perturb_proposals = false;
   double rotation_noise_deg = 10;
   double translation_noise = 0.03;  // fraction of the object's distance
-  // Images where EPnP fails on every proposal get k poses perturbed around the ground
-  // truth (twice the noise) instead of being dropped (our addition for early KPNs).
+  // perturb_proposals: images where EPnP fails on every proposal get k poses perturbed
+  // around the ground truth (twice the noise) instead of being dropped (our addition for
+  // early KPNs). Without perturb_proposals such an image keeps its truth poses; false
+  // drops it in both schemes.
   bool truth_fallback = true;
+  // Patch augmentation (paper Sec. 4.1): per image and epoch a colour jitter of the RGB
+  // image (hue shift U(-hue, hue), saturation and exposure factors in [1, s] or their
+  // reciprocal), and per patch a crop window scaled by U(1 - crop_jitter, 1 + crop_jitter)
+  // and shifted by U(-crop_jitter, crop_jitter) of its size.
+  bool augment = true;
+  double hue = 0.1, saturation = 1.5, exposure = 1.5, crop_jitter = 0.2;
   int epochs = 15;
-  int lr_step = 10;     // lr / 10 from this epoch on
-  int batch_size = 32;  // patches (paper: 128)
+  int lr_step = 10;      // lr / 10 from this epoch on
+  int batch_size = 128;  // patches (paper: 128), in micro-batches of micro_batch
   double lr = 0.01, momentum = 0.9, weight_decay = 5e-4;
   uint64_t seed = 1;
   int checkpoint_every = 100;  // iterations; also at every epoch end
   int log_every = 1;
   bool resume = false;
   int64_t max_iterations = -1;  // stop after this many in total, writing nothing (testing)
-  double max_seconds = -1;      // time budget: checkpoint, save weights, stop
+  // Time budget of the training loop (after the KPN pass): the schedule is planned to
+  // fit it (plan_budget()). Should the run still overrun it by half, it stops with a
+  // checkpoint and its weights.
+  double max_seconds = -1;
+  int budget_probe_iterations = 20;  // steps timed before planning
   bool progress = true;
   std::function<void(std::vector<nn::NamedTensor>&)> gradient_hook;
   // Data parallelism (pipeline/distributed.h), as in train-kpn: batch_size is the global
@@ -54,9 +92,27 @@ struct CullTrainOptions {
   // not depend on the split beyond rounding. Every rank computes the KPN proposals and
   // patches of every image (the KPN pass is not split); with several ranks a final
   // partial global batch of an epoch is dropped. Only rank 0 writes files.
-  int64_t micro_batch = 0;
+  int64_t micro_batch = 32;
   Communicator* comm = nullptr;
 };
+
+// The schedule a time budget gives: `iterations` steps in all (counted from the run's
+// first), lr / 10 from step `lr_step` on (-1: no step).
+struct BudgetPlan {
+  int64_t iterations = 0;
+  int64_t lr_step = -1;
+  double epochs = 0;  // iterations / iterations per epoch
+};
+
+// `done` steps taken, `elapsed` of `budget` seconds spent, at `rate` steps per second:
+// iterations = done + floor((budget - elapsed) rate), at most epoch_iterations (the epoch
+// schedule's; <= 0: no limit), and lr_step = round(fraction x
+// iterations) for fraction = lr_step / epochs in (0, 1) (none for fraction >= 1, step 0
+// for fraction <= 0). Always leaves the lr step after `done` and at least one step after
+// the lr step, so the last lr phase runs. Throws std::invalid_argument for a rate <= 0 or
+// per_epoch < 1.
+BudgetPlan plan_budget(double budget, double elapsed, int64_t done, double rate, double fraction,
+                       int64_t per_epoch, int64_t epoch_iterations = -1);
 
 struct CullTrainResult {
   int64_t iterations = 0;
@@ -64,7 +120,11 @@ struct CullTrainResult {
   std::string weights_path;
   bool finished = false;
   int images = 0;                 // training images used
-  int truth_fallback_images = 0;  // of which with poses around the ground truth
+  int truth_fallback_images = 0;  // of which without a valid KPN pose
+  // The targets (eq. 2-3) of the first epoch this call ran: 10 bins over [0, 1], extremes.
+  std::vector<int64_t> target_histogram;
+  double target_min = 0, target_max = 0;
+  BudgetPlan plan;  // the budget's plan (iterations 0: none)
 };
 
 CullTrainResult train_cull(const CullTrainOptions& options);

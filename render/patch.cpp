@@ -54,7 +54,11 @@ void PatchExtractor::make_taps(double lo, double hi, int extent, std::vector<Tap
   }
 }
 
-PatchInfo PatchExtractor::make_patch(const Image& rgb, const Mask& mask, float* out) {
+PatchInfo PatchExtractor::make_patch(const Image& rgb, const Mask& mask, float* out,
+                                     const CropJitter& jitter) {
+  if (!(jitter.scale > 0) || !std::isfinite(jitter.scale) || !std::isfinite(jitter.shift_x) ||
+      !std::isfinite(jitter.shift_y))
+    throw std::invalid_argument("PatchExtractor: crop jitter needs a finite scale > 0 and shifts");
   const int S = options_.size;
   const size_t plane = static_cast<size_t>(S) * S;
   PatchInfo info;
@@ -76,6 +80,15 @@ PatchInfo PatchExtractor::make_patch(const Image& rgb, const Mask& mask, float* 
   info.crop_x1 = mask.bbox.x1 + pw;
   info.crop_y0 = mask.bbox.y0 - ph;
   info.crop_y1 = mask.bbox.y1 + ph;
+  if (jitter.scale != 1 || jitter.shift_x != 0 || jitter.shift_y != 0) {
+    const double w = info.crop_x1 - info.crop_x0, h = info.crop_y1 - info.crop_y0;
+    const double cx = 0.5 * (info.crop_x0 + info.crop_x1) + jitter.shift_x * w;
+    const double cy = 0.5 * (info.crop_y0 + info.crop_y1) + jitter.shift_y * h;
+    info.crop_x0 = cx - 0.5 * jitter.scale * w;
+    info.crop_x1 = cx + 0.5 * jitter.scale * w;
+    info.crop_y0 = cy - 0.5 * jitter.scale * h;
+    info.crop_y1 = cy + 0.5 * jitter.scale * h;
+  }
   make_taps(info.crop_x0, info.crop_x1, rgb.width, xtaps_);
   make_taps(info.crop_y0, info.crop_y1, rgb.height, ytaps_);
 

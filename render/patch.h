@@ -42,6 +42,14 @@ enum class PatchStatus : uint8_t {
 };
 const char* to_string(PatchStatus s);
 
+// A random change of the crop window, for training-time augmentation of CullNet's
+// patches (paper Sec. 4.1: scale and shift by up to 20 %): the padded box is scaled by
+// `scale` about its centre, then moved by shift_x (shift_y) times its width (height).
+// The RGB and the mask channel see the same window. Identity by default.
+struct CropJitter {
+  double scale = 1, shift_x = 0, shift_y = 0;
+};
+
 struct PatchInfo {
   PatchStatus status = PatchStatus::kEmptyMask;
   PixelBox mask_box;                // tight box of the rendered mask (image coordinates)
@@ -65,8 +73,10 @@ class PatchExtractor {
                std::vector<PatchInfo>& info);
 
   // One proposal's patch from an already rendered mask, into `out` (4 * size * size
-  // floats, NCHW order for one sample). Returns the proposal's info.
-  PatchInfo make_patch(const Image& rgb, const Mask& mask, float* out);
+  // floats, NCHW order for one sample), its crop window changed by `jitter` (scale > 0).
+  // Returns the proposal's info.
+  PatchInfo make_patch(const Image& rgb, const Mask& mask, float* out,
+                       const CropJitter& jitter = {});
 
  private:
   struct Tap {

@@ -20,15 +20,38 @@ void add_train_cull_command(CLI::App& app) {
   cmd->add_option("--width", o->width, "CullNet width multiplier (1.0 = ResNet-50)")
       ->capture_default_str();
   cmd->add_option("--patch-size", o->patch_size, "Patch side in pixels")->capture_default_str();
-  cmd->add_option("--k", o->k, "KPN proposals per image (plus as many perturbed)")
+  cmd->add_option("--k", o->k, "KPN proposals per image")->capture_default_str();
+  cmd->add_option("--truth-perturbations", o->truth_perturbations,
+                  "Poses around the ground truth per image and epoch (besides the truth)")
       ->capture_default_str();
-  cmd->add_option("--rotation-noise", o->rotation_noise_deg, "Perturbation sigma, degrees")
+  cmd->add_option("--truth-rotation", o->truth_rotation_deg,
+                  "Largest change of each Euler angle of the truth, degrees")
+      ->capture_default_str();
+  cmd->add_option("--truth-shift-xy", o->truth_shift_xy,
+                  "Largest x / y shift of the truth, fraction of the object diameter")
+      ->capture_default_str();
+  cmd->add_option("--truth-shift-z", o->truth_shift_z,
+                  "Largest z shift of the truth, fraction of the object diameter")
+      ->capture_default_str();
+  cmd->add_flag("!--no-perturbation-spread", o->perturbation_spread,
+                "Perturb the truth at the full ranges only (default: each perturbation scaled "
+                "by U(0, 1), for targets near 1)");
+  cmd->add_flag("--perturb-proposals", o->perturb_proposals,
+                "Train on the k proposals and k perturbed copies of them (no truth poses)");
+  cmd->add_option("--rotation-noise", o->rotation_noise_deg,
+                  "--perturb-proposals: perturbation sigma, degrees")
       ->capture_default_str();
   cmd->add_option("--translation-noise", o->translation_noise,
-                  "Perturbation sigma, fraction of the distance")
+                  "--perturb-proposals: perturbation sigma, fraction of the distance")
       ->capture_default_str();
   cmd->add_flag("!--no-truth-fallback", o->truth_fallback,
-                "Drop images without a valid KPN pose (default: poses around the truth)");
+                "Drop images without a valid KPN pose (default: keep them with poses around the "
+                "truth)");
+  cmd->add_flag("!--no-augment", o->augment,
+                "No patch augmentation (default: colour jitter, crop scale and shift)");
+  cmd->add_option("--crop-jitter", o->crop_jitter,
+                  "Largest crop scale change and shift, fraction of the box")
+      ->capture_default_str();
   cmd->add_option("--epochs", o->epochs, "Epochs")->capture_default_str();
   cmd->add_option("--lr-step", o->lr_step, "Epoch from which lr is divided by 10")
       ->capture_default_str();
@@ -52,7 +75,8 @@ void add_train_cull_command(CLI::App& app) {
   cmd->add_option("--max-iterations", o->max_iterations,
                   "Stop after this many iterations without writing (testing)");
   cmd->add_option("--max-seconds", o->max_seconds,
-                  "Time budget: checkpoint, save and stop after this many seconds");
+                  "Time budget of the training loop: the schedule (iterations, lr step) is "
+                  "scaled to fit it");
   cmd->add_flag("!--no-progress", o->progress, "No progress bar");
   cmd->callback([o, mpi]() {
     pipeline::Communicator comm(pipeline::Communicator::Launch::kFromEnvironment, mpi->options());

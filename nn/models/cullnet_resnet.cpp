@@ -185,6 +185,10 @@ void Bottleneck::set_fused_norm(bool on) {
 void Bottleneck::init(std::mt19937_64& rng) {
   for (Conv2d* c : {&conv1_, &conv2_, &conv3_}) kaiming_normal(c->weight.value, Fan::Out, 0, rng);
   for (GroupNorm* g : {&gn1_, &gn2_, &gn3_}) init_gn(*g);
+  // The last norm's gamma starts at 0 (the CullNet authors' code, after Goyal et al.'s
+  // "zero gamma"): every residual branch then starts as the identity, so the deep
+  // network begins as a shallow one and trains stably at the paper's lr 0.01 (Sec. 3.3).
+  gn3_.weight.value.zero();
   if (down_conv_) {
     kaiming_normal(down_conv_->weight.value, Fan::Out, 0, rng);
     init_gn(*down_gn_);

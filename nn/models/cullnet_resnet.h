@@ -117,7 +117,10 @@ class CullNetResNet {
   // (unset or empty: on; another value throws std::invalid_argument naming it).
   static bool fused_norm_default();
   // torchvision's init: conv kaiming_normal(fan_out, relu), GN gamma 1 / beta 0,
-  // fc U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weight and bias. Seeded.
+  // fc U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weight and bias; except that the last
+  // GroupNorm of every bottleneck (gn3) starts with gamma 0 (torchvision's
+  // zero_init_residual, as the CullNet authors' code does), so each block starts as the
+  // identity. Seeded.
   void init(uint64_t seed);
 
   const CullNetConfig& config() const { return config_; }

@@ -11,6 +11,25 @@
 namespace cullnet::nn::models {
 namespace {
 
+bool is_norm_weight(const std::string& name) {
+  const auto ends = [&](const std::string& tail) {
+    return name.size() >= tail.size() &&
+           name.compare(name.size() - tail.size(), tail.size(), tail) == 0;
+  };
+  return ends("gn1.weight") || ends("gn2.weight") || ends("gn3.weight") ||
+         ends("downsample.1.weight");
+}
+bool is_last_block_norm(const std::string& name) {
+  return name.find(".gn3.weight") != std::string::npos;
+}
+
+// init() zero-starts every block's last gamma, which zeroes the gradients of the block's
+// other layers; tests that compare those gradients start from gamma 1 instead.
+void ungate_blocks(CullNetResNet& net) {
+  for (const NamedTensor& t : net.collect())
+    if (is_last_block_norm(t.name)) t.param->value.fill(1.0f);
+}
+
 TEST(CullNetConfig, GroupsAlwaysDivideChannels) {
   CullNetConfig c;  // 32 channels per group
   EXPECT_EQ(c.groups(64), 2);
@@ -69,6 +88,48 @@ TEST(CullNet, TorchvisionNames) {
 // Width 1.0, 4-channel input at 112x112. Exact FLOPs of conv + fc and parameter count
 // from the PyTorch build; the issue quotes 2.18 GFLOP (the 2.171 of conv + fc plus the
 // norm/activation element-wise work rounds there), checked to 0.5%.
+// The authors' code (after Goyal et al.): the last GroupNorm gamma of each bottleneck
+// starts at 0, so every residual block starts as the identity; every other gamma at 1.
+TEST(CullNet, LastNormOfEachBlockStartsAtZeroGamma) {
+  CullNetConfig c;
+  c.width = 0.0625;
+  c.channels_per_group = 4;
+  c.input_size = 32;
+  CullNetResNet net(c);
+  net.init(5);
+  int zeroed = 0, ones = 0;
+  for (const NamedTensor& t : net.collect()) {
+    if (!is_norm_weight(t.name)) continue;
+    const float want = is_last_block_norm(t.name) ? 0.0f : 1.0f;
+    (want == 0 ? zeroed : ones) += 1;
+    for (int64_t i = 0; i < t.param->value.numel(); ++i)
+      ASSERT_EQ(t.param->value[i], want) << t.name << "[" << i << "]";
+  }
+  EXPECT_EQ(zeroed, 16);        // one per bottleneck: 3 + 4 + 6 + 3
+  EXPECT_EQ(ones, 1 + 32 + 4);  // stem, gn1 and gn2 of each block, the 4 downsample norms
+  // So a block passes its input through: with identical inputs the network's score is
+  // that of the stem alone, whatever the blocks' convolutions hold.
+  CullNetResNet other(c);
+  other.init(6);
+  for (const NamedTensor& t : other.collect())
+    if (t.name.rfind("layer", 0) == 0 && t.name.find(".conv") != std::string::npos)
+      t.param->value.fill(0.5f);
+  auto copy_outside_blocks = [&](CullNetResNet& dst, CullNetResNet& src) {
+    std::vector<NamedTensor> d = dst.collect(), s = src.collect();
+    for (size_t i = 0; i < d.size(); ++i)
+      if (d[i].name.rfind("layer", 0) != 0 || d[i].name.find("downsample") != std::string::npos)
+        d[i].param->value = s[i].param->value;
+  };
+  copy_outside_blocks(other, net);
+  net.set_training(false);
+  other.set_training(false);
+  Tensor x({2, 4, 32, 32});
+  test::fill_uniform(x, 3, 0, 1);
+  const Tensor a = net.forward(x);
+  const Tensor& b = other.forward(x);
+  EXPECT_LE(test::max_relative_error(a, b), 1e-6);
+}
+
 TEST(CullNet, FullWidthFlopsAndParameters) {
   CullNetResNet net(CullNetConfig{});
   EXPECT_NEAR(net.flops(1) * 1e-9, 2.171375616, 1e-6);
@@ -106,6 +167,8 @@ TEST(CullNet, FusedNormMatchesSeparateLayers) {
   CullNetResNet fused(c), plain(c);
   fused.init(7);
   plain.init(7);
+  ungate_blocks(fused);
+  ungate_blocks(plain);
   fused.set_fused_norm(true);
   plain.set_fused_norm(false);
   EXPECT_TRUE(fused.fused_norm());
@@ -147,6 +210,8 @@ TEST(CullNet, WithoutInputGradientTheParametersGetTheSameGradients) {
   CullNetResNet with(c), without(c);
   with.init(3);
   without.init(3);
+  ungate_blocks(with);
+  ungate_blocks(without);
   without.set_input_gradient(false);
   Tensor x({2, 4, 32, 32}), dy({2, 1});
   test::fill_uniform(x, 4, 0, 1);

@@ -3,13 +3,17 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
 
 #include "nn/io/tensor_file.h"
 #include "nn/models/network_file.h"
 #include "pipeline/checkpoint.h"
+#include "pipeline/pose_estimator.h"
 #include "pipeline/train_kpn.h"
 #include "pose/model_info.h"
 #include "pose/rotation.h"
+#include "render/patch.h"
 #include "tiny_dataset.h"
 
 namespace cullnet::pipeline {
@@ -33,6 +37,7 @@ class TrainCull : public ::testing::Test {
     o.width = 1.0 / 32;
     o.patch_size = 32;
     o.k = 3;
+    o.truth_perturbations = 5;
     o.batch_size = 4;
     o.epochs = 2;
     o.lr_step = 1;
@@ -98,6 +103,136 @@ TEST_F(TrainCull, FallsBackToPosesAroundTheTruth) {
   if (r.truth_fallback_images == 4) {
     EXPECT_THROW(train_cull(o), std::runtime_error);
   }
+}
+
+// The authors' training poses (top-k, the truth, perturbed truths): the targets of eq. 2-3
+// cover [0, 1], not only the low end that a weak KPN's proposals reach.
+TEST_F(TrainCull, TargetsSpanZeroToOne) {
+  CullTrainOptions o = base("targets");
+  o.max_iterations = 0;  // the histogram is made before the first step
+  const CullTrainResult r = train_cull(o);
+  ASSERT_EQ(r.target_histogram.size(), 10u);
+  int64_t total = 0, middle = 0;
+  for (size_t b = 0; b < 10; ++b) {
+    total += r.target_histogram[b];
+    if (b >= 1 && b <= 8) middle += r.target_histogram[b];
+  }
+  EXPECT_GE(total, 4 * (1 + o.truth_perturbations));
+  EXPECT_LT(r.target_min, 0.1);
+  EXPECT_GT(r.target_max, 0.9);
+  EXPECT_GT(middle, 0);
+  // The paper's scheme on the same KPN (the proposals and copies of them) stays far from 1.
+  o.perturb_proposals = true;
+  o.out_dir += "_proposals";
+  const CullTrainResult p = train_cull(o);
+  EXPECT_LT(p.target_max, 0.9);
+}
+
+// Colour jitter and crop jitter change the patches, the same way for the same seed.
+TEST_F(TrainCull, AugmentationIsSeededAndChangesTheLoss) {
+  auto first_losses = [&](bool augment, const std::string& out) {
+    CullTrainOptions o = base(out);
+    o.augment = augment;
+    o.max_iterations = 2;
+    return train_cull(o).losses;
+  };
+  const std::vector<double> a = first_losses(true, "aug_a"), b = first_losses(true, "aug_b"),
+                            none = first_losses(false, "aug_none");
+  ASSERT_EQ(a.size(), 2u);
+  EXPECT_EQ(a, b);
+  EXPECT_NE(a[0], none[0]);
+}
+
+TEST_F(TrainCull, CropJitterMovesTheWindow) {
+  const test::TinyDataset d = test::make_tiny_dataset(root_ + "/jitter", {{"train", 1}}, 64, 64, 9);
+  const data::Dataset ds = data::read_bop(d.root, "train");
+  PoseEstimatorOptions eo;
+  eo.use_cullnet = false;
+  eo.mesh_scale = ds.objects.begin()->second.model_scale;
+  eo.patch_size = 32;
+  PoseEstimator est(root_ + "/kpn.cnt", "", ds.objects.begin()->second.model_path, eo);
+  const render::Image img = render::load_image(ds.samples[0].image_path);
+  std::vector<PoseHypothesis> hyps(3);
+  for (auto& h : hyps) h.valid = true, h.pose = ds.samples[0].instances[0].pose;
+  const nn::Tensor plain = est.make_patches(img, d.K, hyps);
+  std::vector<render::CropJitter> crops(3);
+  crops[1].scale = 1.2;
+  crops[2].shift_x = 0.2;
+  const nn::Tensor jittered = est.make_patches(img, d.K, hyps, nullptr, &crops);
+  const int64_t n = plain.numel() / 3;
+  auto same = [&](int64_t i) {
+    return std::equal(plain.data() + i * n, plain.data() + (i + 1) * n, jittered.data() + i * n);
+  };
+  EXPECT_TRUE(same(0));  // the identity jitter
+  EXPECT_FALSE(same(1));
+  EXPECT_FALSE(same(2));
+  crops.resize(2);
+  EXPECT_THROW(est.make_patches(img, d.K, hyps, nullptr, &crops), std::invalid_argument);
+}
+
+TEST(BudgetPlan, ScalesTheScheduleAndKeepsTheLrStepFraction) {
+  // 20 steps took 10 s at 3.5 steps/s of a 600 s budget: 20 + 590 x 3.5 steps.
+  const BudgetPlan p = plan_budget(600, 10, 20, 3.5, 10.0 / 15, 480);
+  EXPECT_EQ(p.iterations, 20 + 2065);
+  EXPECT_EQ(p.lr_step, 1390);  // round(2/3 x 2085)
+  EXPECT_DOUBLE_EQ(p.epochs, 2085.0 / 480);
+  // A spent budget still runs the lr / 10 phase: the step after the steps taken, one more.
+  const BudgetPlan spent = plan_budget(60, 90, 20, 3.5, 10.0 / 15, 480);
+  EXPECT_EQ(spent.lr_step, 21);
+  EXPECT_EQ(spent.iterations, 22);
+  // No step in the epoch schedule (lr_step >= epochs): none planned; lr_step 0: from 0.
+  EXPECT_EQ(plan_budget(600, 10, 20, 3.5, 1.0, 480).lr_step, -1);
+  EXPECT_EQ(plan_budget(600, 10, 20, 3.5, 0.0, 480).lr_step, 0);
+  EXPECT_EQ(plan_budget(600, 10, 20, 3.5, 0.0, 480).iterations, 2085);
+  // A budget beyond the epoch schedule (15 epochs of 100) keeps it: lr / 10 after 10 epochs.
+  const BudgetPlan capped = plan_budget(6000, 10, 20, 3.5, 10.0 / 15, 100, 1500);
+  EXPECT_EQ(capped.iterations, 1500);
+  EXPECT_EQ(capped.lr_step, 1000);
+  EXPECT_THROW(plan_budget(600, 10, 20, 0, 0.5, 480), std::invalid_argument);
+  EXPECT_THROW(plan_budget(600, 10, 20, 1, 0.5, 0), std::invalid_argument);
+}
+
+// lr of each logged iteration.
+std::vector<double> logged_lr(const std::string& path) {
+  std::vector<double> lr;
+  std::ifstream in(path);
+  std::string line;
+  while (std::getline(in, line))
+    if (!line.empty()) lr.push_back(nlohmann::json::parse(line).at("lr").get<double>());
+  return lr;
+}
+
+// A budget of 0 s leaves nothing after the probe, whatever the rate: the plan is then the
+// probe's 3 steps, the lr step after step 4 and one step at lr / 10 (plan_budget), so the
+// run is deterministic; it finishes its plan, and a resume finishes the same plan.
+TEST_F(TrainCull, BudgetPlanFinishesAndResumesExactly) {
+  CullTrainOptions o = base("budget");
+  o.max_seconds = 0;
+  o.budget_probe_iterations = 3;
+  const CullTrainResult full = train_cull(o);
+  EXPECT_TRUE(full.finished);
+  EXPECT_EQ(full.plan.iterations, 5);
+  EXPECT_EQ(full.plan.lr_step, 4);
+  ASSERT_EQ(full.losses.size(), 5u);
+  const std::vector<double> lr = logged_lr(o.out_dir + "/cullnet_log.jsonl");
+  ASSERT_EQ(lr.size(), 5u);
+  EXPECT_DOUBLE_EQ(lr[3], o.lr);
+  EXPECT_DOUBLE_EQ(lr[4], o.lr * 0.1);
+  EXPECT_TRUE(fs::exists(full.weights_path));
+
+  CullTrainOptions k = base("budget_resumed");
+  k.max_seconds = 0;
+  k.budget_probe_iterations = 3;
+  k.max_iterations = 4;  // "killed" after the plan's checkpoint (iteration 3)
+  train_cull(k);
+  k.max_iterations = -1;
+  k.max_seconds = -1;  // the plan comes from the checkpoint
+  k.resume = true;
+  const CullTrainResult rest = train_cull(k);
+  EXPECT_TRUE(rest.finished);
+  ASSERT_EQ(rest.losses.size(), 2u);
+  EXPECT_EQ(rest.losses[0], full.losses[3]);
+  EXPECT_EQ(rest.losses[1], full.losses[4]);
 }
 
 TEST_F(TrainCull, BadInput) {
