@@ -135,7 +135,8 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   const double diameter = tg.info->diameter > 0 ? tg.info->diameter : est.object_diameter();
   double bias = 0;
   const bool with_bias = !o.bias_file.empty();
-  if (with_bias) bias = pose::load_bias(o.bias_file).z_offset;
+  pose::BiasCorrection bias_file;
+  if (with_bias) bias = (bias_file = pose::load_bias(o.bias_file)).z_offset;
   const int kmax = *std::max_element(o.ks.begin(), o.ks.end());
 
   std::vector<Row> rows;
@@ -247,6 +248,11 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   out["symmetric"] = tg.info->symmetric;
   out["bias_z_offset_m"] = bias;
   out["mean_latency_ms"] = mean(timing_total);
+  if (with_bias)
+    out["bias_correction"] = {{"z_offset_m", bias_file.z_offset},
+                              {"fitted_offset_m", bias_file.fitted_offset},
+                              {"accepted", bias_file.accepted},
+                              {"reason", bias_file.reason}};
   nlohmann::ordered_json jr = nlohmann::ordered_json::array();
   // The paper's thresholds (2D 5 px, ADD(-S) 10 % of the diameter) first; looser ones and
   // the medians show how far off the poses are when few pass them (small, briefly trained
@@ -285,8 +291,8 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
     std::snprintf(line, sizeof line,
                   "| %s | %d | %s | %.1f %% | %.1f %% | %.1f %% | %s | %.1f %% | %.1f %% | %s | "
                   "%.1f %% |\n",
-                  r.method.c_str(), r.k, r.bias ? "yes" : "no", 100 * a2d, 100 * a2d10,
-                  100 * a2d20, format_number(med2d).c_str(), 100 * aadd, 100 * aadd30,
+                  r.method.c_str(), r.k, r.bias ? "yes" : "no", 100 * a2d, 100 * a2d10, 100 * a2d20,
+                  format_number(med2d).c_str(), 100 * aadd, 100 * aadd30,
                   format_number(medadd).c_str(), 100 * a5);
     md += line;
   }
@@ -323,6 +329,17 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   std::snprintf(corr, sizeof corr, "\n%zu test images; mean latency %.1f ms per image.\n",
                 samples.size(), mean(timing_total));
   md += corr;
+  if (with_bias) {
+    char line[400];
+    std::snprintf(line, sizeof line,
+                  "\nBias correction: %s, z offset %.4f m (fitted %.4f m on %ld poses; median "
+                  "|e_z| %.4f -> %.4f m)%s%s.\n",
+                  bias_file.accepted ? "accepted" : "refused", bias_file.z_offset,
+                  bias_file.fitted_offset, bias_file.samples, bias_file.median_abs_before,
+                  bias_file.median_abs_after, bias_file.reason.empty() ? "" : ": ",
+                  bias_file.reason.c_str());
+    md += line;
+  }
   md += "\nData: " + std::to_string(without_object) + " images of the split without object " +
         std::to_string(tg.obj) + " skipped. " + data::summary_line(ds) + "\n";
 
@@ -375,7 +392,7 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   return out;
 }
 
-double compute_bias(const BiasOptions& o) {
+pose::BiasCorrection compute_bias(const BiasOptions& o) {
   if (o.dataset.empty() || o.kpn.empty() || o.out.empty())
     throw std::invalid_argument("bias: dataset, KPN weights and output file are required");
   const data::Dataset ds = data::read_bop(o.dataset, o.split);
@@ -408,10 +425,15 @@ double compute_bias(const BiasOptions& o) {
   if (ez.empty())
     throw std::runtime_error("bias: no pose estimated on any image of '" + o.dataset + "/" +
                              o.split + "'");
-  const pose::BiasCorrection b =
+  pose::BiasCorrection b =
       pose::fit_z_bias(fs::path(tg.info->model_path).stem().string(), ez, o.bins);
+  pose::check_z_bias(b, ez, o.force);
+  if (!b.accepted)
+    std::fprintf(stderr, "bias: warning: %s the fitted offset %.4f m: %s%s\n",
+                 o.force ? "--force applies" : "refused", b.fitted_offset, b.reason.c_str(),
+                 o.force ? "" : " (written as 0; --force applies it anyway)");
   pose::save_bias(o.out, b);
-  return b.z_offset;
+  return b;
 }
 
 }  // namespace cullnet::pipeline

@@ -25,6 +25,7 @@
 #include <vector>
 
 #include "pipeline/ransac_pnp.h"
+#include "pose/bias_correction.h"
 
 namespace cullnet::pipeline {
 
@@ -52,9 +53,12 @@ struct BiasOptions {
   std::string out;  // the bias JSON file (pose/bias_correction.h)
   int max_images = -1;
   bool progress = true;  // progress bar on stderr
+  bool force = false;    // apply the fitted offset even when check_z_bias refuses it
 };
 
-// Fits the z offset on the split's images and writes it; returns the offset in metres.
-double compute_bias(const BiasOptions& options);
+// Fits the z offset on the split's images (pose::fit_z_bias), decides whether it is applied
+// (pose::check_z_bias: a refusal writes offset 0 and its reason, and warns on stderr) and
+// writes the file; returns what was written.
+pose::BiasCorrection compute_bias(const BiasOptions& options);
 
 }  // namespace cullnet::pipeline

@@ -19,12 +19,19 @@ void add_bias_command(CLI::App& app) {
   cmd->add_option("--bins", o->bins, "Histogram bins")->capture_default_str();
   cmd->add_option("--max-images", o->max_images, "Use at most this many images");
   cmd->add_option("--out", o->out, "Bias file to write (JSON)")->required();
+  cmd->add_flag("--force", o->force,
+                "Apply the fitted offset even when it does not lower the median |e_z| of the "
+                "poses it was fitted on (by default such an offset is refused and 0 written)");
   auto no_progress = std::make_shared<bool>(false);
   cmd->add_flag("--no-progress", *no_progress, "No progress bar");
   cmd->callback([o, no_progress]() {
     o->progress = !*no_progress;
-    const double z = pipeline::compute_bias(*o);
-    std::printf("bias: z offset %.6f m written to %s\n", z, o->out.c_str());
+    const pose::BiasCorrection b = pipeline::compute_bias(*o);
+    std::printf(
+        "bias: z offset %.6f m written to %s (%s; median |e_z| %.4f -> %.4f m over %ld "
+        "poses)\n",
+        b.z_offset, o->out.c_str(), b.accepted ? "accepted" : "refused", b.median_abs_before,
+        b.median_abs_after, b.samples);
   });
 }
 

@@ -36,7 +36,7 @@ TEST(ShortPipeline, TrainCullBiasEvalWriteTheReport) {
   bo.cullnet = cr.weights_path;
   bo.k = 2;
   bo.out = root + "/bias.json";
-  const double z = compute_bias(bo);
+  const double z = compute_bias(bo).z_offset;
   EXPECT_TRUE(std::isfinite(z));
   EXPECT_DOUBLE_EQ(pose::load_bias(bo.out).z_offset, z);
 

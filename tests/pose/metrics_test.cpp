@@ -120,5 +120,61 @@ TEST(BiasCorrection, ModeOfHistogramSavedAndApplied) {
   EXPECT_DOUBLE_EQ(fit_z_bias("x", {0.25, 0.25}).z_offset, 0.25);
 }
 
+// The acceptance rule of check_z_bias: a mode that lowers the median |e_z| of its own
+// samples is applied; a spurious one (a weak network's scattered errors with a stray
+// cluster far away) is refused and 0 written; --force applies it anyway.
+TEST(BiasCorrection, CheckAcceptsAHelpfulOffsetAndRefusesASpuriousOne) {
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> peak(0.012, 0.001);
+  std::vector<double> good;
+  for (int i = 0; i < 200; ++i) good.push_back(peak(rng));
+  BiasCorrection a = fit_z_bias("cat", good);
+  check_z_bias(a, good);
+  EXPECT_TRUE(a.accepted) << a.reason;
+  EXPECT_NEAR(a.z_offset, 0.012, 0.002);
+  EXPECT_DOUBLE_EQ(a.z_offset, a.fitted_offset);
+  EXPECT_LT(a.median_abs_after, a.median_abs_before);
+
+  // Errors centred on 0, plus a tight clump of 12 at -1 m: 400 bins put the mode there.
+  std::normal_distribution<double> wide(0.0, 0.05);
+  std::vector<double> bad;
+  for (int i = 0; i < 188; ++i) bad.push_back(wide(rng));
+  for (int i = 0; i < 12; ++i) bad.push_back(-1.0 + 1e-4 * i);
+  BiasCorrection r = fit_z_bias("cat", bad);
+  ASSERT_LT(r.z_offset, -0.9);  // the spurious mode
+  BiasCorrection forced = r;
+  check_z_bias(r, bad);
+  EXPECT_FALSE(r.accepted);
+  EXPECT_DOUBLE_EQ(r.z_offset, 0.0);
+  EXPECT_LT(r.fitted_offset, -0.9);
+  EXPECT_NE(r.reason.find("does not lower the median"), std::string::npos) << r.reason;
+  check_z_bias(forced, bad, /*force=*/true);
+  EXPECT_FALSE(forced.accepted);
+  EXPECT_DOUBLE_EQ(forced.z_offset, forced.fitted_offset);
+
+  // Too few samples.
+  std::vector<double> few(good.begin(), good.begin() + kMinBiasSamples - 1);
+  BiasCorrection f = fit_z_bias("cat", few);
+  check_z_bias(f, few);
+  EXPECT_FALSE(f.accepted);
+  EXPECT_DOUBLE_EQ(f.z_offset, 0.0);
+
+  // The verdict survives the file; version 1 files still load, as accepted.
+  const std::string path =
+      (std::filesystem::temp_directory_path() / "cullnet_bias_check_test.json").string();
+  save_bias(path, r);
+  const BiasCorrection c = load_bias(path);
+  EXPECT_FALSE(c.accepted);
+  EXPECT_DOUBLE_EQ(c.z_offset, 0.0);
+  EXPECT_DOUBLE_EQ(c.fitted_offset, r.fitted_offset);
+  EXPECT_EQ(c.reason, r.reason);
+  std::ofstream(path) << R"({"format": "cullnet-bias-correction", "version": 1, "object": "a",
+    "bins": 400, "samples": 1, "range_m": [0, 1], "z_offset_m": 0.1})";
+  const BiasCorrection v1 = load_bias(path);
+  EXPECT_TRUE(v1.accepted);
+  EXPECT_DOUBLE_EQ(v1.z_offset, 0.1);
+  std::filesystem::remove(path);
+}
+
 }  // namespace
 }  // namespace cullnet::pose
