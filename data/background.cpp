@@ -1,6 +1,7 @@
 #include "data/background.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cctype>
 #include <cmath>
 #include <cstdio>
@@ -8,6 +9,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <set>
 #include <stdexcept>
+#include <thread>
 
 #include "data/dataset.h"
 #include "data/resample.h"
@@ -119,18 +121,32 @@ render::Image downscale(const render::Image& im, int max_side) {
   const int H = std::max(1, static_cast<int>(std::lround(im.height * f)));
   const double ax = static_cast<double>(im.width) / W, ay = static_cast<double>(im.height) / H;
   const int C = im.channels;
-  // Horizontal pass into doubles (H_src, W, C), then vertical.
-  std::vector<double> rows(static_cast<size_t>(im.height) * W * C, 0.0);
+  // Horizontal pass into doubles (H_src, W, C), then vertical. Each output column's
+  // footprint (source columns and weights) is computed once; the pass then walks the
+  // source row by row (a 5K wallpaper read column by column missed the cache on every
+  // pixel and made the first use of each background the loader's largest cost).
+  struct Tap {
+    int sx;
+    double w;
+  };
+  std::vector<Tap> taps;
+  std::vector<size_t> first_tap(static_cast<size_t>(W) + 1, 0);
   for (int x = 0; x < W; ++x) {
     const double s0 = x * ax, s1 = (x + 1) * ax;
-    for (int sx = static_cast<int>(s0); sx < im.width && sx < s1; ++sx) {
-      const double w = (std::min<double>(sx + 1, s1) - std::max<double>(sx, s0)) / ax;
-      for (int y = 0; y < im.height; ++y) {
-        const uint8_t* p = &im.data[(static_cast<size_t>(y) * im.width + sx) * C];
-        double* r = &rows[(static_cast<size_t>(y) * W + x) * C];
-        for (int c = 0; c < C; ++c) r[c] += w * p[c];
+    for (int sx = static_cast<int>(s0); sx < im.width && sx < s1; ++sx)
+      taps.push_back({sx, (std::min<double>(sx + 1, s1) - std::max<double>(sx, s0)) / ax});
+    first_tap[static_cast<size_t>(x) + 1] = taps.size();
+  }
+  std::vector<double> rows(static_cast<size_t>(im.height) * W * C, 0.0);
+  for (int y = 0; y < im.height; ++y) {
+    const uint8_t* src = &im.data[static_cast<size_t>(y) * im.width * C];
+    double* r = &rows[static_cast<size_t>(y) * W * C];
+    for (int x = 0; x < W; ++x, r += C)
+      for (size_t t = first_tap[static_cast<size_t>(x)]; t < first_tap[static_cast<size_t>(x) + 1];
+           ++t) {
+        const uint8_t* p = src + static_cast<size_t>(taps[t].sx) * C;
+        for (int c = 0; c < C; ++c) r[c] += taps[t].w * p[c];
       }
-    }
   }
   render::Image out(W, H, C);
   std::vector<double> acc(static_cast<size_t>(W) * C);
@@ -234,6 +250,17 @@ std::shared_ptr<const render::Image> BackgroundSource::image(size_t i) const {
     cached_bytes_ += im->data.size();
   }
   return im;
+}
+
+void BackgroundSource::preload(int threads) const {
+  std::atomic<size_t> next{0};
+  auto work = [&]() {
+    for (size_t i = next++; i < files_.size(); i = next++) image(i);
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < threads; ++t) pool.emplace_back(work);
+  work();
+  for (std::thread& t : pool) t.join();
 }
 
 render::Image BackgroundSource::sample(int width, int height, Rng& rng) const {

@@ -48,6 +48,12 @@ class BackgroundSource {
   // Rng and the folder's contents; throws DataError when none decodes.
   render::Image sample(int width, int height, Rng& rng) const;
 
+  // Decodes (and caches, as far as the cache allows) every file now, on `threads`
+  // threads: a trainer calls it before its first step, so that the one-time decoding of
+  // the photographs neither slows the warm-up that times its budget nor stalls the
+  // loader in the first epoch. Undecodable files are warned about, as in sample().
+  void preload(int threads) const;
+
   size_t num_files() const { return files_.size(); }
   const std::vector<std::string>& files() const { return files_; }
   // The decoded, downscaled RGB image of file i (cached), or null when it does not decode.

@@ -40,6 +40,8 @@ Loader::Loader(const Dataset& dataset, const LoaderOptions& options)
   for (const auto& [id, info] : dataset_.objects) class_index_[id] = k++;
   ring_.resize(opt_.prefetch);
   cache_.resize(dataset_.samples.size());
+  // The photographs are decoded up front (data/background.h, preload).
+  if (opt_.augment && backgrounds_.num_files() > 0) backgrounds_.preload(std::max(1, opt_.workers));
   start_epoch(0);
 }
 
