@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <stdexcept>
 
 namespace cullnet::pipeline {
@@ -83,6 +84,71 @@ SchedulePlan refit_plan(const SchedulePlan& current, const SchedulePlan& full, i
     if (v < p.iterations && (p.lr_steps.empty() || v > p.lr_steps.back())) p.lr_steps.push_back(v);
   }
   return p;
+}
+
+BudgetFitter::BudgetFitter(double budget_s, Clock::time_point start, const SchedulePlan& stored,
+                           int64_t first, WarmupWindow window)
+    : budget_s_(budget_s),
+      start_(start),
+      window_(window),
+      planned_(!stored.empty()),
+      refitting_(stored.empty() || stored.scaled),
+      first_(first),
+      since_t_(start),
+      last_fit_(start) {
+  // A resumed plan measures its refits from this call's first step.
+  if (planned_) since_it_ = first;
+}
+
+void BudgetFitter::start_steps(Clock::time_point now) {
+  since_t_ = now;
+  last_fit_ = now;
+  if (!planned_ && window_.skip == 0) since_it_ = first_;
+}
+
+std::string BudgetFitter::stop_message(const std::string& trainer, int64_t iteration,
+                                       const SchedulePlan& plan) const {
+  char buf[200];
+  std::snprintf(buf, sizeof buf,
+                "%s: time budget of %.0f s reached at iteration %lld of the plan's %lld: "
+                "schedule NOT finished",
+                trainer.c_str(), budget_s_, static_cast<long long>(iteration),
+                static_cast<long long>(plan.iterations));
+  return buf;
+}
+
+double BudgetFitter::refit_interval_s() const {
+  return std::max(30.0, 0.02 * budget_s_);
+}
+
+double BudgetFitter::elapsed_s(Clock::time_point now) const {
+  return std::chrono::duration<double>(now - start_).count();
+}
+
+bool BudgetFitter::spent(Clock::time_point now) const {
+  return active() && planned_ && elapsed_s(now) >= budget_s_;
+}
+
+BudgetFitter::Fit BudgetFitter::after_step(
+    int64_t iteration, Clock::time_point now, const SchedulePlan& full, SchedulePlan& schedule,
+    const std::function<void(std::vector<double>&)>& average) {
+  if (!active() || !refitting_) return Fit::kNone;
+  const bool first = !planned_;
+  if (first && iteration == first_ + window_.skip) since_it_ = iteration, since_t_ = now;
+  const bool due = first ? since_it_ >= 0 && iteration == since_it_ + window_.measure
+                         : since_it_ >= 0 && iteration > since_it_ &&
+                               now - last_fit_ >= std::chrono::duration<double>(refit_interval_s());
+  if (!due) return Fit::kNone;
+  const double since = std::max(1e-9, std::chrono::duration<double>(now - since_t_).count());
+  std::vector<double> m = {static_cast<double>(iteration - since_it_) / since,
+                           budget_s_ - elapsed_s(now)};
+  average(m);
+  rate_ = m[0];
+  schedule = first ? fit_plan(full, iteration, m[0], m[1])
+                   : refit_plan(schedule, full, iteration, m[0], m[1]);
+  planned_ = true;
+  last_fit_ = now;
+  return first ? Fit::kFirst : Fit::kRefit;
 }
 
 }  // namespace cullnet::pipeline

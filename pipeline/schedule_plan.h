@@ -6,11 +6,14 @@
 // measures its own rate over a short warm-up and, when the epoch schedule does not fit,
 // shortens it to the iterations that do, keeping every switch at the same fraction of the
 // run that it has in the epoch schedule; on a shared machine whose speed changes, it fits
-// the plan again from time to time with the rate since the last fit (the paper's KPN: confidence
-// stage from 50 %, lr / 10 at 50 % and 75 %; CullNet: lr / 10 at 2/3).
+// the plan again from time to time with the rate since the warm-up (BudgetFitter below).
+// The paper's KPN: confidence stage from 50 %, lr / 10 at 50 % and 75 %; CullNet: lr / 10
+// at 2/3.
 #pragma once
 
+#include <chrono>
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -51,6 +54,69 @@ SchedulePlan refit_plan(const SchedulePlan& current, const SchedulePlan& full, i
 struct WarmupWindow {
   int64_t skip = 5;
   int64_t measure = 25;
+};
+
+// A trainer's budget bookkeeping (train-kpn and train-cull share it): the warm-up that
+// fixes the plan, the refits, and the hard stop.
+//   - The budget's clock starts at `start`: the trainer's entry, so that what it does
+//     before its first step (reading the data, CullNet's KPN pass) is inside the budget.
+//   - Without a plan, the warm-up runs steps (first + skip, first + skip + measure] of
+//     this call (first: the iteration the call began at) and its rate fits the plan
+//     (fit_plan). A plan read from a checkpoint is not fitted again from scratch.
+//   - A scaled plan (or one still being fitted) is refitted every refit_interval_s()
+//     seconds with the rate since the warm-up began: the rate over the whole run, not the
+//     last interval, so that a burst of other work on a shared machine does not pull an
+//     lr step forward for good (refit_plan).
+//   - spent(): the budget is over, once a plan exists (a budget shorter than the warm-up
+//     runs the warm-up and the one step its plan then allows). Plans keep a 5 % margin, so
+//     only a machine that slowed down after the warm-up gets there with its schedule
+//     unfinished.
+class BudgetFitter {
+ public:
+  using Clock = std::chrono::steady_clock;
+  enum class Fit { kNone, kFirst, kRefit };
+
+  // budget_s < 0: no budget (after_step never fits, spent() is false). `stored`: the
+  // plan a resumed run read from its checkpoint (empty: none); `first`: the iteration this
+  // call starts from.
+  BudgetFitter(double budget_s, Clock::time_point start, const SchedulePlan& stored, int64_t first,
+               WarmupWindow window = {});
+
+  // The loop's first step is about to run: the rate is measured from here (a warm-up with
+  // skip 0 starts here too), not from `start`, so the work before the loop does not
+  // count as slow steps.
+  void start_steps(Clock::time_point now);
+
+  // After step `iteration` (counted from the run's first step) at `now`: fits or refits
+  // `schedule` (the epoch schedule `full`, or the plan so far) when it is time. `average`
+  // replaces its values by their mean over the ranks, so that every rank fixes the same
+  // plan (a no-op for one process). Returns what it did; the caller then applies the new
+  // lr steps and reports.
+  Fit after_step(int64_t iteration, Clock::time_point now, const SchedulePlan& full,
+                 SchedulePlan& schedule, const std::function<void(std::vector<double>&)>& average);
+
+  // "train-kpn: time budget of 420 s reached at iteration 900 of the plan's 1000: schedule
+  // NOT finished" (what a trainer prints when spent() stops it).
+  std::string stop_message(const std::string& trainer, int64_t iteration,
+                           const SchedulePlan& plan) const;
+
+  bool active() const { return budget_s_ >= 0; }
+  bool planned() const { return planned_; }
+  bool spent(Clock::time_point now) const;
+  double rate() const { return rate_; }  // steps/s behind the latest fit (0: none yet)
+  double refit_interval_s() const;       // max(30 s, 2 % of the budget)
+  double elapsed_s(Clock::time_point now) const;
+
+ private:
+  double budget_s_;
+  Clock::time_point start_;
+  WarmupWindow window_;
+  bool planned_;           // a plan exists (read or fitted)
+  bool refitting_;         // the plan may still change: not read as an unscaled one
+  int64_t first_;          // this call's first iteration
+  int64_t since_it_ = -1;  // where the rate window began (-1: not yet)
+  Clock::time_point since_t_, last_fit_;
+  double rate_ = 0;
 };
 
 }  // namespace cullnet::pipeline

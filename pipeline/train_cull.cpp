@@ -109,39 +109,15 @@ void augment_patches(const CullTrainOptions& o, int64_t epoch, int sample, rende
 
 }  // namespace
 
-BudgetPlan plan_budget(double budget, double elapsed, int64_t done, double rate, double fraction,
-                       int64_t per_epoch, int64_t epoch_iterations) {
-  if (!(rate > 0) || !std::isfinite(rate) || per_epoch < 1 || done < 0)
-    throw std::invalid_argument("plan_budget: need a rate > 0, done >= 0 and per_epoch >= 1");
-  BudgetPlan p;
-  const double left = std::max(0.0, budget - elapsed);
-  p.iterations = done + static_cast<int64_t>(std::floor(std::min(left * rate, 1e15)));
-  // A budget larger than the epoch schedule needs does not lengthen it.
-  if (epoch_iterations > 0) p.iterations = std::min(p.iterations, epoch_iterations);
-  if (fraction >= 1) {
-    p.lr_step = -1;  // the epoch schedule has no step either
-    p.iterations = std::max(p.iterations, done + 1);
-  } else if (fraction <= 0) {
-    p.lr_step = 0;
-    p.iterations = std::max(p.iterations, done + 1);
-  } else {
-    // The step after the steps already taken at lr0 and before the last one, so that the
-    // lr / 10 phase always runs (Sec. 4.1: lr 0.01, / 10 after 10 of 15 epochs).
-    p.lr_step = std::max(
-        static_cast<int64_t>(std::llround(fraction * static_cast<double>(p.iterations))), done + 1);
-    p.iterations = std::max(p.iterations, p.lr_step + 1);
-  }
-  p.epochs = static_cast<double>(p.iterations) / static_cast<double>(per_epoch);
-  return p;
-}
-
 CullTrainResult train_cull(const CullTrainOptions& o) {
+  // The budget's clock starts here: reading the data and the KPN pass are inside it.
+  const auto start = std::chrono::steady_clock::now();
   if (o.dataset.empty() || o.kpn_weights.empty() || o.out_dir.empty())
     throw std::invalid_argument("train-cull: dataset, KPN weights and output folder are required");
   if (o.k < 1 || o.batch_size < 1 || o.epochs < 1 || o.checkpoint_every < 1 || o.log_every < 1 ||
-      o.budget_probe_iterations < 1)
+      o.budget_warmup.skip < 0 || o.budget_warmup.measure < 1)
     throw std::invalid_argument(
-        "train-cull: k, batch size, epochs, intervals and probe iterations must be >= 1");
+        "train-cull: k, batch size, epochs, intervals and warm-up steps must be >= 1");
   if (o.truth_perturbations < 0 || !(o.truth_rotation_deg >= 0) || !(o.truth_shift_xy >= 0) ||
       !(o.truth_shift_z >= 0))
     throw std::invalid_argument("train-cull: truth perturbations and their ranges must be >= 0");
@@ -197,35 +173,28 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
   // it sets. Resumed (or checked) before the KPN pass, so a bad checkpoint fails fast.
   const Checkpointer checkpoint(ckpt, root ? log_path : std::string(),
                                 {"cullnet", o.seed, plan.global, net.metadata()}, root);
-  BudgetPlan budget;
-  if (const SchedulePlan stored = checkpoint.peek(o.resume).plan; !stored.empty()) {
-    budget.iterations = stored.iterations;
-    budget.lr_step = stored.lr_steps.empty() ? -1 : stored.lr_steps.front();
-  }
-  const bool budgeted = budget.iterations > 0 || o.max_seconds >= 0;
-  // The epoch schedule's lr step as a fraction of the run, for a budget's plan.
-  const double step_fraction = static_cast<double>(o.lr_step) / o.epochs;
-  // With a budget the schedule counts iterations; until the plan, no step (or the step at
-  // 0 that lr_step 0 asks for).
-  auto iteration_schedule = [&](const BudgetPlan& p) {
+  const SchedulePlan stored = checkpoint.peek(o.resume).plan;
+  const bool budgeted = !stored.empty() || o.max_seconds >= 0;
+  // With a budget the schedule counts iterations: a stored plan's lr step, or none until
+  // the warm-up's plan sets it (the epoch schedule's step at 0, should lr_step be 0).
+  auto iteration_schedule = [&](const std::vector<int64_t>& lr_steps) {
     nn::StepSchedule sch;
     sch.lr0 = o.lr;
     sch.unit = nn::ScheduleUnit::kIteration;
-    if (p.lr_step >= 0) sch.milestones = {p.lr_step};
+    sch.milestones = lr_steps;
     return sch;
   };
   nn::SgdOptions so;
+  so.algorithm = o.optimiser;
   so.momentum = o.momentum;
   so.weight_decay = o.weight_decay;
   so.schedule.lr0 = o.lr;
   so.schedule.milestones = {o.lr_step};
-  if (budget.iterations > 0) {
-    so.schedule = iteration_schedule(budget);
-  } else if (budgeted) {
-    BudgetPlan unplanned;
-    unplanned.lr_step = step_fraction <= 0 ? 0 : -1;
-    so.schedule = iteration_schedule(unplanned);
-  }
+  if (!stored.empty())
+    so.schedule = iteration_schedule(stored.lr_steps);
+  else if (budgeted)
+    so.schedule =
+        iteration_schedule(o.lr_step <= 0 ? std::vector<int64_t>{0} : std::vector<int64_t>{});
   nn::Sgd sgd(tensors, so);
   TrainCounters counters = checkpoint.start(o.resume, tensors, sgd, comm);
   auto save_checkpoint = [&]() { checkpoint.save(tensors, sgd, counters); };
@@ -275,10 +244,15 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
                                 " patches per epoch are fewer than the global batch " +
                                 std::to_string(plan.global) + " of " + std::to_string(comm.size()) +
                                 " ranks");
-  if (budget.iterations > 0)
-    budget.epochs = static_cast<double>(budget.iterations) / static_cast<double>(per_epoch);
-  ProgressBar bar("train-cull", budget.iterations > 0 ? budget.iterations : o.epochs * per_epoch,
-                  counters.iteration, root && o.progress ? stderr : nullptr);
+  // The epoch schedule in iterations, and the schedule this run follows: a stored plan,
+  // or the epoch schedule (fitted to a budget after the warm-up: pipeline/schedule_plan.h).
+  const SchedulePlan full = epoch_plan(per_epoch, o.epochs, -1, {o.lr_step});
+  SchedulePlan schedule = stored.empty() ? full : stored;
+  // A resumed plan without --max-seconds finishes without a clock (max_seconds < 0).
+  BudgetFitter budget(o.max_seconds, start, stored, counters.iteration, o.budget_warmup);
+  if (!stored.empty()) counters.plan = stored;
+  ProgressBar bar("train-cull", schedule.iterations, counters.iteration,
+                  root && o.progress ? stderr : nullptr);
   JsonlLog log(root ? log_path : std::string(), o.resume);
   if (root && (o.progress || comm.size() > 1))
     std::fprintf(stderr, "%s; %s\n", batch_report("train-cull", plan, o.lr, false).c_str(),
@@ -286,7 +260,7 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
   CullTrainResult result;
   result.images = static_cast<int>(images.size());
   result.truth_fallback_images = fallback_images;
-  result.plan = budget;
+  if (!stored.empty()) result.plan = stored;
   if (fallback_images > 0 && o.progress && root)
     std::fprintf(stderr,
                  "train-cull: %d of %zu images had no valid KPN pose; used poses around "
@@ -319,21 +293,18 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
                    result.target_min, result.target_max, bins.c_str());
     }
   }
-  auto report_plan = [&](const BudgetPlan& p) {
-    if (root && o.progress) {
-      std::string step = p.lr_step >= 0 ? ", lr / 10 after iteration " + std::to_string(p.lr_step)
-                                        : std::string(", no lr step");
-      const std::string from = o.max_seconds >= 0
-                                   ? "budget " + std::to_string(std::lround(o.max_seconds)) + " s"
-                                   : std::string("the checkpoint's budget");
-      std::fprintf(stderr, "train-cull: %s -> %lld iterations (%.1f epochs)%s\n", from.c_str(),
-                   static_cast<long long>(p.iterations), p.epochs, step.c_str());
-    }
+  // "shortened to 900 iterations, lr / 10 at 600 (2.5 epochs)"
+  auto describe = [&](const SchedulePlan& p) {
+    char epochs[64];
+    std::snprintf(epochs, sizeof epochs, " (%.1f epochs)",
+                  static_cast<double>(p.iterations) / static_cast<double>(per_epoch));
+    return (p.scaled ? "shortened to " : "the epoch schedule fits: ") + p.describe() + epochs;
   };
-  if (budget.iterations > 0) report_plan(budget);
-  const auto start = std::chrono::steady_clock::now();
-  int64_t probe_steps = 0;  // steps of this call, until the budget's plan
-  bool plan_done = false;   // the budget's planned iterations are all run
+  const double kpn_pass_s = budget.elapsed_s(std::chrono::steady_clock::now());
+  if (!stored.empty() && root && o.progress)
+    std::fprintf(stderr, "train-cull: the checkpoint's plan: %s\n", describe(stored).c_str());
+  bool plan_done = false;   // the budget's planned iterations are all run (or it is spent)
+  bool budget_cut = false;  // the budget was spent before the plan's end
 
   const int64_t S = o.patch_size, patch_floats = 4 * S * S;
   nn::Tensor batch, target, dlogits;
@@ -344,9 +315,10 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
   // end; then its planned iterations.
   auto running = [&]() {
     if (plan_done) return false;
-    if (budget.iterations > 0) return counters.iteration < budget.iterations;
-    return budgeted || counters.epoch < o.epochs;
+    if (budgeted) return counters.iteration < schedule.iterations;
+    return counters.epoch < o.epochs;
   };
+  budget.start_steps(std::chrono::steady_clock::now());
   while (running()) {
     sgd.set_epoch(counters.epoch);
     // The epoch's image order: a seeded shuffle (Fisher-Yates).
@@ -412,31 +384,43 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
       bar.update(counters.iteration, n, shown);
       if (counters.iteration % o.log_every == 0)
         log.write(counters.iteration, counters.epoch, shown);
-      if (budgeted && budget.iterations == 0 && ++probe_steps == o.budget_probe_iterations) {
-        // The budget's plan from the rate of this call's first steps (their mean over the
-        // ranks, so that every rank plans the same), stored in the checkpoint at once.
-        std::vector<double> timing = {
-            std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count()};
-        comm.average(timing);
-        budget = plan_budget(o.max_seconds, timing[0], counters.iteration,
-                             static_cast<double>(probe_steps) / std::max(timing[0], 1e-9),
-                             step_fraction, per_epoch, o.epochs * per_epoch);
-        // The step lies after the steps taken, so the rate so far is unchanged.
-        sgd.set_schedule(iteration_schedule(budget));
-        counters.plan.iterations = budget.iterations;
-        counters.plan.lr_steps.clear();
-        if (budget.lr_step >= 0) counters.plan.lr_steps.push_back(budget.lr_step);
-        counters.plan.scaled = budget.iterations < o.epochs * per_epoch;
-        result.plan = budget;
-        bar.set_total(budget.iterations);
-        if (root && o.progress) std::fprintf(stderr, "\n");
-        report_plan(budget);
-        save_checkpoint();
-      }
-      if (budget.iterations > 0 && counters.iteration >= budget.iterations) {
-        plan_done = true;
-        stepping = false;
-        return false;
+      if (budgeted) {
+        // The budget: the warm-up fixes the plan (stored in the checkpoint at once), refits
+        // follow the machine's speed, and a spent budget stops the run with its weights.
+        const auto now = std::chrono::steady_clock::now();
+        const SchedulePlan before = schedule;
+        const BudgetFitter::Fit fit =
+            budget.after_step(counters.iteration, now, full, schedule,
+                              [&](std::vector<double>& m) { comm.average(m); });
+        if (fit != BudgetFitter::Fit::kNone) {
+          counters.plan = schedule;
+          result.plan = schedule;
+          if (schedule.lr_steps != before.lr_steps)
+            sgd.set_schedule(iteration_schedule(schedule.lr_steps));
+          bar.set_total(schedule.iterations);
+          if (root && o.progress && fit == BudgetFitter::Fit::kFirst)
+            std::fprintf(stderr,
+                         "\ntrain-cull: budget %.0f s (%.0f s of it before the first step) at "
+                         "%.2f it/s: %s\n",
+                         o.max_seconds, kpn_pass_s, budget.rate(), describe(schedule).c_str());
+          log.write(counters.iteration, counters.epoch, {{"rate_it_per_s", budget.rate()}},
+                    {{"plan", describe(schedule)}});
+          if (fit == BudgetFitter::Fit::kFirst) save_checkpoint();
+        }
+        if (counters.iteration >= schedule.iterations) {
+          plan_done = true;
+          stepping = false;
+          return false;
+        }
+        if (any_rank(comm, budget.spent(now))) {
+          if (root)
+            std::fprintf(stderr, "\n%s\n",
+                         budget.stop_message("train-cull", counters.iteration, schedule).c_str());
+          plan_done = true;
+          budget_cut = true;
+          stepping = false;
+          return false;
+        }
       }
       if (o.max_iterations >= 0 && counters.iteration >= o.max_iterations) {
         stepping = false;
@@ -497,7 +481,7 @@ CullTrainResult train_cull(const CullTrainOptions& o) {
   if (root) nn::models::save_network(weights, net);
   result.iterations = counters.iteration;
   result.weights_path = weights;
-  result.finished = true;
+  result.finished = !budget_cut;
   return result;
 }
 

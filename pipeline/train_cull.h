@@ -14,11 +14,13 @@
 // (nn/loss/sigmoid_mse.h) and SGD (lr 0.01, divided by 10 after `lr_step` epochs;
 // momentum 0.9, weight decay 5e-4).
 //
-// A time budget (max_seconds) scales the schedule instead of cutting it: after
-// `budget_probe_iterations` steps the measured rate gives the number of iterations that
-// fit the rest of the budget, and the lr step goes to the same fraction of them as
-// lr_step / epochs (plan_budget()). The plan is stored in the checkpoint, so a resumed run
-// finishes the same schedule.
+// A time budget (max_seconds, counted from the call's start, so the KPN pass is inside
+// it) scales the schedule instead of cutting it, as train-kpn's does
+// (pipeline/schedule_plan.h, BudgetFitter): the rate of a warm-up fits the number of
+// iterations to the rest of the budget, with the lr step at its fraction lr_step / epochs
+// of the run; refits follow a shared machine's speed; a budget still overrun stops the run
+// with its checkpoint and weights (finished = false). The plan is stored in the
+// checkpoint, so a resumed run finishes the same schedule.
 //
 // Files in out_dir: cullnet_checkpoint.cnt, cullnet.cnt, cullnet_log.jsonl, with the
 // checkpoint / resume / divergence behaviour of train-kpn (pipeline/train_kpn.h).
@@ -30,7 +32,9 @@
 #include <vector>
 
 #include "nn/layer.h"
+#include "nn/optim/sgd.h"
 #include "pipeline/distributed.h"
+#include "pipeline/schedule_plan.h"
 
 namespace cullnet::pipeline {
 
@@ -73,16 +77,16 @@ struct CullTrainOptions {
   int lr_step = 10;      // lr / 10 from this epoch on
   int batch_size = 128;  // patches (paper: 128), in micro-batches of micro_batch
   double lr = 0.01, momentum = 0.9, weight_decay = 5e-4;
+  nn::OptimiserAlgorithm optimiser = nn::OptimiserAlgorithm::kSgd;  // or Adam (nn/optim/sgd.h)
   uint64_t seed = 1;
   int checkpoint_every = 100;  // iterations; also at every epoch end
   int log_every = 1;
   bool resume = false;
   int64_t max_iterations = -1;  // stop after this many in total, writing nothing (testing)
-  // Time budget of the training loop (after the KPN pass): the schedule is planned to
-  // fit it (plan_budget()). Should the run still overrun it by half, it stops with a
-  // checkpoint and its weights.
+  // Time budget in seconds from the call's start (< 0: none): the schedule is fitted to
+  // it (above); a run still over it stops with a checkpoint and its weights.
   double max_seconds = -1;
-  int budget_probe_iterations = 20;  // steps timed before planning
+  WarmupWindow budget_warmup;  // steps skipped, then timed, before the plan
   bool progress = true;
   std::function<void(std::vector<nn::NamedTensor>&)> gradient_hook;
   // Data parallelism (pipeline/distributed.h), as in train-kpn: batch_size is the global
@@ -96,24 +100,6 @@ struct CullTrainOptions {
   Communicator* comm = nullptr;
 };
 
-// The schedule a time budget gives: `iterations` steps in all (counted from the run's
-// first), lr / 10 from step `lr_step` on (-1: no step).
-struct BudgetPlan {
-  int64_t iterations = 0;
-  int64_t lr_step = -1;
-  double epochs = 0;  // iterations / iterations per epoch
-};
-
-// `done` steps taken, `elapsed` of `budget` seconds spent, at `rate` steps per second:
-// iterations = done + floor((budget - elapsed) rate), at most epoch_iterations (the epoch
-// schedule's; <= 0: no limit), and lr_step = round(fraction x
-// iterations) for fraction = lr_step / epochs in (0, 1) (none for fraction >= 1, step 0
-// for fraction <= 0). Always leaves the lr step after `done` and at least one step after
-// the lr step, so the last lr phase runs. Throws std::invalid_argument for a rate <= 0 or
-// per_epoch < 1.
-BudgetPlan plan_budget(double budget, double elapsed, int64_t done, double rate, double fraction,
-                       int64_t per_epoch, int64_t epoch_iterations = -1);
-
 struct CullTrainResult {
   int64_t iterations = 0;
   std::vector<double> losses;  // per step of this call
@@ -124,7 +110,7 @@ struct CullTrainResult {
   // The targets (eq. 2-3) of the first epoch this call ran: 10 bins over [0, 1], extremes.
   std::vector<int64_t> target_histogram;
   double target_min = 0, target_max = 0;
-  BudgetPlan plan;  // the budget's plan (iterations 0: none)
+  SchedulePlan plan;  // the budget's plan (empty: none)
 };
 
 CullTrainResult train_cull(const CullTrainOptions& options);

@@ -1,12 +1,14 @@
 #include "pipeline/train_kpn.h"
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <filesystem>
 
 #include "data/bop.h"
 #include "data/loader.h"
+#include "data/random.h"
 #include "nn/io/tensor_file.h"
 #include "nn/models/network_file.h"
 #include "nn/optim/sgd.h"
@@ -109,15 +111,17 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   const SchedulePlan full = epoch_plan(per_epoch, epochs, o.epochs_stage1, o.lr_steps);
   const TrainCounters peeked = checkpoint.peek(o.resume);
   SchedulePlan schedule = peeked.plan.empty() ? full : peeked.plan;
-  const bool fit_pending = peeked.plan.empty() && o.max_seconds > 0;
+  const bool fit_pending = peeked.plan.empty() && o.max_seconds >= 0;
 
   nn::SgdOptions so;
+  so.algorithm = o.optimiser;
   so.momentum = o.momentum;
   so.weight_decay = o.weight_decay;
   so.schedule.lr0 = o.lr;
   so.schedule.gamma = 0.1;
   so.schedule.milestones = schedule.lr_steps;
   so.schedule.unit = nn::ScheduleUnit::kIteration;
+  so.schedule.warmup_steps = o.warmup_steps;
   nn::Sgd sgd(tensors, so);
 
   TrainCounters counters = checkpoint.start(o.resume, tensors, sgd, comm);
@@ -136,16 +140,14 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
                  comm.description().c_str());
   const auto start = std::chrono::steady_clock::now();
   KpnTrainResult result;
+  result.classes = cfg.classes;
 
   data::Batch batch;
   nn::Tensor micro_images;  // (m, 3, S, S): one micro-batch of the rank's batch
   GradientAccumulator accumulator;
   std::vector<std::vector<KpnInstance>> instances;
-  const WarmupWindow warmup;
-  std::chrono::steady_clock::time_point warmup_start = start;
-  // The step at which the current rate window began (-1: the warm-up has not begun).
-  int64_t warmup_it = counters.plan.empty() ? -1 : counters.iteration;
-  std::chrono::steady_clock::time_point last_fit = start;  // the latest (re)fit
+  BudgetFitter budget(o.max_seconds, start, peeked.plan, counters.iteration);
+  budget.start_steps(start);
   // Ends the run after the step just taken: checkpoint, weights, result.
   auto finish_run = [&](bool finished) {
     bar.finish();
@@ -224,6 +226,7 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
       const auto now = std::chrono::steady_clock::now();
       const double step_s = std::chrono::duration<double>(now - step_start).count();
       step_start = now;
+      result.step_seconds.push_back(step_s);
       const Terms shown = terms_of(terms, stage);
       const int64_t global_images = batch.size() * comm.size();
       bar.update(counters.iteration, global_images, shown);
@@ -243,45 +246,29 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
         result.iterations = counters.iteration;
         return result;
       }
-      // The budget: the rate over the warm-up's steps (skip, skip + measure] fixes the plan,
-      // and every refit_s seconds the rate since the warm-up fits it again (a shared
-      // machine's speed changes), so that the schedule ends within the budget.
-      if (o.max_seconds > 0 && (fit_pending || schedule.scaled)) {
-        const bool first = counters.plan.empty();
-        if (first && counters.iteration == warmup.skip)
-          warmup_start = now, warmup_it = counters.iteration;
-        const double since = std::chrono::duration<double>(now - warmup_start).count();
-        const double refit_s = std::max(30.0, 0.02 * o.max_seconds);
-        if ((first && counters.iteration == warmup.skip + warmup.measure) ||
-            (!first && warmup_it >= 0 &&
-             now - last_fit >= std::chrono::duration<double>(refit_s))) {
-          // The rate over the whole run so far, not the last interval: a burst of other
-          // work on a shared machine must not pull an lr step forward for good.
-          std::vector<double> m = {
-              static_cast<double>(counters.iteration - warmup_it) / since,
-              o.max_seconds - std::chrono::duration<double>(now - start).count()};
-          comm.average(m);  // every rank fixes the same plan
-          const SchedulePlan before = schedule;
-          schedule = first ? fit_plan(full, counters.iteration, m[0], m[1])
-                           : refit_plan(schedule, full, counters.iteration, m[0], m[1]);
-          counters.plan = schedule;
-          last_fit = now;
-          if (schedule.lr_steps != before.lr_steps) {
-            nn::StepSchedule fitted = so.schedule;
-            fitted.milestones = schedule.lr_steps;
-            sgd.set_schedule(fitted);
-          }
-          bar.set_total(schedule.iterations);
-          const std::string what =
-              (schedule.scaled ? "shortened to " : "the epoch schedule fits: ") +
-              schedule.describe() +
-              (schedule.scaled ? " (epoch schedule: " + full.describe() + ")" : std::string());
-          if (root && first)
-            std::fprintf(stderr, "\ntrain-kpn: budget %.0f s at %.2f it/s: %s\n", o.max_seconds,
-                         m[0], what.c_str());
-          log.write(counters.iteration, counters.epoch, {{"rate_it_per_s", m[0]}},
-                    {{"plan", what}});
+      // The budget (pipeline/schedule_plan.h): the warm-up fixes the plan, refits follow
+      // the machine's speed; a changed lr step goes to the optimiser.
+      const SchedulePlan before = schedule;
+      const BudgetFitter::Fit fit =
+          budget.after_step(counters.iteration, now, full, schedule,
+                            [&](std::vector<double>& m) { comm.average(m); });
+      if (fit != BudgetFitter::Fit::kNone) {
+        counters.plan = schedule;
+        if (schedule.lr_steps != before.lr_steps) {
+          nn::StepSchedule fitted = so.schedule;
+          fitted.milestones = schedule.lr_steps;
+          sgd.set_schedule(fitted);
         }
+        bar.set_total(schedule.iterations);
+        const std::string what =
+            (schedule.scaled ? "shortened to " : "the epoch schedule fits: ") +
+            schedule.describe() +
+            (schedule.scaled ? " (epoch schedule: " + full.describe() + ")" : std::string());
+        if (root && fit == BudgetFitter::Fit::kFirst)
+          std::fprintf(stderr, "\ntrain-kpn: budget %.0f s at %.2f it/s: %s\n", o.max_seconds,
+                       budget.rate(), what.c_str());
+        log.write(counters.iteration, counters.epoch, {{"rate_it_per_s", budget.rate()}},
+                  {{"plan", what}});
       }
       if (schedule.scaled && counters.iteration >= schedule.iterations) {
         if (root && schedule.scaled)
@@ -290,16 +277,12 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
         return finish_run(true);
       }
       if (counters.iteration % o.checkpoint_every == 0) save_checkpoint();
-      if (o.max_seconds >= 0 &&
-          any_rank(comm, std::chrono::duration<double>(now - start).count() >= o.max_seconds)) {
+      if (budget.active() && any_rank(comm, budget.spent(now))) {
         // The plan had a margin; only a machine that slowed down after the warm-up (or a
         // run shorter than the warm-up) gets here, with its schedule unfinished.
         if (root)
-          std::fprintf(stderr,
-                       "\ntrain-kpn: time budget of %.0f s reached at iteration %lld of the "
-                       "plan's %lld: schedule NOT finished\n",
-                       o.max_seconds, static_cast<long long>(counters.iteration),
-                       static_cast<long long>(schedule.iterations));
+          std::fprintf(stderr, "\n%s\n",
+                       budget.stop_message("train-kpn", counters.iteration, schedule).c_str());
         return finish_run(false);
       }
     }
@@ -309,6 +292,41 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
     save_checkpoint();
   }
   return finish_run(true);
+}
+
+double bare_kpn_step_seconds(const nn::models::KpnConfig& config, int64_t batch, int steps) {
+  if (batch < 1 || steps < 1)
+    throw std::invalid_argument("bare_kpn_step_seconds: batch and steps must be >= 1");
+  nn::models::KeypointProposalNet net(config);
+  net.init(1);
+  net.set_training(true);
+  net.set_input_gradient(false);
+  std::vector<nn::NamedTensor> tensors = net.collect();
+  nn::Sgd sgd(tensors, nn::SgdOptions{});
+  data::Rng rng(7);
+  nn::Tensor x(nn::Shape{batch, 3, config.input_size, config.input_size});
+  for (int64_t i = 0; i < x.numel(); ++i) x[i] = static_cast<float>(rng.uniform(0, 1));
+  std::array<nn::Tensor, 3> r;
+  std::vector<double> seconds;
+  for (int s = 0; s < steps + 2; ++s) {
+    const auto t0 = std::chrono::steady_clock::now();
+    nn::zero_grad(tensors);
+    const auto out = net.forward(x);
+    if (s == 0)
+      for (int k = 0; k < 3; ++k) {
+        r[static_cast<size_t>(k)] = nn::Tensor(out[static_cast<size_t>(k)]->shape());
+        nn::Tensor& g = r[static_cast<size_t>(k)];
+        for (int64_t i = 0; i < g.numel(); ++i) g[i] = static_cast<float>(rng.uniform(-1e-3, 1e-3));
+      }
+    net.backward(r[0], r[1], r[2]);
+    sgd.step();
+    if (s >= 2)
+      seconds.push_back(
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  }
+  std::nth_element(seconds.begin(), seconds.begin() + static_cast<long>(seconds.size() / 2),
+                   seconds.end());
+  return seconds[seconds.size() / 2];
 }
 
 }  // namespace cullnet::pipeline

@@ -3,8 +3,9 @@
 // Data: a BOP folder (real or `cullnet synth`), read by data/bop.h and served by the
 // threaded, deterministic data/loader.h (augmentation as in the paper). Loss: KpnLoss
 // (eq. 4-7) with the staged schedule -- `epochs_stage1` epochs of keypoints + class,
-// then `epochs_stage2` with every term (paper: 50 + 50). SGD with momentum 0.9, weight
-// decay 5e-4, lr 1e-3 divided by 10 at the given epochs (nn/optim/sgd.h).
+// then `epochs_stage2` with every term (paper: 50 + 50). Adam (or the paper's SGD) with
+// momentum / beta1 0.9, weight decay 5e-4, lr 3e-3 (SGD: 1e-3) divided by 10 at the given epochs
+// (nn/optim/sgd.h).
 //
 // Files in `out_dir`:
 //   kpn_checkpoint.cnt  every `checkpoint_every` iterations and at each epoch end
@@ -31,6 +32,7 @@
 #include <vector>
 
 #include "nn/models/kpn.h"
+#include "nn/optim/sgd.h"
 #include "pipeline/distributed.h"
 #include "pipeline/kpn_loss.h"
 
@@ -52,8 +54,12 @@ struct KpnTrainOptions {
   int epochs_stage1 = 50;    // keypoints + class only
   int epochs_stage2 = 50;    // all terms
   int batch_size = 16;
-  double lr = 1e-3;
+  double lr = 3e-3;           // Adam's best measured rate (the paper's SGD: 1e-3)
   std::vector<int> lr_steps;  // epochs at which lr is divided by 10
+  int64_t warmup_steps = 0;   // linear lr warm-up over the first steps (nn/optim/step_schedule.h)
+  // Adam (nn/optim/sgd.h; momentum is then beta1), or the paper's SGD: trained from
+  // scratch, Adam at lr 1e-3 learned far faster (docs/accuracy.md, "Optimiser").
+  nn::OptimiserAlgorithm optimiser = nn::OptimiserAlgorithm::kAdam;
   double momentum = 0.9;
   double weight_decay = 5e-4;
   uint64_t seed = 1;
@@ -91,9 +97,20 @@ struct KpnTrainResult {
   std::vector<KpnLossTerms> losses;  // one per step run by this call
   std::string weights_path;          // kpn.cnt (written when training finished)
   bool finished = false;             // all epochs done (not stopped by a limit)
+  // Wall seconds of each step run by this call, from the end of the previous step: the
+  // loader's wait, the batch's assembly, forward, loss, backward, update and logging.
+  std::vector<double> step_seconds;
+  int64_t classes = 0;  // c of the network trained (the dataset's objects)
 };
 
 KpnTrainResult train_kpn(const KpnTrainOptions& options);
+
+// The bare training step that the loop wraps, for `cullnet train-kpn --benchmark`: the
+// median wall seconds over `steps` steps (after 2 untimed ones that touch every buffer) of
+// zero_grad + forward + backward (random output gradients) + SGD update of a KPN of
+// `config` on a random (batch, 3, S, S) input: what bench_networks' kpn_train_step times,
+// at the trainer's network and batch.
+double bare_kpn_step_seconds(const nn::models::KpnConfig& config, int64_t batch, int steps);
 
 // Throws TrainingDiverged unless every parameter gradient is finite.
 void check_gradients_finite(const std::vector<nn::NamedTensor>& tensors, int64_t iteration,

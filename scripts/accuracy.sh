@@ -10,7 +10,7 @@
 #   <out>/<recipe>_s<seed>/    kpn/, cull/, bias.json, report/ (test), report_train/
 # The report (report/metrics.md) has the KPN argmax, CullNet and RANSAC over k = 1, 6, 16,
 # with and without the bias correction, the Pearson and Spearman correlation of each
-# confidence with the true one; report_train/ the same on 300 training images.
+# confidence with the true one; report_train/ the same on training images (demo 100, long 300).
 #
 # Recipes (both at width 0.125, KPN input 160, the demo's object and views):
 #   demo  1000 training images; KPN 7 min, CullNet 3 min: the README's main job, under
@@ -71,8 +71,10 @@ while [ $# -gt 0 ]; do
 done
 
 case "$recipe" in
-  demo) : "${n_train:=1000}" "${kpn_minutes:=7}" "${cull_minutes:=3}"; epochs1=10; epochs2=80 ;;
-  long) : "${n_train:=8000}" "${kpn_minutes:=60}" "${cull_minutes:=15}"; epochs1=6; epochs2=54 ;;
+  demo) : "${n_train:=1000}" "${kpn_minutes:=7}" "${cull_minutes:=3}"; epochs1=10; epochs2=80
+        n_train_eval=100 ;;
+  long) : "${n_train:=8000}" "${kpn_minutes:=60}" "${cull_minutes:=15}"; epochs1=6; epochs2=54
+        n_train_eval=300 ;;
   *) echo "accuracy.sh: unknown recipe '$recipe' (demo or long)" >&2; exit 2 ;;
 esac
 [ -f "$mesh" ] || { echo "accuracy.sh: mesh '$mesh' not found (install glmark2-data)" >&2; exit 1; }
@@ -145,7 +147,7 @@ bg_args=()
 step "train the KPN ($recipe: $n_train images, budget $kpn_minutes min)"
 train "$run/kpn/kpn.cnt" "$run/kpn/kpn_checkpoint.cnt" \
   "$cullnet" train-kpn --data "$train_data" --out "$run/kpn" --width 0.125 --input-size 160 \
-  --epochs-stage1 "$epochs1" --epochs-stage2 "$epochs2" --batch 8 --lr 1e-3 --seed "$seed" \
+  --epochs-stage1 "$epochs1" --epochs-stage2 "$epochs2" --batch 8 --seed "$seed" \
   --checkpoint-every 200 --max-seconds $(( kpn_minutes * 60 )) "${bg_args[@]}"
 
 [ "$stop_after" = kpn ] && exit 0
@@ -165,9 +167,9 @@ step "evaluate on the 500 test images"
 "$cullnet" eval --data "$data/test" --split test "${nets[@]}" --bias "$run/bias.json" \
   --k 1,6,16 --out "$run/report" --no-progress \
   --learning-curves "$run/kpn/kpn_log.jsonl,$run/cull/cullnet_log.jsonl"
-step "evaluate on 300 training images"
+step "evaluate on $n_train_eval training images"
 "$cullnet" eval --data "$train_data" --split train "${nets[@]}" --bias "$run/bias.json" \
-  --k 1,6,16 --out "$run/report_train" --max-images 300 --overlays 0 --no-progress
+  --k 1,6,16 --out "$run/report_train" --max-images "$n_train_eval" --overlays 0 --no-progress
 
 commit=$(git rev-parse --short HEAD 2>/dev/null || echo unknown)
 [ -z "$(git status --porcelain --untracked-files=no 2>/dev/null)" ] || commit="$commit+changes"
@@ -181,7 +183,7 @@ step "done in $(( $(date +%s) - start )) s (commit $commit, $(nproc) cores, $cpu
   echo "## Test split (500 images, never trained on)"
   cat "$run/report/metrics.md"
   echo
-  echo "## 300 training images"
+  echo "## $n_train_eval training images"
   cat "$run/report_train/metrics.md"
 } > "$run/summary.md"
 if [ -n "$report_copy" ]; then

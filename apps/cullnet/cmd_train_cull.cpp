@@ -4,6 +4,7 @@
 
 #include "commands.h"
 #include "mpi_args.h"
+#include "optimiser_args.h"
 #include "pipeline/train_cull.h"
 
 namespace cullnet::app {
@@ -64,6 +65,7 @@ void add_train_cull_command(CLI::App& app) {
   auto mpi = std::make_shared<MpiArgs>();
   add_mpi_options(cmd, *mpi);
   cmd->add_option("--lr", o->lr, "Learning rate")->capture_default_str();
+  auto optimiser = add_optimiser_option(cmd, o->optimiser);
   cmd->add_option("--momentum", o->momentum, "SGD momentum")->capture_default_str();
   cmd->add_option("--weight-decay", o->weight_decay, "SGD weight decay")->capture_default_str();
   cmd->add_option("--seed", o->seed, "Random seed")->capture_default_str();
@@ -78,7 +80,8 @@ void add_train_cull_command(CLI::App& app) {
                   "Time budget of the training loop: the schedule (iterations, lr step) is "
                   "scaled to fit it");
   cmd->add_flag("!--no-progress", o->progress, "No progress bar");
-  cmd->callback([o, mpi]() {
+  cmd->callback([o, mpi, optimiser]() {
+    o->optimiser = nn::parse_optimiser_algorithm(*optimiser);
     pipeline::Communicator comm(pipeline::Communicator::Launch::kFromEnvironment, mpi->options());
     o->comm = &comm;
     const auto r = pipeline::train_cull(*o);

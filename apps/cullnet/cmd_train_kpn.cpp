@@ -1,9 +1,15 @@
 // `cullnet train-kpn`: trains the keypoint proposal network (pipeline/train_kpn.h).
+#include <omp.h>
+
+#include <algorithm>
 #include <cstdio>
 #include <memory>
+#include <stdexcept>
+#include <vector>
 
 #include "commands.h"
 #include "mpi_args.h"
+#include "optimiser_args.h"
 #include "pipeline/train_kpn.h"
 
 namespace cullnet::app {
@@ -31,7 +37,8 @@ void add_train_kpn_command(CLI::App& app) {
       ->capture_default_str();
   auto mpi = std::make_shared<MpiArgs>();
   add_mpi_options(cmd, *mpi);
-  cmd->add_option("--lr", o->lr, "Learning rate")->capture_default_str();
+  CLI::Option* lr = cmd->add_option(
+      "--lr", o->lr, "Learning rate (default: 3e-3 for Adam, the paper's 1e-3 for SGD)");
   CLI::Option* lr_steps =
       cmd->add_option("--lr-steps", o->lr_steps,
                       "Epochs at which lr is divided by 10 (a,b,..; default: the paper's 50 % "
@@ -39,6 +46,11 @@ void add_train_kpn_command(CLI::App& app) {
           ->delimiter(',');
   auto constant_lr = std::make_shared<bool>(false);
   cmd->add_flag("--constant-lr", *constant_lr, "No lr steps")->excludes(lr_steps);
+  cmd->add_option("--warmup", o->warmup_steps,
+                  "Steps of linear lr warm-up from lr / steps to lr (0: none)")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
+  auto optimiser = add_optimiser_option(cmd, o->optimiser);
   cmd->add_option("--momentum", o->momentum, "SGD momentum")->capture_default_str();
   cmd->add_option("--weight-decay", o->weight_decay, "SGD weight decay")->capture_default_str();
   cmd->add_option("--seed", o->seed, "Random seed")->capture_default_str();
@@ -87,7 +99,19 @@ void add_train_kpn_command(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--lambda-id", o->loss.lambda_id, "Class loss weight")->capture_default_str();
   cmd->add_flag("!--no-progress", o->progress, "No progress bar");
-  cmd->callback([o, mpi, lr_steps, constant_lr, conf_loss, lambda_obj, lambda_noobj]() {
+  auto benchmark = std::make_shared<int>(0);
+  cmd->add_option(
+         "--benchmark", *benchmark,
+         "Time N steps of the real loop (after 20 untimed ones; --out gets the log and "
+         "checkpoints, no weights) and N bare steps of the same network and batch (forward + "
+         "backward + update, no loader or loss), and print both rates")
+      ->check(CLI::PositiveNumber);
+  cmd->callback([o, mpi, lr_steps, constant_lr, conf_loss, lambda_obj, lambda_noobj, benchmark,
+                 optimiser, lr]() {
+    o->optimiser = nn::parse_optimiser_algorithm(*optimiser);
+    // Adam's rate measured best at 3e-3 of 1e-3, 3e-3 and 1e-2 (docs/accuracy.md,
+    // "Optimiser"); SGD keeps the paper's 1e-3.
+    if (lr->count() == 0) o->lr = o->optimiser == nn::OptimiserAlgorithm::kAdam ? 3e-3 : 1e-3;
     if (lr_steps->count() == 0 && !*constant_lr) {
       // The paper: lr / 10 at 50 % and 75 % of training (epochs 50 and 75 of 100).
       const int epochs = o->epochs_stage1 + o->epochs_stage2;
@@ -100,7 +124,35 @@ void add_train_kpn_command(CLI::App& app) {
     }
     pipeline::Communicator comm(pipeline::Communicator::Launch::kFromEnvironment, mpi->options());
     o->comm = &comm;
+    constexpr int kUntimed = 20;  // fresh buffers, the image cache's first epoch
+    if (*benchmark > 0) {
+      if (o->resume) throw std::invalid_argument("train-kpn: --benchmark and --resume exclude");
+      o->max_iterations = kUntimed + *benchmark;
+      o->max_seconds = -1;
+      o->progress = false;
+    }
     const auto r = pipeline::train_kpn(*o);
+    if (*benchmark > 0) {
+      std::vector<double> loop(
+          r.step_seconds.begin() + std::min<size_t>(kUntimed, r.step_seconds.size()),
+          r.step_seconds.end());
+      if (loop.empty()) throw std::runtime_error("train-kpn --benchmark: no step was timed");
+      std::sort(loop.begin(), loop.end());
+      const double loop_s = loop[loop.size() / 2];
+      nn::models::KpnConfig cfg;
+      cfg.input_size = o->input_size;
+      cfg.width = o->width;
+      cfg.classes = r.classes;
+      const double bare_s = pipeline::bare_kpn_step_seconds(cfg, o->batch_size, *benchmark);
+      std::printf(
+          "train-kpn --benchmark: width %g, input %d, batch %d, %d threads: loop %.1f images/s "
+          "(median step %.1f ms over %zu steps), bare step %.1f images/s (%.1f ms); loop / "
+          "bare = %.2f\n",
+          o->width, static_cast<int>(o->input_size), o->batch_size, omp_get_max_threads(),
+          o->batch_size / loop_s, loop_s * 1e3, loop.size(), o->batch_size / bare_s, bare_s * 1e3,
+          bare_s / loop_s);
+      return;
+    }
     o->comm = nullptr;
     if (!comm.is_root()) return;
     std::printf("train-kpn: %lld iterations%s; weights %s\n", static_cast<long long>(r.iterations),

@@ -14,6 +14,7 @@ namespace {
 
 const std::string kPrefix = std::string(kOptimiserStatePrefix) + "sgd/";
 const std::string kMomentumPrefix = kPrefix + "momentum/";
+const std::string kSecondPrefix = kPrefix + "second_moment/";
 
 std::string format_double(double v) {
   char buf[40];
@@ -80,7 +81,23 @@ class StateReader {
 
 }  // namespace
 
+std::string to_string(OptimiserAlgorithm a) {
+  return a == OptimiserAlgorithm::kAdam ? "adam" : "sgd";
+}
+
+OptimiserAlgorithm parse_optimiser_algorithm(const std::string& s) {
+  if (s == "sgd") return OptimiserAlgorithm::kSgd;
+  if (s == "adam") return OptimiserAlgorithm::kAdam;
+  throw std::invalid_argument("optimiser '" + s + "': expected sgd or adam");
+}
+
 Sgd::Sgd(const std::vector<NamedTensor>& tensors, const SgdOptions& options) : options_(options) {
+  if (options.algorithm == OptimiserAlgorithm::kAdam &&
+      (!(options.beta2 >= 0 && options.beta2 < 1) || !(options.eps > 0) ||
+       !std::isfinite(options.eps)))
+    throw std::invalid_argument("Sgd: Adam needs beta2 in [0, 1) and eps > 0, got beta2 " +
+                                std::to_string(options.beta2) + ", eps " +
+                                std::to_string(options.eps));
   if (!(options.momentum >= 0 && options.momentum < 1))
     throw std::invalid_argument("Sgd: momentum " + std::to_string(options.momentum) +
                                 " must be in [0, 1)");
@@ -97,13 +114,17 @@ Sgd::Sgd(const std::vector<NamedTensor>& tensors, const SgdOptions& options) : o
       throw std::invalid_argument("Sgd: parameter '" + t.name + "' has value " +
                                   t.param->value.shape().str() + " but grad " +
                                   t.param->grad.shape().str());
-    slots_.push_back({t.name, t.param, Tensor(t.param->value.shape())});
+    slots_.push_back({t.name, t.param, Tensor(t.param->value.shape()),
+                      options.algorithm == OptimiserAlgorithm::kAdam
+                          ? Tensor(t.param->value.shape())
+                          : Tensor()});
   }
 }
 
 double Sgd::lr() const {
-  return options_.schedule.lr_at(options_.schedule.unit == ScheduleUnit::kEpoch ? epoch_
-                                                                                : step_count_);
+  const StepSchedule& sch = options_.schedule;
+  return sch.lr_at(sch.unit == ScheduleUnit::kEpoch ? epoch_ : step_count_) *
+         sch.warmup_factor(step_count_);
 }
 
 void Sgd::set_epoch(int64_t epoch) {
@@ -119,6 +140,31 @@ void Sgd::set_schedule(const StepSchedule& schedule) {
 void Sgd::step() {
   const float lr = static_cast<float>(this->lr());
   const float mu = static_cast<float>(options_.momentum);
+  if (options_.algorithm == OptimiserAlgorithm::kAdam) {
+    const double t = static_cast<double>(step_count_ + 1);
+    const float b2 = static_cast<float>(options_.beta2);
+    const float step_size = static_cast<float>(this->lr() / (1.0 - std::pow(options_.momentum, t)));
+    const float inv_sqrt_c2 =
+        static_cast<float>(1.0 / std::sqrt(1.0 - std::pow(options_.beta2, t)));
+    const float eps = static_cast<float>(options_.eps);
+    for (Slot& s : slots_) {
+      const float wd = s.param->decay ? static_cast<float>(options_.weight_decay) : 0.f;
+      float* w = s.param->value.data();
+      const float* g = s.param->grad.data();
+      float* v = s.v.data();
+      float* u = s.u.data();
+      const int64_t n = s.v.numel();
+#pragma omp parallel for schedule(static) if (n >= (int64_t{1} << 16))
+      for (int64_t i = 0; i < n; ++i) {
+        const float d = g[i] + wd * w[i];
+        v[i] = mu * v[i] + (1.f - mu) * d;
+        u[i] = b2 * u[i] + (1.f - b2) * d * d;
+        w[i] -= step_size * v[i] / (std::sqrt(u[i]) * inv_sqrt_c2 + eps);
+      }
+    }
+    ++step_count_;
+    return;
+  }
   for (Slot& s : slots_) {
     const float wd = s.param->decay ? static_cast<float>(options_.weight_decay) : 0.f;
     float* w = s.param->value.data();
@@ -146,8 +192,22 @@ const Tensor& Sgd::momentum(const std::string& name) const {
   throw std::out_of_range("Sgd: no parameter named '" + name + "'");
 }
 
+const Tensor& Sgd::second_moment(const std::string& name) const {
+  for (const Slot& s : slots_)
+    if (s.name == name) return s.u;
+  throw std::out_of_range("Sgd: no parameter named '" + name + "'");
+}
+
 void Sgd::save_state(TensorFile& file) const {
+  const bool adam = options_.algorithm == OptimiserAlgorithm::kAdam;
   for (const Slot& s : slots_) file.tensors.emplace_back(kMomentumPrefix + s.name, s.v);
+  if (adam)
+    for (const Slot& s : slots_) file.tensors.emplace_back(kSecondPrefix + s.name, s.u);
+  file.metadata[kPrefix + "algorithm"] = to_string(options_.algorithm);
+  if (adam) {
+    file.metadata[kPrefix + "beta2"] = format_double(options_.beta2);
+    file.metadata[kPrefix + "eps"] = format_double(options_.eps);
+  }
   const StepSchedule& sch = options_.schedule;
   file.metadata[kPrefix + "step"] = std::to_string(step_count_);
   file.metadata[kPrefix + "epoch"] = std::to_string(epoch_);
@@ -156,6 +216,7 @@ void Sgd::save_state(TensorFile& file) const {
   file.metadata[kPrefix + "gamma"] = format_double(sch.gamma);
   file.metadata[kPrefix + "milestones"] = format_milestones(sch.milestones);
   file.metadata[kPrefix + "schedule_unit"] = to_string(sch.unit);
+  file.metadata[kPrefix + "warmup_steps"] = std::to_string(sch.warmup_steps);
   file.metadata[kPrefix + "momentum"] = format_double(options_.momentum);
   file.metadata[kPrefix + "weight_decay"] = format_double(options_.weight_decay);
 }
@@ -168,6 +229,17 @@ void Sgd::load_state(const TensorFile& file, const std::string& source) {
       throw r.error("optimiser setting '" + kPrefix + key + "' is " + format_double(saved) +
                     " in the file but " + format_double(ours) + " here");
   };
+  // (Checkpoints written before Adam existed have no algorithm key: SGD.)
+  const std::string algorithm =
+      file.metadata.count(kPrefix + "algorithm") ? r.text("algorithm") : std::string("sgd");
+  if (algorithm != to_string(options_.algorithm))
+    throw r.error("optimiser is '" + algorithm + "' in the file but '" +
+                  to_string(options_.algorithm) + "' here");
+  const bool adam = options_.algorithm == OptimiserAlgorithm::kAdam;
+  if (adam) {
+    same("beta2", r.real("beta2"), options_.beta2);
+    same("eps", r.real("eps"), options_.eps);
+  }
   same("momentum", r.real("momentum"), options_.momentum);
   same("weight_decay", r.real("weight_decay"), options_.weight_decay);
   same("lr0", r.real("lr0"), sch.lr0);
@@ -178,12 +250,19 @@ void Sgd::load_state(const TensorFile& file, const std::string& source) {
   if (r.text("schedule_unit") != to_string(sch.unit))
     throw r.error("optimiser schedule unit is '" + r.text("schedule_unit") + "' in the file but '" +
                   to_string(sch.unit) + "' here");
+  // (Checkpoints written before the warm-up existed have no key: no warm-up.)
+  const int64_t warmup =
+      file.metadata.count(kPrefix + "warmup_steps") ? r.integer("warmup_steps") : 0;
+  if (warmup != sch.warmup_steps)
+    throw r.error("optimiser warm-up is " + std::to_string(warmup) + " steps in the file but " +
+                  std::to_string(sch.warmup_steps) + " here");
   const int64_t step = r.integer("step"), epoch = r.integer("epoch");
   if (step < 0 || epoch < 0)
     throw r.error("negative optimiser step " + std::to_string(step) + " or epoch " +
                   std::to_string(epoch));
   const double lr = r.real("lr");
-  const double expected_lr = sch.lr_at(sch.unit == ScheduleUnit::kEpoch ? epoch : step);
+  const double expected_lr =
+      sch.lr_at(sch.unit == ScheduleUnit::kEpoch ? epoch : step) * sch.warmup_factor(step);
   if (lr != expected_lr)
     throw r.error("optimiser learning rate " + format_double(lr) +
                   " does not follow the schedule (" + format_double(expected_lr) + " at " +
@@ -207,8 +286,30 @@ void Sgd::load_state(const TensorFile& file, const std::string& source) {
   }
   for (const auto& [name, t] : buffers)
     if (!ours.count(name)) throw r.error("momentum buffer for unknown parameter '" + name + "'");
+  std::map<std::string, const Tensor*> seconds;
+  for (const auto& [name, t] : file.tensors)
+    if (name.compare(0, kSecondPrefix.size(), kSecondPrefix) == 0)
+      seconds.emplace(name.substr(kSecondPrefix.size()), &t);
+  if (!adam && !seconds.empty())
+    throw r.error("second-moment buffers in the file of an SGD optimiser");
+  if (adam) {
+    for (const Slot& s : slots_) {
+      const auto it = seconds.find(s.name);
+      if (it == seconds.end())
+        throw r.error("no second-moment buffer for parameter '" + s.name + "' (tensor '" +
+                      kSecondPrefix + s.name + "')");
+      if (it->second->shape() != s.u.shape())
+        throw r.error("second-moment buffer of parameter '" + s.name + "': expected shape " +
+                      s.u.shape().str() + ", found " + it->second->shape().str());
+    }
+    for (const auto& [name, t] : seconds)
+      if (!ours.count(name))
+        throw r.error("second-moment buffer for unknown parameter '" + name + "'");
+  }
 
   for (Slot& s : slots_) s.v = *buffers.at(s.name);
+  if (adam)
+    for (Slot& s : slots_) s.u = *seconds.at(s.name);
   step_count_ = step;
   epoch_ = epoch;
 }

@@ -1,9 +1,18 @@
-// SGD with momentum and weight decay, in PyTorch's form (torch.optim.SGD with dampening 0,
-// no Nesterov), and a step learning-rate schedule:
+// The trainers' optimiser, with a step learning-rate schedule (and optional warm-up,
+// nn/optim/step_schedule.h). Two algorithms, both in PyTorch's form:
 //
+// SGD with momentum and weight decay (torch.optim.SGD, dampening 0, no Nesterov): the
+// paper's optimiser.
 //   d = g + wd * w        (wd only for Parameters with decay == true)
 //   v = mu * v + d        (v starts at 0, so the first step has v = d as in PyTorch)
 //   w = w - lr * v
+//
+// Adam (torch.optim.Adam with L2 weight decay, Kingma & Ba 2015), beta1 = mu: the paper
+// starts its KPN from ImageNet weights; trained from scratch on two cores, Adam learned
+// several times faster per step than SGD at any rate that stayed stable
+// (docs/accuracy.md, "Optimiser").
+//   d = g + wd * w,  v = mu * v + (1 - mu) d,  u = beta2 * u + (1 - beta2) d^2
+//   w = w - lr / (1 - mu^t) * v / (sqrt(u) / sqrt(1 - beta2^t) + eps)   (t: steps, from 1)
 //
 // The state (momentum buffers by parameter name, step count, epoch, learning rate) goes
 // into a TensorFile next to the weights, so a checkpoint resumes bit-identically
@@ -20,9 +29,18 @@
 
 namespace cullnet::nn {
 
+enum class OptimiserAlgorithm { kSgd, kAdam };
+
+std::string to_string(OptimiserAlgorithm a);  // "sgd", "adam"
+// Inverse of to_string; throws std::invalid_argument naming the string otherwise.
+OptimiserAlgorithm parse_optimiser_algorithm(const std::string& s);
+
 struct SgdOptions {
-  double momentum = 0.9;       // mu, in [0, 1)
+  OptimiserAlgorithm algorithm = OptimiserAlgorithm::kSgd;
+  double momentum = 0.9;       // mu (Adam's beta1), in [0, 1)
   double weight_decay = 5e-4;  // wd, >= 0
+  double beta2 = 0.999;        // Adam only, in [0, 1)
+  double eps = 1e-8;           // Adam only, > 0
   StepSchedule schedule;
 };
 
@@ -50,8 +68,11 @@ class Sgd {
   const SgdOptions& options() const { return options_; }
   // The momentum buffer v of a parameter; std::out_of_range naming it if there is none.
   const Tensor& momentum(const std::string& name) const;
+  // Adam's second-moment buffer u of a parameter (empty for SGD); std::out_of_range as above.
+  const Tensor& second_moment(const std::string& name) const;
 
-  // Adds "optim/sgd/momentum/<name>" tensors and the "optim/sgd/..." metadata.
+  // Adds "optim/sgd/momentum/<name>" tensors (and Adam's "optim/sgd/second_moment/<name>")
+  // and the "optim/sgd/..." metadata.
   void save_state(TensorFile& file) const;
   // Restores momentum buffers, step count and epoch, all or nothing. Throws FormatError
   // naming `source` and the problem: a missing momentum buffer or an unknown one (by
@@ -64,6 +85,7 @@ class Sgd {
     std::string name;
     Parameter* param;
     Tensor v;  // momentum buffer, the parameter's shape
+    Tensor u;  // Adam's second moment, the parameter's shape (empty for SGD)
   };
   std::vector<Slot> slots_;
   SgdOptions options_;

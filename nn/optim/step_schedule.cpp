@@ -20,6 +20,9 @@ void StepSchedule::validate() const {
     throw std::invalid_argument("StepSchedule: lr0 = " + std::to_string(lr0) + " must be > 0");
   if (!std::isfinite(gamma) || gamma <= 0)
     throw std::invalid_argument("StepSchedule: gamma = " + std::to_string(gamma) + " must be > 0");
+  if (warmup_steps < 0)
+    throw std::invalid_argument("StepSchedule: warmup_steps = " + std::to_string(warmup_steps) +
+                                " must be >= 0");
   for (size_t i = 0; i < milestones.size(); ++i) {
     if (milestones[i] < 0)
       throw std::invalid_argument("StepSchedule: milestone " + std::to_string(milestones[i]) +
@@ -36,6 +39,11 @@ double StepSchedule::lr_at(int64_t t) const {
   for (int64_t m : milestones)
     if (m <= t) lr *= gamma;
   return lr;
+}
+
+double StepSchedule::warmup_factor(int64_t step) const {
+  if (step < 0 || step >= warmup_steps) return 1.0;
+  return static_cast<double>(step + 1) / static_cast<double>(warmup_steps);
 }
 
 }  // namespace cullnet::nn

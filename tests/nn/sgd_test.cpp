@@ -1,10 +1,13 @@
-// SGD: closed-form trajectories on a quadratic (momentum and weight decay), the step
-// schedule, and checkpoint save/restore continuing bit-identically.
+// SGD and Adam: closed-form trajectories on a quadratic (momentum and weight decay), Adam
+// against its formula, the step schedule and warm-up, and checkpoint save/restore
+// continuing bit-identically.
 #include "nn/optim/sgd.h"
 
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <cmath>
 #include <complex>
 #include <cstring>
 #include <filesystem>
@@ -312,6 +315,117 @@ TEST_F(SgdCheckpoint, MismatchedStateThrowsNamingIt) {
   other.schedule.milestones = {7};
   EXPECT_NE(error(good, other).find("milestones are '7,10' in the file but '7' here"),
             std::string::npos);
+  other = checkpoint_options();
+  other.schedule.warmup_steps = 4;
+  EXPECT_NE(error(good, other).find("warm-up is 0 steps in the file but 4 here"), std::string::npos)
+      << error(good, other);
+  other = checkpoint_options();
+  other.algorithm = OptimiserAlgorithm::kAdam;
+  EXPECT_NE(error(good, other).find("optimiser is 'sgd' in the file but 'adam' here"),
+            std::string::npos)
+      << error(good, other);
+  // A checkpoint from before the algorithm and warm-up keys: SGD without warm-up.
+  TensorFile old = good;
+  old.metadata.erase("optim/sgd/algorithm");
+  old.metadata.erase("optim/sgd/warmup_steps");
+  EXPECT_EQ(error(old), "");
+}
+
+// Adam against the formula of nn/optim/sgd.h, evaluated in double: constant gradient 2,
+// weight decay 0.1, five steps (Adam's first step moves w by lr whatever the gradient).
+TEST(Adam, StepsFollowTheFormula) {
+  Parameter p;
+  p.init({1}, true);
+  p.value[0] = 1.f;
+  SgdOptions o;
+  o.algorithm = OptimiserAlgorithm::kAdam;
+  o.momentum = 0.9;
+  o.beta2 = 0.999;
+  o.eps = 1e-8;
+  o.weight_decay = 0.1;
+  o.schedule.lr0 = 0.05;
+  Sgd adam({{"w", &p.value, &p}}, o);
+  double w = 1, v = 0, u = 0;
+  for (int t = 1; t <= 5; ++t) {
+    p.grad[0] = 2.f;
+    adam.step();
+    const double d = 2 + 0.1 * w;
+    v = 0.9 * v + 0.1 * d;
+    u = 0.999 * u + 0.001 * d * d;
+    w -= 0.05 / (1 - std::pow(0.9, t)) * v /
+         (std::sqrt(u) / std::sqrt(1 - std::pow(0.999, t)) + 1e-8);
+    EXPECT_NEAR(p.value[0], w, 2e-6) << "step " << t;
+    EXPECT_NEAR(adam.momentum("w")[0], v, 1e-6);
+    EXPECT_NEAR(adam.second_moment("w")[0], u, 1e-6);
+    if (t == 1) {
+      EXPECT_NEAR(p.value[0], 1 - 0.05, 1e-6);
+    }
+  }
+  EXPECT_TRUE(Sgd({{"w", &p.value, &p}}, SgdOptions{}).second_moment("w").empty());
+  o.eps = 0;
+  EXPECT_THROW(Sgd({{"w", &p.value, &p}}, o), std::invalid_argument);
+}
+
+// The warm-up: lr * (s + 1) / W for the first W steps, then the schedule.
+TEST(StepSchedule, LinearWarmupOverTheFirstSteps) {
+  Parameter p;
+  p.init({1}, true);
+  SgdOptions o;
+  o.momentum = 0;
+  o.weight_decay = 0;
+  o.schedule.lr0 = 0.4;
+  o.schedule.unit = ScheduleUnit::kIteration;
+  o.schedule.milestones = {6};
+  o.schedule.warmup_steps = 4;
+  Sgd sgd({{"w", &p.value, &p}}, o);
+  const std::vector<double> expected = {0.1, 0.2, 0.30000000000000004, 0.4,
+                                        0.4, 0.4, 0.04000000000000001};
+  for (double lr : expected) {
+    EXPECT_DOUBLE_EQ(sgd.lr(), lr);
+    sgd.step();
+  }
+  o.schedule.warmup_steps = -1;
+  EXPECT_THROW(Sgd({{"w", &p.value, &p}}, o), std::invalid_argument);
+}
+
+TEST_F(SgdCheckpoint, AdamSaveAndRestoreContinuesBitIdentically) {
+  SgdOptions o = checkpoint_options();
+  o.algorithm = OptimiserAlgorithm::kAdam;
+  o.schedule.warmup_steps = 3;
+  Model straight;
+  Sgd straight_adam(straight.collect(), o);
+  train(straight, straight_adam, 12);
+  Model first;
+  Sgd first_adam(first.collect(), o);
+  train(first, first_adam, 5);
+  TensorFile ckpt;
+  first_adam.save_state(ckpt);
+  Model resumed;
+  resumed.conv.value = first.conv.value;
+  resumed.bias.value = first.bias.value;
+  Sgd resumed_adam(resumed.collect(), o);
+  resumed_adam.load_state(ckpt, "ckpt.cnt");
+  train(resumed, resumed_adam, 7);
+  EXPECT_EQ(std::memcmp(resumed.conv.value.data(), straight.conv.value.data(), 6 * 4), 0);
+  EXPECT_EQ(std::memcmp(resumed_adam.second_moment("conv.weight").data(),
+                        straight_adam.second_moment("conv.weight").data(), 6 * 4),
+            0);
+  // Without its second moments the state does not load.
+  TensorFile partial = ckpt;
+  partial.tensors.erase(
+      std::remove_if(partial.tensors.begin(), partial.tensors.end(),
+                     [](const auto& t) { return t.first == "optim/sgd/second_moment/conv.bias"; }),
+      partial.tensors.end());
+  Model m;
+  Sgd a(m.collect(), o);
+  try {
+    a.load_state(partial, "ckpt.cnt");
+    ADD_FAILURE() << "loaded without a second moment";
+  } catch (const FormatError& e) {
+    EXPECT_NE(std::string(e.what()).find("no second-moment buffer for parameter 'conv.bias'"),
+              std::string::npos)
+        << e.what();
+  }
 }
 
 }  // namespace

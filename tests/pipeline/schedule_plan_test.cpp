@@ -2,8 +2,10 @@
 
 #include <gtest/gtest.h>
 
+#include <chrono>
 #include <cmath>
 #include <stdexcept>
+#include <vector>
 
 #include "nn/io/tensor_file.h"
 #include "pipeline/checkpoint.h"
@@ -81,6 +83,61 @@ TEST(SchedulePlan, RefitMovesOnlyTheSwitchesNotYetReached) {
   EXPECT_EQ(u.iterations, 10000);
   EXPECT_FALSE(u.scaled);
   EXPECT_EQ(u.lr_steps, (std::vector<int64_t>{2015, 7500}));
+}
+
+// The budget bookkeeping on a made-up clock: steps 5-30 time the warm-up (25 steps in
+// 5 s: 5 it/s), the plan fits 1000 - 8 s at it; a refit 30 s later uses the rate since
+// step 5; the hard stop only counts once a plan exists.
+TEST(BudgetFitter, WarmupFitsThenRefitsWithTheRateSinceTheWarmup) {
+  using Clock = BudgetFitter::Clock;
+  using Fit = BudgetFitter::Fit;
+  const Clock::time_point t0{};
+  auto at = [&](double s) {
+    return t0 + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(s));
+  };
+  auto one_rank = [](std::vector<double>&) {};
+  const SchedulePlan full = epoch_plan(100, 100, 10, {50, 75});  // 10000 iterations
+  SchedulePlan plan = full;
+  BudgetFitter b(1000, t0, SchedulePlan{}, 0, WarmupWindow{5, 25});
+  b.start_steps(at(2));
+  EXPECT_FALSE(b.spent(at(5000)));  // no plan yet
+  for (int it = 1; it < 30; ++it)
+    ASSERT_EQ(b.after_step(it, at(3 + (it - 5) * 0.2), full, plan, one_rank), Fit::kNone) << it;
+  ASSERT_EQ(b.after_step(30, at(8), full, plan, one_rank), Fit::kFirst);
+  EXPECT_DOUBLE_EQ(b.rate(), 5.0);
+  EXPECT_EQ(plan.iterations, 4742);  // 30 + 5 x 992 x 0.95
+  EXPECT_TRUE(plan.scaled);
+  EXPECT_EQ(plan.stage2_iteration, 474);
+  EXPECT_EQ(plan.lr_steps, (std::vector<int64_t>{2371, 3557}));
+  EXPECT_EQ(b.after_step(100, at(37.9), full, plan, one_rank), Fit::kNone);  // < 30 s
+  ASSERT_EQ(b.after_step(200, at(38), full, plan, one_rank), Fit::kRefit);
+  EXPECT_NEAR(b.rate(), 195.0 / 35.0, 1e-12);  // since step 5 at 3 s
+  EXPECT_EQ(plan.iterations, 5291);
+  EXPECT_EQ(plan.stage2_iteration, 529);
+  EXPECT_EQ(plan.lr_steps, (std::vector<int64_t>{2646, 3968}));
+  EXPECT_FALSE(b.spent(at(999)));
+  EXPECT_TRUE(b.spent(at(1000)));
+}
+
+// A plan read from a checkpoint that was not shortened is final; no budget, no fits.
+TEST(BudgetFitter, StoredFullPlanAndNoBudgetAreLeftAlone) {
+  using Clock = BudgetFitter::Clock;
+  const Clock::time_point t0{};
+  auto one_rank = [](std::vector<double>&) {};
+  const SchedulePlan full = epoch_plan(10, 10, -1, {5});
+  SchedulePlan plan = full;
+  BudgetFitter stored(100, t0, full, 40);
+  for (int it = 41; it < 100; ++it)
+    EXPECT_EQ(stored.after_step(it, t0 + std::chrono::seconds(it), full, plan, one_rank),
+              BudgetFitter::Fit::kNone);
+  EXPECT_TRUE(stored.spent(t0 + std::chrono::seconds(100)));  // the stored plan counts
+  BudgetFitter none(-1, t0, SchedulePlan{}, 0);
+  EXPECT_FALSE(none.active());
+  for (int it = 1; it < 100; ++it)
+    EXPECT_EQ(none.after_step(it, t0 + std::chrono::seconds(it), full, plan, one_rank),
+              BudgetFitter::Fit::kNone);
+  EXPECT_FALSE(none.spent(t0 + std::chrono::hours(1)));
+  EXPECT_EQ(plan.iterations, full.iterations);
 }
 
 TEST(SchedulePlan, RoundTripsThroughCheckpointMetadata) {

@@ -170,69 +170,47 @@ TEST_F(TrainCull, CropJitterMovesTheWindow) {
   EXPECT_THROW(est.make_patches(img, d.K, hyps, nullptr, &crops), std::invalid_argument);
 }
 
-TEST(BudgetPlan, ScalesTheScheduleAndKeepsTheLrStepFraction) {
-  // 20 steps took 10 s at 3.5 steps/s of a 600 s budget: 20 + 590 x 3.5 steps.
-  const BudgetPlan p = plan_budget(600, 10, 20, 3.5, 10.0 / 15, 480);
-  EXPECT_EQ(p.iterations, 20 + 2065);
-  EXPECT_EQ(p.lr_step, 1390);  // round(2/3 x 2085)
-  EXPECT_DOUBLE_EQ(p.epochs, 2085.0 / 480);
-  // A spent budget still runs the lr / 10 phase: the step after the steps taken, one more.
-  const BudgetPlan spent = plan_budget(60, 90, 20, 3.5, 10.0 / 15, 480);
-  EXPECT_EQ(spent.lr_step, 21);
-  EXPECT_EQ(spent.iterations, 22);
-  // No step in the epoch schedule (lr_step >= epochs): none planned; lr_step 0: from 0.
-  EXPECT_EQ(plan_budget(600, 10, 20, 3.5, 1.0, 480).lr_step, -1);
-  EXPECT_EQ(plan_budget(600, 10, 20, 3.5, 0.0, 480).lr_step, 0);
-  EXPECT_EQ(plan_budget(600, 10, 20, 3.5, 0.0, 480).iterations, 2085);
-  // A budget beyond the epoch schedule (15 epochs of 100) keeps it: lr / 10 after 10 epochs.
-  const BudgetPlan capped = plan_budget(6000, 10, 20, 3.5, 10.0 / 15, 100, 1500);
-  EXPECT_EQ(capped.iterations, 1500);
-  EXPECT_EQ(capped.lr_step, 1000);
-  EXPECT_THROW(plan_budget(600, 10, 20, 0, 0.5, 480), std::invalid_argument);
-  EXPECT_THROW(plan_budget(600, 10, 20, 1, 0.5, 0), std::invalid_argument);
-}
-
 // lr of each logged iteration.
 std::vector<double> logged_lr(const std::string& path) {
   std::vector<double> lr;
   std::ifstream in(path);
   std::string line;
   while (std::getline(in, line))
-    if (!line.empty()) lr.push_back(nlohmann::json::parse(line).at("lr").get<double>());
+    if (!line.empty()) {
+      const nlohmann::json j = nlohmann::json::parse(line);
+      if (j.contains("lr")) lr.push_back(j.at("lr").get<double>());  // (not the plan's lines)
+    }
   return lr;
 }
 
-// A budget of 0 s leaves nothing after the probe, whatever the rate: the plan is then the
-// probe's 3 steps, the lr step after step 4 and one step at lr / 10 (plan_budget), so the
-// run is deterministic; it finishes its plan, and a resume finishes the same plan.
-TEST_F(TrainCull, BudgetPlanFinishesAndResumesExactly) {
+// A budget of 0 s leaves nothing after the warm-up, whatever the rate: the plan is then
+// the warm-up's 3 steps and one step at lr / 10 (fit_plan keeps the last lr phase), so
+// the run is deterministic. The spent budget stops it at step 3 with its weights and the
+// plan in the checkpoint (schedule not finished); a resume without a budget finishes
+// that plan: one step, at lr / 10.
+TEST_F(TrainCull, BudgetPlanStopsWhenSpentAndResumesThePlan) {
   CullTrainOptions o = base("budget");
   o.max_seconds = 0;
-  o.budget_probe_iterations = 3;
-  const CullTrainResult full = train_cull(o);
-  EXPECT_TRUE(full.finished);
-  EXPECT_EQ(full.plan.iterations, 5);
-  EXPECT_EQ(full.plan.lr_step, 4);
-  ASSERT_EQ(full.losses.size(), 5u);
-  const std::vector<double> lr = logged_lr(o.out_dir + "/cullnet_log.jsonl");
-  ASSERT_EQ(lr.size(), 5u);
-  EXPECT_DOUBLE_EQ(lr[3], o.lr);
-  EXPECT_DOUBLE_EQ(lr[4], o.lr * 0.1);
-  EXPECT_TRUE(fs::exists(full.weights_path));
+  o.budget_warmup = {0, 3};
+  const CullTrainResult cut = train_cull(o);
+  EXPECT_FALSE(cut.finished);
+  EXPECT_EQ(cut.iterations, 3);
+  EXPECT_EQ(cut.plan.iterations, 4);
+  EXPECT_EQ(cut.plan.lr_steps, std::vector<int64_t>{3});
+  EXPECT_TRUE(cut.plan.scaled);
+  EXPECT_TRUE(fs::exists(cut.weights_path));
 
-  CullTrainOptions k = base("budget_resumed");
-  k.max_seconds = 0;
-  k.budget_probe_iterations = 3;
-  k.max_iterations = 4;  // "killed" after the plan's checkpoint (iteration 3)
-  train_cull(k);
-  k.max_iterations = -1;
+  CullTrainOptions k = o;
   k.max_seconds = -1;  // the plan comes from the checkpoint
   k.resume = true;
   const CullTrainResult rest = train_cull(k);
   EXPECT_TRUE(rest.finished);
-  ASSERT_EQ(rest.losses.size(), 2u);
-  EXPECT_EQ(rest.losses[0], full.losses[3]);
-  EXPECT_EQ(rest.losses[1], full.losses[4]);
+  EXPECT_EQ(rest.iterations, 4);
+  ASSERT_EQ(rest.losses.size(), 1u);
+  const std::vector<double> lr = logged_lr(o.out_dir + "/cullnet_log.jsonl");
+  ASSERT_GE(lr.size(), 4u);
+  EXPECT_DOUBLE_EQ(lr[2], o.lr);
+  EXPECT_DOUBLE_EQ(lr.back(), o.lr * 0.1);
 }
 
 TEST_F(TrainCull, BadInput) {

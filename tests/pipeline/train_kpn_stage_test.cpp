@@ -112,7 +112,7 @@ TEST(TrainKpnStage, ABudgetFitsThePlanAfterTheWarmupAndRecordsIt) {
   }
   EXPECT_EQ(at, 30);
   EXPECT_NE(plan.find("the epoch schedule fits: 40 iterations"), std::string::npos) << plan;
-  EXPECT_NEAR(lr_last, 1e-5, 1e-12);  // both lr steps were applied
+  EXPECT_NEAR(lr_last, o.lr * 0.01, 1e-12);  // both lr steps were applied
   fs::remove_all(root);
 }
 
