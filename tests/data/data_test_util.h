@@ -22,12 +22,11 @@
 #include "pose/rotation.h"
 #include "render/image.h"
 #include "render/primitives.h"
+#include "tests/sanitized.h"
 
 namespace cullnet::data::testing {
 
-inline bool sanitized() {
-  return std::getenv("CULLNET_SANITIZED") != nullptr;
-}
+using cullnet::test::sanitized;
 
 class TempDir {
  public:

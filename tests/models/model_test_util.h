@@ -11,12 +11,9 @@
 #include <string>
 
 #include "nn/tensor.h"
+#include "tests/sanitized.h"
 
 namespace cullnet::test {
-
-inline bool sanitized() {
-  return std::getenv("CULLNET_SANITIZED") != nullptr;
-}
 
 // max_i |a_i - b_i| / max(max_i |b_i|, 1e-30): the error relative to the scale of the
 // reference tensor b (elementwise relative errors blow up where b crosses zero).

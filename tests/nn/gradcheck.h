@@ -1,5 +1,5 @@
-// Gradient checking in double precision (see ../shared/STYLE.md, "Gradient checks from a
-// table, in double").
+// Gradient checking in double precision, case by case from a table (each op's test lists
+// its shapes, tolerances and the points to skip).
 //
 // The analytic gradient comes from a layer's float backward(). The numerical one is a
 // central difference of a DOUBLE-precision scalar function f(theta) -- normally the loss

@@ -16,6 +16,7 @@
 #include <system_error>
 
 #include "nn/io/crc32.h"
+#include "tests/sanitized.h"
 
 namespace cullnet::nn {
 namespace {
@@ -349,7 +350,7 @@ TEST_F(TensorFileTest, RandomDamageNeverCrashes) {
   const Bytes good = read_bytes(save_sample());
   const uint64_t d = get_u64(good, 16);
   std::mt19937 rng(2024);
-  const int rounds = std::getenv("CULLNET_SANITIZED") ? 300 : 2000;
+  const int rounds = cullnet::test::sanitized() ? 300 : 2000;
   int loaded = 0;
   for (int round = 0; round < rounds; ++round) {
     Bytes b = good;

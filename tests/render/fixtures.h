@@ -8,12 +8,11 @@
 #include "pose/camera.h"
 #include "pose/mesh.h"
 #include "render/mask.h"
+#include "tests/sanitized.h"
 
 namespace cullnet::render::testing {
 
-inline bool sanitized() {
-  return std::getenv("CULLNET_SANITIZED") != nullptr;
-}
+using cullnet::test::sanitized;
 
 // 640 x 480, f = 500, principal point at a pixel centre.
 inline pose::Intrinsics vga_camera() {
