@@ -280,5 +280,62 @@ TEST(ConvAlgorithm, ParsesNamesAndDefaults) {
   EXPECT_EQ(narrow.backward_weights_algorithm({2, 8, 32, 32}), ConvAlgorithm::Im2col);
 }
 
+// The rule of conv2d.h for what inference keeps (Winograd's transform; with Eigen, the
+// packed operand of either algorithm), on every GEMM kernel.
+TEST(Conv2d, InferenceKeepsWeightOperandsUntilInvalidated) {
+  for (const ConvAlgorithm a : {ConvAlgorithm::Im2col, ConvAlgorithm::Winograd})
+    for (const nn::GemmKernel k : {nn::GemmKernel::Eigen, nn::GemmKernel::EigenProduct})
+      with_gemm(k, [&] {
+        const std::string what = nn::to_string(a) + " " + nn::to_string(k);
+        Conv2d conv({8, 8, 3, 1, 1, true});
+        conv.set_algorithm(a);
+        fill(conv.weight.value, 31);
+        conv.set_training(false);
+        Tensor x({1, 8, 12, 12});
+        fill(x, 32);
+        const std::vector<float> y1 = values(conv.forward(x));
+        const std::vector<float> again = values(conv.forward(x));
+        for (size_t i = 0; i < y1.size(); ++i) ASSERT_EQ(again[i], y1[i]) << what;
+        // Writing the weights in inference mode without invalidating is caught wherever
+        // something derived from them is kept.
+        for (int64_t i = 0; i < conv.weight.value.numel(); ++i) conv.weight.value[i] *= 2;
+        if (a == ConvAlgorithm::Winograd || k == nn::GemmKernel::Eigen) {
+          EXPECT_THROW(conv.forward(x), std::logic_error) << what;
+        }
+        conv.invalidate_weights();
+        const Tensor& y2 = conv.forward(x);
+        for (size_t i = 0; i < y1.size(); ++i) EXPECT_NEAR(y2[i], 2 * y1[i], 1e-4) << what;
+        // Training mode recomputes every call: changing weights just works.
+        conv.set_training(true);
+        for (int64_t i = 0; i < conv.weight.value.numel(); ++i) conv.weight.value[i] *= 0.5f;
+        const Tensor& y3 = conv.forward(x);
+        for (size_t i = 0; i < y1.size(); ++i) EXPECT_NEAR(y3[i], y1[i], 1e-4) << what;
+        // Back in inference after training changed the weights: rebuilt, not stale.
+        for (int64_t i = 0; i < conv.weight.value.numel(); ++i) conv.weight.value[i] *= 3;
+        conv.set_training(false);
+        const Tensor& y4 = conv.forward(x);
+        for (size_t i = 0; i < y1.size(); ++i) EXPECT_NEAR(y4[i], 3 * y1[i], 1e-4) << what;
+      });
+}
+
+TEST(Conv2d, FusedLeakyReluMatchesSeparateActivation) {
+  for (ConvAlgorithm a :
+       {ConvAlgorithm::Reference, ConvAlgorithm::Im2col, ConvAlgorithm::Winograd}) {
+    Conv2d conv({6, 5, 3, 1, 1, true});
+    conv.set_algorithm(a);
+    fill(conv.weight.value, 41);
+    fill(conv.bias.value, 42);
+    Tensor x({2, 6, 9, 7});
+    fill(x, 43);
+    const std::vector<float> plain = values(conv.forward(x));
+    conv.set_fused_leaky_relu(0.1f);
+    const Tensor& fused = conv.forward(x);
+    for (size_t i = 0; i < plain.size(); ++i)
+      EXPECT_NEAR(fused[i], plain[i] > 0 ? plain[i] : 0.1f * plain[i], 1e-5) << nn::to_string(a);
+    Tensor dy(fused.shape());
+    EXPECT_THROW(conv.backward(dy), std::logic_error);
+  }
+}
+
 }  // namespace
 }  // namespace cullnet::test

@@ -4,10 +4,10 @@
 
 #include <gtest/gtest.h>
 
-#include <cstdlib>
 #include <string>
 #include <vector>
 
+#include "nn/kernels/gemm.h"
 #include "nn/layers/conv2d.h"
 #include "nn/reference/conv2d_ref.h"
 #include "tests/nn/gradcheck.h"
@@ -26,8 +26,26 @@ struct ConvCase {
   nn::Shape input_shape() const { return {N, Cin, H, W}; }
 };
 
-inline bool sanitized_build() {
-  return std::getenv("CULLNET_SANITIZED") != nullptr;
+// Error bounds, as max |fast - ref| / max |ref| over the whole output or gradient:
+//   Reference, Im2col   1e-5  (float accumulation over K <= 4608)
+//   Winograd F(4x4,3x3) 5e-4  (the transforms' constants lose about two digits)
+//   Winograd F(3x3,4x4) 1e-4  (backward-weights: the sum over tiles averages the rounding)
+inline double bound(nn::ConvAlgorithm a) {
+  return a == nn::ConvAlgorithm::Winograd ? 5e-4 : 1e-5;
+}
+// Backward-weights sums products over every tile, which averages the transforms' rounding:
+// F(3x3, 4x4) has the tighter bound (docs/kernels.md, "Winograd error").
+inline double dw_bound(nn::ConvAlgorithm a) {
+  return a == nn::ConvAlgorithm::Winograd ? 1e-4 : 1e-5;
+}
+
+// Runs fn with the process-wide GEMM kernel set to k, restoring the previous one after.
+template <class Fn>
+void with_gemm(nn::GemmKernel k, Fn&& fn) {
+  const nn::GemmKernel before = nn::default_gemm_kernel();
+  nn::set_gemm_kernel(k);
+  fn();
+  nn::set_gemm_kernel(before);
 }
 
 inline void fill(nn::Tensor& t, uint32_t seed, float scale = 1.f) {
