@@ -1,15 +1,17 @@
 // EPnP: Lepetit, Moreno-Noguer, Fua, "EPnP: An Accurate O(n) Solution to the PnP Problem",
 // IJCV 2009. Written as the paper's steps, with its symbols:
+// clang-format off
 //   1. choose_control_points: c^w_1 = centroid of the X^w_i, c^w_2..4 along the principal
 //      directions (sec. 3.1; 3 control points for planar points, sec. 3.4),
-//   2. barycentric_coordinates: alpha_ij with X^w_i = sum_j alpha_ij c^w_j, sum_j alpha_ij = 1 (eq.
-//   1-2),
+//   2. barycentric_coordinates: alpha_ij with X^w_i = sum_j alpha_ij c^w_j, sum_j alpha_ij = 1
+//      (eq. 1-2),
 //   3. fill_M: the 2n x 3m system M x = 0 in the camera-frame control points x (eq. 7),
 //   4. null_space: x = sum_k beta_k v_k over the N right singular vectors of M (eq. 8),
 //   5. betas for N = 1..4 from the inter-control-point distances (eq. 10-13, sec. 3.3),
 //   6. gauss_newton on the betas (eq. 15),
 //   7. compute R, t per N (absolute orientation) and keep the lowest reprojection error;
 //   then, optionally, Levenberg-Marquardt on the full pose (pose/refine.h).
+// clang-format on
 //
 // FAILURE CONTRACT: input that cannot give a pose returns PnPResult{ok = false, reason = "..."}
 // (fewer than 4 points, NaN/Inf input or intrinsics, coincident or collinear 3D points, a

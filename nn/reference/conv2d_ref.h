@@ -2,12 +2,13 @@
 // can run it in double for finite differences. Simple enough to check by eye; every
 // fast conv kernel is tested against it.
 //
-//   forward:          y(n,co,oh,ow) = b(co) + sum_{ci,kh,kw} W(co,ci,kh,kw) x(n,ci,oh s-p+kh, ow
-//   s-p+kw) backward-data:    dx(n,ci,ih,iw) = sum over (co,kh,kw,oh,ow) with ih = oh s-p+kh, iw =
-//   ow s-p+kw
-//                                      of W(co,ci,kh,kw) dy(n,co,oh,ow)
-//   backward-weights: dW(co,ci,kh,kw) += sum_{n,oh,ow} dy(n,co,oh,ow) x(n,ci,oh s-p+kh, ow s-p+kw)
-//   backward-bias:    db(co) += sum_{n,oh,ow} dy(n,co,oh,ow)
+// clang-format off
+//   forward:          y(n,co,oh,ow)    = b(co) + sum_{ci,kh,kw} W(co,ci,kh,kw) x(n,ci,oh s-p+kh,ow s-p+kw)
+//   backward-data:    dx(n,ci,ih,iw)   = sum over (co,kh,kw,oh,ow) with ih = oh s-p+kh, iw = ow s-p+kw
+//                                        of W(co,ci,kh,kw) dy(n,co,oh,ow)
+//   backward-weights: dW(co,ci,kh,kw) += sum_{n,oh,ow} dy(n,co,oh,ow) x(n,ci,oh s-p+kh,ow s-p+kw)
+//   backward-bias:    db(co)          += sum_{n,oh,ow} dy(n,co,oh,ow)
+// clang-format on
 // Shapes: x (N, Cin, H, W), W (Cout, Cin, k, k), b (Cout), y and dy (N, Cout, Ho, Wo).
 #pragma once
 
