@@ -14,10 +14,6 @@
 #include <stdexcept>
 #include <type_traits>
 
-#if defined(__AVX512F__)
-#include <immintrin.h>
-#endif
-
 #include "nn/tensor.h"
 
 namespace cullnet::nn {
@@ -33,9 +29,8 @@ GemmKernel from_environment() {
   const std::string name = env;
   if (name == "eigen") return GemmKernel::Eigen;
   if (name == "eigen_product") return GemmKernel::EigenProduct;
-  if (name == "packed") return GemmKernel::Packed;
   throw std::invalid_argument("CULLNET_GEMM: unknown GEMM kernel '" + name +
-                              "' (expected eigen, eigen_product or packed)");
+                              "' (expected eigen or eigen_product)");
 }
 
 std::atomic<int>& override_slot() {
@@ -74,22 +69,6 @@ void gemm_eigen(int64_t M, int64_t N, int64_t K, const MatrixView& A, const Matr
   });
 }
 
-// ---------------------------------------------------------------------------------------
-// Packed
-
-constexpr int kMR = 8;         // micro-tile rows (A panel width)
-constexpr int kNR = 48;        // micro-tile columns: three 16-float vectors
-constexpr int64_t kKC = 128;   // K block: a B micro-panel (kKC x 48, 24 KiB) stays in L1
-constexpr int64_t kMC = 128;   // A block rows: kMC x kKC (64 KiB) stays in L2
-constexpr int64_t kNC = 3072;  // B block columns: kKC x kNC (1.5 MiB), L2
-// K up to 2 kKC is one block: a short K (backward-weights over a small image) then
-// passes over C once instead of twice.
-int64_t block_k(int64_t K) {
-  return K <= 2 * kKC ? K : kKC;
-}
-// Narrower products run on Eigen (see gemm.h).
-constexpr int64_t kPackedMinColumns = 64;
-
 // Per-thread packing buffers, reused across calls (huge pages via Tensor when large).
 struct PackBuffers {
   Tensor a, b;
@@ -102,179 +81,6 @@ struct PackBuffers {
 PackBuffers& pack_buffers() {
   thread_local PackBuffers buffers;
   return buffers;
-}
-
-#if defined(__AVX512F__)
-// out[j out_ld + r] = src[r ld + j] for r, j < 8.
-inline void transpose_8x8(const float* src, int64_t ld, float* out, int64_t out_ld) {
-  __m256 r[8], t[8], u[8];
-  for (int i = 0; i < 8; ++i) r[i] = _mm256_loadu_ps(src + i * ld);
-  for (int i = 0; i < 4; ++i) {
-    t[2 * i] = _mm256_unpacklo_ps(r[2 * i], r[2 * i + 1]);
-    t[2 * i + 1] = _mm256_unpackhi_ps(r[2 * i], r[2 * i + 1]);
-  }
-  for (int i = 0; i < 2; ++i) {
-    u[4 * i + 0] = _mm256_shuffle_ps(t[4 * i], t[4 * i + 2], 0x44);
-    u[4 * i + 1] = _mm256_shuffle_ps(t[4 * i], t[4 * i + 2], 0xEE);
-    u[4 * i + 2] = _mm256_shuffle_ps(t[4 * i + 1], t[4 * i + 3], 0x44);
-    u[4 * i + 3] = _mm256_shuffle_ps(t[4 * i + 1], t[4 * i + 3], 0xEE);
-  }
-  for (int j = 0; j < 4; ++j) {
-    _mm256_storeu_ps(out + j * out_ld, _mm256_permute2f128_ps(u[j], u[j + 4], 0x20));
-    _mm256_storeu_ps(out + (j + 4) * out_ld, _mm256_permute2f128_ps(u[j], u[j + 4], 0x31));
-  }
-}
-#endif
-
-// A rows [i0, i0 + mc), columns [k0, k0 + kc) into panels of kMR rows: panel p holds
-// ap[(p kc + k) kMR + r] = A(i0 + p kMR + r, k0 + k), zero past row i0 + mc.
-void pack_a(const MatrixView& A, int64_t i0, int64_t mc, int64_t k0, int64_t kc, float* ap) {
-  for (int64_t p = 0; p < mc; p += kMR) {
-    const int rows = static_cast<int>(std::min<int64_t>(kMR, mc - p));
-    float* dst = ap + p * kc;
-    const float* src = A.data + (i0 + p) * A.rs + k0 * A.cs;
-    int64_t k = 0;
-#if defined(__AVX512F__)
-    if (A.cs == 1 && rows == kMR)  // row-major: 8 x 8 blocks transposed in registers
-      for (; k + 8 <= kc; k += 8) transpose_8x8(src + k, A.rs, dst + k * kMR, kMR);
-#endif
-    for (; k < kc; ++k)  // kMR read streams, one contiguous write
-      for (int r = 0; r < rows; ++r) dst[k * kMR + r] = src[r * A.rs + k * A.cs];
-    for (int r = rows; r < kMR; ++r)
-      for (int64_t k = 0; k < kc; ++k) dst[k * kMR + r] = 0.f;
-  }
-}
-
-// B rows [k0, k0 + kc), columns [j0, j0 + nc) into panels of kNR columns: panel q holds
-// bp[(q kc + k) kNR + c] = B(k0 + k, j0 + q kNR + c), zero past column j0 + nc.
-void pack_b(const MatrixView& B, int64_t k0, int64_t kc, int64_t j0, int64_t nc, float* bp) {
-  for (int64_t q = 0; q < nc; q += kNR) {
-    const int cols = static_cast<int>(std::min<int64_t>(kNR, nc - q));
-    float* dst = bp + q * kc;
-    const float* src = B.data + k0 * B.rs + (j0 + q) * B.cs;
-    if (B.cs == 1) {  // row-major: kNR contiguous floats per k
-      for (int64_t k = 0; k < kc; ++k) {
-        const float* s = src + k * B.rs;
-        float* d = dst + k * kNR;
-        for (int c = 0; c < cols; ++c) d[c] = s[c];
-        for (int c = cols; c < kNR; ++c) d[c] = 0.f;
-      }
-    } else {  // transposed: each column contiguous along k
-      int c = 0;
-#if defined(__AVX512F__)
-      if (B.rs == 1)  // 8 x 8 blocks (8 columns, 8 k) transposed in registers
-        for (; c + 8 <= cols; c += 8) {
-          int64_t k = 0;
-          for (; k + 8 <= kc; k += 8)
-            transpose_8x8(src + c * B.cs + k, B.cs, dst + k * kNR + c, kNR);
-          for (; k < kc; ++k)
-            for (int j = c; j < c + 8; ++j) dst[k * kNR + j] = src[j * B.cs + k];
-        }
-#endif
-      for (; c < cols; ++c)
-        for (int64_t k = 0; k < kc; ++k) dst[k * kNR + c] = src[c * B.cs + k * B.rs];
-      for (int64_t k = 0; k < kc; ++k)
-        for (int c = cols; c < kNR; ++c) dst[k * kNR + c] = 0.f;
-    }
-  }
-}
-
-// C tile (m <= kMR rows, n <= kNR columns, leading dimension ldc) = or += the product of
-// an A panel (kc x kMR) and a B panel (kc x kNR).
-#if defined(__AVX512F__)
-// NV = 1..3 vectors of 16 columns: narrow tiles (n <= 16, 32) skip the zero padding.
-template <int NV>
-void micro_kernel(int64_t kc, const float* ap, const float* bp, float* c, int64_t ldc, int m, int n,
-                  bool accumulate) {
-  __m512 acc[kMR][NV];
-#pragma GCC unroll 8
-  for (int r = 0; r < kMR; ++r)
-#pragma GCC unroll 3
-    for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_setzero_ps();
-  for (int64_t k = 0; k < kc; ++k) {
-    __m512 b[NV];
-#pragma GCC unroll 3
-    for (int v = 0; v < NV; ++v) b[v] = _mm512_load_ps(bp + 16 * v);
-#pragma GCC unroll 8
-    for (int r = 0; r < kMR; ++r) {
-      const __m512 a = _mm512_set1_ps(ap[r]);
-#pragma GCC unroll 3
-      for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_fmadd_ps(a, b[v], acc[r][v]);
-    }
-    ap += kMR;
-    bp += kNR;
-  }
-  __mmask16 mask[NV];
-  for (int v = 0; v < NV; ++v) {
-    const int width = std::clamp(n - 16 * v, 0, 16);
-    mask[v] = static_cast<__mmask16>((1u << width) - 1u);
-  }
-  for (int r = 0; r < m; ++r) {
-    float* row = c + r * ldc;
-    for (int v = 0; v < NV; ++v) {
-      __m512 out = acc[r][v];
-      if (accumulate) out = _mm512_add_ps(out, _mm512_maskz_loadu_ps(mask[v], row + 16 * v));
-      _mm512_mask_storeu_ps(row + 16 * v, mask[v], out);
-    }
-  }
-}
-
-void micro_tile(int64_t kc, const float* ap, const float* bp, float* c, int64_t ldc, int m, int n,
-                bool accumulate) {
-  if (n > 32)
-    micro_kernel<3>(kc, ap, bp, c, ldc, m, n, accumulate);
-  else if (n > 16)
-    micro_kernel<2>(kc, ap, bp, c, ldc, m, n, accumulate);
-  else
-    micro_kernel<1>(kc, ap, bp, c, ldc, m, n, accumulate);
-}
-#else
-void micro_tile(int64_t kc, const float* ap, const float* bp, float* c, int64_t ldc, int m, int n,
-                bool accumulate) {
-  float acc[kMR][kNR] = {};
-  for (int64_t k = 0; k < kc; ++k, ap += kMR, bp += kNR)
-    for (int r = 0; r < kMR; ++r)
-      for (int j = 0; j < kNR; ++j) acc[r][j] += ap[r] * bp[j];
-  for (int r = 0; r < m; ++r)
-    for (int j = 0; j < n; ++j)
-      c[r * ldc + j] = accumulate ? c[r * ldc + j] + acc[r][j] : acc[r][j];
-}
-#endif
-
-// A is either packed on the fly from `A` (pre == null) or read from `pre`: A packed whole by
-// pack_all_a, starting at row `row0` (a multiple of kMR) of an A with mpad padded rows.
-void gemm_packed(int64_t M, int64_t N, int64_t K, const MatrixView& A, const float* pre,
-                 int64_t row0, int64_t mpad, const MatrixView& B, float* C, int64_t ldc,
-                 bool accumulate) {
-  if (K == 0) {
-    if (!accumulate)
-      for (int64_t i = 0; i < M; ++i) std::fill(C + i * ldc, C + i * ldc + N, 0.f);
-    return;
-  }
-  PackBuffers& buf = pack_buffers();
-  const int64_t nc_max = std::min(kNC, (N + kNR - 1) / kNR * kNR);
-  const int64_t mc_max = std::min(kMC, (M + kMR - 1) / kMR * kMR);
-  const int64_t kb = block_k(K);
-  float* bp = buf.get(buf.b, kb * nc_max);
-  float* ap = pre ? nullptr : buf.get(buf.a, kb * mc_max);
-  for (int64_t jc = 0; jc < N; jc += kNC) {
-    const int64_t nc = std::min(kNC, N - jc);
-    for (int64_t pc = 0; pc < K; pc += kb) {
-      const int64_t kc = std::min(kb, K - pc);
-      const bool acc = accumulate || pc > 0;
-      pack_b(B, pc, kc, jc, nc, bp);
-      for (int64_t ic = 0; ic < M; ic += kMC) {
-        const int64_t mc = std::min(kMC, M - ic);
-        const float* a = pre ? pre + pc * mpad + (row0 + ic) * kc : ap;
-        if (!pre) pack_a(A, ic, mc, pc, kc, ap);
-        for (int64_t jr = 0; jr < nc; jr += kNR)
-          for (int64_t ir = 0; ir < mc; ir += kMR)
-            micro_tile(kc, a + ir * kc, bp + jr * kc, C + (ic + ir) * ldc + jc + jr, ldc,
-                       static_cast<int>(std::min<int64_t>(kMR, mc - ir)),
-                       static_cast<int>(std::min<int64_t>(kNR, nc - jr)), acc);
-      }
-    }
-  }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -296,7 +102,6 @@ using EigenMapper = ei::const_blas_data_mapper<float, EIndex, Order>;
 using ResultMapper = ei::blas_data_mapper<float, EIndex, Eigen::ColMajor, Eigen::Unaligned, 1>;
 using Gebp =
     ei::gebp_kernel<float, float, EIndex, ResultMapper, Traits::mr, Traits::nr, false, false>;
-static_assert(8 % Traits::nr == 0, "PreparedA row ranges start at multiples of 8");
 
 // Calls fn(mapper) with the transpose of view v as an Eigen mapper of the storage order it
 // has: v (R x C) row-major with leading dimension ld is v^T column-major with the same ld.
@@ -415,8 +220,8 @@ void gemm_eigen_prepared(const float* packed, int64_t M, int64_t K, int64_t kc, 
 
 // C (M, N) = or += A B with neither operand prepared: Eigen's loop as its product
 // expression runs it, but with the packing buffers kept per thread instead of allocated in
-// every product (fresh pages each time once glibc hands large blocks back: 123-226 page
-// faults per KPN training step).
+// every product, whose pages fault afresh once glibc hands large blocks back to the OS
+// (docs/kernels.md, "GEMM per-thread packing buffers").
 void gemm_eigen_unprepared(int64_t M, int64_t N, int64_t K, const MatrixView& A,
                            const MatrixView& B, float* C, int64_t ldc, bool accumulate) {
   EIndex kc, mc, nc;
@@ -448,8 +253,6 @@ std::string to_string(GemmKernel k) {
       return "eigen";
     case GemmKernel::EigenProduct:
       return "eigen_product";
-    case GemmKernel::Packed:
-      return "packed";
   }
   return "?";
 }
@@ -474,54 +277,45 @@ void gemm(GemmKernel kernel, int64_t M, int64_t N, int64_t K, MatrixView A, Matr
   if (M <= 0 || N <= 0) return;
   if (kernel == GemmKernel::EigenProduct)
     gemm_eigen(M, N, K, A, B, C, ldc, accumulate);
-  else if (kernel == GemmKernel::Eigen || N < kPackedMinColumns)
-    gemm_eigen_unprepared(M, N, K, A, B, C, ldc, accumulate);
   else
-    gemm_packed(M, N, K, A, nullptr, 0, 0, B, C, ldc, accumulate);
-}
-
-int64_t PreparedA::packed_floats(int64_t M, int64_t K) {
-  return (M + kMR - 1) / kMR * kMR * K;
+    gemm_eigen_unprepared(M, N, K, A, B, C, ldc, accumulate);
 }
 
 void PreparedA::prepare(GemmKernel kernel, int64_t M, int64_t K, MatrixView A, float* storage,
                         int64_t columns, int64_t uses) {
-  if (kernel == GemmKernel::Packed && columns < kPackedMinColumns) kernel = GemmKernel::Eigen;
   kernel_ = kernel;
   M_ = M;
   K_ = K;
   A_ = A;
   packed_ = nullptr;
-  if (kernel == GemmKernel::EigenProduct || uses < 2) return;  // Packed: packs per product
+  if (kernel == GemmKernel::EigenProduct || uses < 2) return;
   packed_ = storage;
-  if (kernel == GemmKernel::Eigen) {
-    EIndex k, m, n;
-    eigen_blocking(K, columns, M, k, m, n);
-    kc_ = k;
-    if (K > 0) eigen_prepare(A, M, K, kc_, storage);
-    return;
-  }
-  const int64_t mpad = (M + kMR - 1) / kMR * kMR, panels = mpad / kMR;
-  const int64_t kb = block_k(K), blocks = (K + kb - 1) / kb;
-  // The blocks along K hold pc mpad + (panel kMR) kc floats before them (see gemm_packed).
-#pragma omp parallel for schedule(static) if (!omp_in_parallel() && blocks * panels > 1)
-  for (int64_t task = 0; task < blocks * panels; ++task) {
-    const int64_t pc = task / panels * kb, p = task % panels * kMR;
-    const int64_t kc = std::min(kb, K - pc);
-    pack_a(A, p, std::min<int64_t>(kMR, M - p), pc, kc, storage + pc * mpad + p * kc);
-  }
+  EIndex k, m, n;
+  eigen_blocking(K, columns, M, k, m, n);
+  kc_ = k;
+  if (K > 0) eigen_prepare(A, M, K, kc_, storage);
 }
 
 namespace {
 
+// Packed row ranges start at multiples of this (a multiple of Eigen's nr).
+constexpr int64_t kRowAlign = 8;
+static_assert(kRowAlign % Traits::nr == 0, "PreparedA row ranges start at multiples of nr");
+
 void check_rows(const PreparedA& a, int64_t row0, int64_t rows, bool packed) {
-  if (row0 < 0 || row0 + rows > a.rows() || (packed && row0 % kMR != 0))
+  if (row0 < 0 || row0 + rows > a.rows() || (packed && row0 % kRowAlign != 0))
     throw std::invalid_argument("gemm: rows [" + std::to_string(row0) + ", " +
                                 std::to_string(row0 + rows) + ") of a prepared A with " +
                                 std::to_string(a.rows()) + " rows (start a multiple of 8)");
 }
 
 }  // namespace
+
+// eigen_prepare needs M K floats; the rows are rounded up to kRowAlign so that operands laid
+// out back to back (Winograd's 36 U(xi)) start at the offsets they always had.
+int64_t PreparedA::packed_floats(int64_t M, int64_t K) {
+  return (M + kRowAlign - 1) / kRowAlign * kRowAlign * K;
+}
 
 void PreparedA::adopt_eigen(int64_t M, int64_t K, float* storage, int64_t columns) {
   kernel_ = GemmKernel::Eigen;
@@ -553,13 +347,8 @@ void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, MatrixView 
     gemm_eigen_prepared(a.packed_, a.M_, a.K_, a.kc_, row0, rows, N, B, C, ldc, accumulate);
     return;
   }
-  if (!a.packed_ || N < kPackedMinColumns) {
-    const MatrixView sub{a.A_.data + row0 * a.A_.rs, a.A_.rs, a.A_.cs};
-    gemm(a.kernel_, rows, N, a.K_, sub, B, C, ldc, accumulate);
-    return;
-  }
-  gemm_packed(rows, N, a.K_, a.A_, a.packed_, row0, (a.M_ + kMR - 1) / kMR * kMR, B, C, ldc,
-              accumulate);
+  const MatrixView sub{a.A_.data + row0 * a.A_.rs, a.A_.rs, a.A_.cs};
+  gemm(a.kernel_, rows, N, a.K_, sub, B, C, ldc, accumulate);
 }
 
 #pragma GCC diagnostic push

@@ -2,39 +2,24 @@
 // C += A B, with A and B given as strided views so that transposed operands need no copy.
 // C is row-major with leading dimension ldc. Callers partition work over threads.
 //
-// Three implementations behind one switch (GemmKernel):
+// Two implementations behind one switch (GemmKernel):
 //   Eigen         Eigen's own packing routines and micro-kernel (gemm_pack_lhs/rhs,
 //                 gebp_kernel, with Eigen's cache blocking), driven by a blocking loop
 //                 of ours so that a PreparedA is packed once for all products with it:
-//                 Eigen's product expression packs both operands again in every product,
-//                 so a conv call repacked its weights once per image and band (at 14x14
-//                 and 7x7, 10 % of CullNet's forward on 6 patches, plus 5 % zeroing C
-//                 before the product). The default. Plain gemm() calls (no PreparedA) run
-//                 Eigen's own sequential loop, but with packing buffers kept per thread:
-//                 the product expression allocates them in every product, and once glibc
-//                 returned such blocks to the OS their fresh pages faulted again (123-226
-//                 page faults per KPN training step, none now).
+//                 Eigen's product expression packs both operands again in every product
+//                 (see docs/kernels.md, "GEMM A packed once per call"). The default.
+//                 Plain gemm() calls (no PreparedA) run Eigen's own sequential loop, but
+//                 with packing buffers kept per thread, so that no product allocates
+//                 (docs/kernels.md, "GEMM per-thread packing buffers").
 //   EigenProduct  Eigen's product expression on Eigen::Map views: the plain version,
 //                 every operand packed per product; the reference the tests compare to.
-//   Packed        our blocked GEMM: A packed into 8-row panels, B into 48-column panels (zero
-//           padded), an 8 x 48 AVX-512 micro-kernel holding C in 24 registers; blocks of
-//           kc = 128 along K (192 and 256 measured 0-25 % slower; K <= 256 is one block),
-//           A blocks of mc = 128 rows (L2), B blocks of nc <= 3072 columns (L2). The
-//           micro-kernel and the 8 x 8 packing transposes are the only intrinsics; without
-//           AVX-512 a plain-loop kernel of the same shape runs. Products with N < 64
-//           columns run on Eigen even here: with 16-float vectors their column tails
-//           (N = 16, 49: Winograd tiles of 13x13 and 26x26 images) waste lanes, and Eigen
-//           measured 1.4-1.8x faster on them (1 thread, (512 x 256) x (256 x 49),
-//           (1024 x 512) x (512 x 16)); from N = 96 on the packed kernel is faster.
-// The process-wide choice is Eigen -- the design's "im2col GEMM on Eigen" -- unless the
-// environment variable CULLNET_GEMM says "eigen_product" or "packed" (read once; any other
-// value than these and "eigen" is an error), or set_gemm_kernel() overrides it. Packed is
-// opt-in: the design card binds the GEMM to Eigen.
+// The process-wide choice is Eigen -- the design binds the GEMM to Eigen -- unless the
+// environment variable CULLNET_GEMM says "eigen_product" (read once; any other value than
+// these two is an error), or set_gemm_kernel() overrides it.
 //
-// Error: all three sum each C element over K in float, in blocks along K (Eigen's kc,
-// Packed's 128), so results differ in the last bits only (tests/nn/gemm_test.cpp: 1e-5
-// relative to the largest |C| against a double triple loop, K <= 400; the conv tests
-// cover K up to 4608).
+// Error: both sum each C element over K in float, in blocks along K (Eigen's kc), so
+// results differ in the last bits only (tests/nn/gemm_test.cpp: 1e-5 relative to the
+// largest |C| against a double triple loop, K <= 400; the conv tests cover K up to 4608).
 #pragma once
 
 #include <cstdint>
@@ -52,11 +37,12 @@ struct MatrixView {
   static MatrixView transposed(const float* p, int64_t ld) { return {p, 1, ld}; }
 };
 
-enum class GemmKernel { Eigen, EigenProduct, Packed };
+enum class GemmKernel { Eigen, EigenProduct };
 
 std::string to_string(GemmKernel k);
 // The process-wide kernel (see above). Thread-safe.
 GemmKernel default_gemm_kernel();
+// Overrides the environment's choice.
 void set_gemm_kernel(GemmKernel k);
 
 // C = A B (accumulate false) or C += A B (true) with the process-wide kernel.
@@ -69,7 +55,7 @@ void gemm(GemmKernel kernel, int64_t M, int64_t N, int64_t K, MatrixView A, Matr
 // A right operand B (K x N) that is never stored whole: pack() writes one block of it
 // straight into the Eigen kernel's packed layout. im2col's column matrix gathered from the
 // image this way (conv_im2col.cpp) is neither written out nor read back by the packing
-// (the two passes took 26 % of the 416 -> 208 stride-2 layer's forward, the fused one 20 %).
+// (docs/kernels.md, "im2col forward gathered into packed blocks").
 // The layout (Eigen's panels of B^T): the block's nc columns form panels, the first of
 // width b_panel_width(nc), the next b_panel_width(nc - that width), ...; the panel that
 // starts at block column j and is w wide holds B(k0 + k, j0 + j + c) at out[j kc + k w + c].
@@ -86,20 +72,19 @@ class BlockSource {
 int64_t b_panel_width(int64_t remaining);
 
 // A left operand prepared once for many products with it (all bands of one conv call, all
-// blocks of one Winograd call): with Eigen and Packed, A is packed whole (in the kernel's
-// own panel layout) into caller-owned storage of packed_floats(M, K) floats, in parallel
+// blocks of one Winograd call): with Eigen, A is packed whole (in the kernel's own panel
+// layout) into caller-owned storage of packed_floats(M, K) floats, in parallel
 // when called outside a parallel region, so the products skip packing A; with
 // EigenProduct it just keeps the view. The view's memory and the storage must outlive the
 // products.
 class PreparedA {
  public:
   static int64_t packed_floats(int64_t M, int64_t K);
-  // `columns`: the N of the products that follow (Eigen picks its blocking from it; with
-  // Packed, below 64 A stays unpacked and the products run on Eigen, see above).
+  // `columns`: the N of the products that follow (Eigen picks its blocking from it).
   // `uses`: how many products will read each row of A. Below 2, A stays a view and each
-  // product packs its rows itself (Eigen's own loop, as a plain gemm()): packing all of A up front
-  // for one use is an extra pass over it (measured 5-13 % slower on ResNet's 3x3 layers at 14 and
-  // 7, where Winograd runs one block per call).
+  // product packs its rows itself (Eigen's own loop, as a plain gemm()): packing all of A
+  // up front for one use is an extra pass over it (docs/kernels.md, "GEMM one-use A stays
+  // unpacked").
   void prepare(GemmKernel kernel, int64_t M, int64_t K, MatrixView A, float* storage,
                int64_t columns, int64_t uses);
   // Sets this up as prepare(GemmKernel::Eigen, M, K, ., storage, columns, 2) would, but
@@ -127,8 +112,8 @@ class PreparedA {
   const float* packed_ = nullptr;
 };
 
-// C (rows, N) = or += A(row0 : row0 + rows, :) B. With a packed A (Eigen, Packed), row0 must
-// be a multiple of 8 (std::invalid_argument otherwise).
+// C (rows, N) = or += A(row0 : row0 + rows, :) B. With a packed A, row0 must be a multiple
+// of 8 (std::invalid_argument otherwise).
 void gemm(const PreparedA& a, int64_t row0, int64_t rows, int64_t N, MatrixView B, float* C,
           int64_t ldc, bool accumulate);
 

@@ -1,9 +1,8 @@
-// The conv GEMM (nn/kernels/gemm.h): all three kernels against a double triple loop on
-// shapes that cross every blocking boundary of the packed kernel (8-row and 48-column
-// micro-tiles, kc = 128, mc = 128, nc = 3072, the N < 64 hand-over to Eigen) and of Eigen's
-// blocking under our loop (its kc, mc and nc blocks: kc = 608 at K = 1300, mc = 432 at
-// N = 1000, nc = 20 at M = 130 on this machine's caches), row-major
-// and transposed views with leading dimensions larger than the width, C = AB and C += AB;
+// The conv GEMM (nn/kernels/gemm.h): both kernels against a double triple loop on odd
+// shapes, tails past Eigen's 48-wide and 4-wide micro-kernels and its blocking under our
+// loop (its kc, mc and nc blocks: kc = 608 at K = 1300, mc = 432 at N = 1000, nc = 20 at
+// M = 130 on this machine's caches), row-major and transposed views with leading
+// dimensions larger than the width, C = AB and C += AB;
 // and PreparedA (packed once, products on row ranges), with B as a view or as a
 // BlockSource (packed block by block by the caller, as the fused im2col does).
 //
@@ -35,8 +34,8 @@ const GemmCase kCases[] = {
     {"tiny_odd", 7, 5, 3, false, false, true},
     {"exact_micro_tile", 8, 48, 192, false, false, false},
     {"tails_past_every_tile", 9, 97, 193, false, false, true},
-    {"narrow_n_eigen_handover", 33, 49, 70, false, false, false},
-    {"n_64_packed", 16, 64, 5, false, false, false},
+    {"narrow_n_49", 33, 49, 70, false, false, false},
+    {"n_64", 16, 64, 5, false, false, false},
     {"mc_and_kc_blocks", 130, 100, 400, false, false, true},
     {"nc_block", 10, 3100, 20, false, false, false},
     {"eigen_kc_and_mc_blocks", 41, 1000, 1300, false, true, true},
@@ -178,14 +177,14 @@ std::string case_name(const ::testing::TestParamInfo<std::tuple<GemmCase, GemmKe
 INSTANTIATE_TEST_SUITE_P(Shapes, GemmTable,
                          ::testing::Combine(::testing::ValuesIn(kCases),
                                             ::testing::Values(GemmKernel::Eigen,
-                                                              GemmKernel::EigenProduct,
-                                                              GemmKernel::Packed)),
+                                                              GemmKernel::EigenProduct)),
                          case_name);
 
 TEST(Gemm, PreparedARejectsUnalignedRowStart) {
   const std::vector<float> a = random_floats(20 * 10, 4), b = random_floats(10 * 80, 5);
   std::vector<float> storage(nn::PreparedA::packed_floats(20, 10)), c(20 * 80);
-  for (const GemmKernel kernel : {GemmKernel::Eigen, GemmKernel::Packed}) {
+  {
+    const GemmKernel kernel = GemmKernel::Eigen;  // the kernel that packs A
     nn::PreparedA prepared;
     prepared.prepare(kernel, 20, 10, MatrixView::row_major(a.data(), 10), storage.data(), 80, 2);
     EXPECT_THROW(
@@ -203,9 +202,10 @@ TEST(Gemm, SwitchNamesAndOverride) {
   const GemmKernel before = nn::default_gemm_kernel();
   EXPECT_EQ(nn::to_string(GemmKernel::Eigen), "eigen");
   EXPECT_EQ(nn::to_string(GemmKernel::EigenProduct), "eigen_product");
-  EXPECT_EQ(nn::to_string(GemmKernel::Packed), "packed");
   nn::set_gemm_kernel(GemmKernel::Eigen);
   EXPECT_EQ(nn::default_gemm_kernel(), GemmKernel::Eigen);
+  nn::set_gemm_kernel(GemmKernel::EigenProduct);
+  EXPECT_EQ(nn::default_gemm_kernel(), GemmKernel::EigenProduct);
   nn::set_gemm_kernel(before);
   EXPECT_EQ(nn::default_gemm_kernel(), before);
 }
