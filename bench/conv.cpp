@@ -12,7 +12,7 @@
 // thread (spinning at OpenMP barriers counts as busy, so they are not flattering).
 // darknet53_fpn_conv_sum runs all 75 convs of the network forward, as in one inference.
 // CULLNET_GEMM=eigen_product runs Eigen's product expression (weights packed in every
-// product, none kept in inference).
+// product, none kept in inference; nn/switches.h).
 //
 //   bench_conv --benchmark_format=json --benchmark_out=conv.json
 //   python3 bench/torch_conv_compare.py conv.json     # PyTorch on the same shapes

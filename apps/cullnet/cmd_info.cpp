@@ -2,6 +2,8 @@
 // architecture, hyper-parameters, parameter count, FLOPs at its input size and output
 // shapes (nn/models/network_info.h). For any other tensor file: its metadata and tensors.
 // `cullnet info --arch kpn|cullnet [...]` describes a network built from options instead.
+// Every form ends with the process-wide switches (nn/switches.h): the value in force of
+// each and where it came from; `cullnet info` alone prints only them.
 #include <cstdio>
 #include <memory>
 #include <string>
@@ -9,6 +11,7 @@
 #include "commands.h"
 #include "nn/io/tensor_file.h"
 #include "nn/models/network_info.h"
+#include "nn/switches.h"
 
 namespace cullnet::app {
 
@@ -31,7 +34,18 @@ void print_plain_file(const std::string& path, const nn::TensorFile& f) {
     std::printf("  %s %s\n", name.c_str(), t.shape().str().c_str());
 }
 
-void run_info(const InfoOptions& o) {
+// "  CULLNET_GEMM       = eigen (default; one of eigen, eigen_product)", one line a switch.
+void print_switches() {
+  std::printf("switches:\n");
+  for (const nn::Switch* s : nn::all_switches()) {
+    std::string values;
+    for (const std::string& v : s->values()) values += (values.empty() ? "" : ", ") + v;
+    std::printf("  %-18s = %s (%s; one of %s)\n", s->variable().c_str(), s->value().c_str(),
+                nn::to_string(s->source()), values.c_str());
+  }
+}
+
+void describe(const InfoOptions& o) {
   using namespace nn::models;
   LoadedNetwork net;
   if (!o.file.empty()) {
@@ -60,12 +74,21 @@ void run_info(const InfoOptions& o) {
   std::fputs(describe_network(net).c_str(), stdout);
 }
 
+void run_info(const InfoOptions& o) {
+  // The switches first, so that a bad value is reported before any work.
+  for (const nn::Switch* s : nn::all_switches()) s->index();
+  if (!o.file.empty() || !o.arch.empty()) describe(o);
+  print_switches();
+}
+
 }  // namespace
 
 void add_info_command(CLI::App& app) {
   auto o = std::make_shared<InfoOptions>();
   CLI::App* cmd = app.add_subcommand(
-      "info", "Describe a tensor file: a network's architecture, parameters and FLOPs");
+      "info",
+      "Describe a tensor file (a network's architecture, parameters and FLOPs) and the "
+      "switches in force");
   cmd->add_option("file", o->file, "Weights or tensor file (.cnt)");
   cmd->add_option("--arch", o->arch, "Describe a network built from options: kpn or cullnet")
       ->check(CLI::IsMember({"kpn", "cullnet"}));

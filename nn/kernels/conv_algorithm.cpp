@@ -1,23 +1,22 @@
 #include "nn/kernels/conv_algorithm.h"
 
-#include <atomic>
-#include <cstdlib>
-#include <stdexcept>
+#include <iterator>
+#include <vector>
+
+#include "nn/switches.h"
 
 namespace cullnet::nn {
 
 namespace {
 
-ConvAlgorithm from_environment() {
-  const char* env = std::getenv("CULLNET_CONV_ALGO");
-  if (!env || !*env) return ConvAlgorithm::Auto;
-  const ConvAlgorithm a = parse_conv_algorithm(env);
-  return a == ConvAlgorithm::Default ? ConvAlgorithm::Auto : a;
-}
+constexpr ConvAlgorithm kAll[] = {ConvAlgorithm::Default, ConvAlgorithm::Reference,
+                                  ConvAlgorithm::Im2col, ConvAlgorithm::Winograd,
+                                  ConvAlgorithm::Auto};
 
-std::atomic<ConvAlgorithm>& override_slot() {
-  static std::atomic<ConvAlgorithm> slot{ConvAlgorithm::Default};
-  return slot;
+std::vector<std::string> names() {
+  std::vector<std::string> v;
+  for (ConvAlgorithm a : kAll) v.push_back(to_string(a));
+  return v;
 }
 
 }  // namespace
@@ -39,21 +38,24 @@ std::string to_string(ConvAlgorithm a) {
 }
 
 ConvAlgorithm parse_conv_algorithm(const std::string& name) {
-  for (ConvAlgorithm a : {ConvAlgorithm::Default, ConvAlgorithm::Reference, ConvAlgorithm::Im2col,
-                          ConvAlgorithm::Winograd, ConvAlgorithm::Auto})
-    if (name == to_string(a)) return a;
-  throw std::invalid_argument("unknown conv algorithm '" + name +
-                              "' (expected reference, im2col, winograd, auto or default)");
+  return kAll[parse_switch("conv algorithm", name, names())];
 }
 
+// The algorithm of each of conv_algo_switch()'s values, in its order.
+constexpr ConvAlgorithm kSwitchValues[] = {ConvAlgorithm::Auto, ConvAlgorithm::Reference,
+                                           ConvAlgorithm::Im2col, ConvAlgorithm::Winograd};
+
 ConvAlgorithm default_conv_algorithm() {
-  static const ConvAlgorithm env = from_environment();
-  const ConvAlgorithm o = override_slot().load();
-  return o == ConvAlgorithm::Default ? env : o;
+  return kSwitchValues[conv_algo_switch().index()];
 }
 
 void set_default_conv_algorithm(ConvAlgorithm a) {
-  override_slot().store(a);
+  Switch& s = conv_algo_switch();
+  if (a == ConvAlgorithm::Default)
+    s.clear();
+  else
+    for (int i = 0; i < static_cast<int>(std::size(kSwitchValues)); ++i)
+      if (kSwitchValues[i] == a) s.set(i);
 }
 
 }  // namespace cullnet::nn

@@ -3,18 +3,22 @@
 //   Reference  the plain loops of nn/reference/conv2d_ref.h (slow; for tests).
 //   Im2col     im2col + single-threaded GEMMs (gemm.h) partitioned over OpenMP threads;
 //              1x1 stride-1 unpadded convolutions are a plain GEMM without im2col.
-//   Winograd   F(4x4, 3x3) for 3x3 stride-1 forward and backward-data, and its dual
-//              F(3x3, 4x4) for their backward-weights; every other layer falls back to
-//              Im2col.
-//   Auto       Winograd where it measured faster (winograd_pays_off: in inference every
-//              3x3 stride-1 layer with >= 16 channels whose transform is <= 32 MiB; in
-//              training, which rebuilds the transform every call, and for backward-
-//              weights: >= 16 channels and >= 32 output tiles of 4x4 in the batch), else
-//              Im2col.
+//   Winograd   F(4x4, 3x3) for 3x3 stride-1 forward and backward-data (backward-data
+//              needs padding <= 2), and its dual F(3x3, 4x4) for their backward-weights;
+//              every other layer and pass falls back to Im2col.
+//   Auto       Winograd where winograd_pays_off (winograd_policy.h) says it is faster,
+//              else Im2col. The rule differs by whether the weight transform is kept
+//              (inference forward) or rebuilt in every call (training forward and both
+//              backward passes); both need Cin, Cout >= 16, and then
+//                kept:     a transform (36 Cin Cout floats) of at most 96 MiB, at least 5
+//                          tiles of 4x4 outputs in the batch, at least 60 % of the tiles'
+//                          outputs inside the image, Cin Cout tiles >= 2^16;
+//                per call: at least 32 tiles, 75 % of their outputs inside the image,
+//                          Cin Cout tiles >= 3 2^16.
 //
-// The process-wide default is Auto unless the environment variable CULLNET_CONV_ALGO
-// names another ("reference", "im2col", "winograd", "auto"; read once, on first use; any
-// other value is an error). A layer's own setting, when not Default, wins.
+// The process-wide default is the switch CULLNET_CONV_ALGO (nn/switches.h: auto,
+// reference, im2col or winograd; auto when unset). A layer's own setting, when not
+// Default, wins.
 #pragma once
 
 #include <string>
@@ -25,7 +29,8 @@ enum class ConvAlgorithm { Default, Reference, Im2col, Winograd, Auto };
 
 // "reference", "im2col", "winograd", "auto", "default".
 std::string to_string(ConvAlgorithm a);
-// Inverse of to_string; throws std::invalid_argument naming the string otherwise.
+// Inverse of to_string; throws std::invalid_argument naming the string and the accepted
+// names otherwise (nn/switches.h's format).
 ConvAlgorithm parse_conv_algorithm(const std::string& name);
 
 // The process-wide default (never Default). Thread-safe.

@@ -8,35 +8,16 @@
 
 #include <Eigen/Core>
 #include <algorithm>
-#include <atomic>
-#include <cstdlib>
 #include <cstring>
 #include <stdexcept>
 #include <type_traits>
 
+#include "nn/switches.h"
 #include "nn/tensor.h"
 
 namespace cullnet::nn {
 
 namespace {
-
-// ---------------------------------------------------------------------------------------
-// Switch
-
-GemmKernel from_environment() {
-  const char* env = std::getenv("CULLNET_GEMM");
-  if (!env || !*env) return GemmKernel::Eigen;
-  const std::string name = env;
-  if (name == "eigen") return GemmKernel::Eigen;
-  if (name == "eigen_product") return GemmKernel::EigenProduct;
-  throw std::invalid_argument("CULLNET_GEMM: unknown GEMM kernel '" + name +
-                              "' (expected eigen or eigen_product)");
-}
-
-std::atomic<int>& override_slot() {
-  static std::atomic<int> slot{-1};  // -1: the environment's choice
-  return slot;
-}
 
 // ---------------------------------------------------------------------------------------
 // Eigen
@@ -248,23 +229,15 @@ void gemm_eigen_unprepared(int64_t M, int64_t N, int64_t K, const MatrixView& A,
 }  // namespace
 
 std::string to_string(GemmKernel k) {
-  switch (k) {
-    case GemmKernel::Eigen:
-      return "eigen";
-    case GemmKernel::EigenProduct:
-      return "eigen_product";
-  }
-  return "?";
+  return gemm_switch().values().at(static_cast<size_t>(k));
 }
 
 GemmKernel default_gemm_kernel() {
-  static const GemmKernel env = from_environment();
-  const int o = override_slot().load();
-  return o < 0 ? env : static_cast<GemmKernel>(o);
+  return static_cast<GemmKernel>(gemm_switch().index());
 }
 
 void set_gemm_kernel(GemmKernel k) {
-  override_slot().store(static_cast<int>(k));
+  gemm_switch().set(static_cast<int>(k));
 }
 
 void gemm(int64_t M, int64_t N, int64_t K, MatrixView A, MatrixView B, float* C, int64_t ldc,

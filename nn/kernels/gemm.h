@@ -2,7 +2,7 @@
 // C += A B, with A and B given as strided views so that transposed operands need no copy.
 // C is row-major with leading dimension ldc. Callers partition work over threads.
 //
-// Two implementations behind one switch (GemmKernel):
+// Two implementations behind one switch (GemmKernel; CULLNET_GEMM, nn/switches.h):
 //   Eigen         Eigen's own packing routines and micro-kernel (gemm_pack_lhs/rhs,
 //                 gebp_kernel, with Eigen's cache blocking), driven by a blocking loop
 //                 of ours so that a PreparedA is packed once for all products with it:
@@ -13,9 +13,7 @@
 //                 (docs/kernels.md, "GEMM per-thread packing buffers").
 //   EigenProduct  Eigen's product expression on Eigen::Map views: the plain version,
 //                 every operand packed per product; the reference the tests compare to.
-// The process-wide choice is Eigen -- the design binds the GEMM to Eigen -- unless the
-// environment variable CULLNET_GEMM says "eigen_product" (read once; any other value than
-// these two is an error), or set_gemm_kernel() overrides it.
+// The design binds the GEMM to Eigen.
 //
 // Error: both sum each C element over K in float, in blocks along K (Eigen's kc), so
 // results differ in the last bits only (tests/nn/gemm_test.cpp: 1e-5 relative to the
@@ -37,6 +35,7 @@ struct MatrixView {
   static MatrixView transposed(const float* p, int64_t ld) { return {p, 1, ld}; }
 };
 
+// In the order of gemm_switch()'s values (nn/switches.h).
 enum class GemmKernel { Eigen, EigenProduct };
 
 std::string to_string(GemmKernel k);

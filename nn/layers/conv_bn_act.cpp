@@ -3,6 +3,8 @@
 #include <cmath>
 #include <stdexcept>
 
+#include "nn/switches.h"
+
 namespace cullnet::nn {
 
 namespace {
@@ -29,11 +31,11 @@ ConvBnAct::ConvBnAct(const ConvBnActOptions& o)
       folded_(conv_options(o, true)) {
   if (o.leaky_relu) folded_.set_fused_leaky_relu(o.slope);
   folded_.set_training(false);
-  set_fused_activation(true);
+  set_fused_norm(fused_norm_default());
 }
 
-void ConvBnAct::set_fused_activation(bool on) {
-  fused_activation_ = on;
+void ConvBnAct::set_fused_norm(bool on) {
+  fused_norm_ = on;
   if (on && options_.leaky_relu)
     bn.set_fused_leaky_relu(options_.slope);
   else
@@ -83,12 +85,12 @@ const Tensor& ConvBnAct::forward(const Tensor& x) {
     return folded_.forward(x);
   }
   const Tensor& z = bn.forward(conv.forward(x));
-  return options_.leaky_relu && !fused_activation_ ? act.forward(z) : z;
+  return options_.leaky_relu && !fused_norm_ ? act.forward(z) : z;
 }
 
 const Tensor& ConvBnAct::backward(const Tensor& dy) {
   if (!training_) throw std::logic_error("ConvBnAct::backward: block is in inference mode");
-  const Tensor& dz = options_.leaky_relu && !fused_activation_ ? act.backward(dy) : dy;
+  const Tensor& dz = options_.leaky_relu && !fused_norm_ ? act.backward(dy) : dy;
   return conv.backward(bn.backward(dz));
 }
 

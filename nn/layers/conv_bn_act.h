@@ -4,11 +4,14 @@
 //
 // Training mode runs the conv and then BatchNorm (batch statistics) with the LeakyReLU
 // fused into BatchNorm's output pass and backward (BatchNorm2d::set_fused_leaky_relu);
-// set_fused_activation(false) runs the three layers in sequence instead (the plain path
-// the tests compare against). Backward goes back through them. Inference mode runs ONE fused
-// convolution: BatchNorm folded into the conv's weights and bias,
-//   W'(co) = W(co) gamma(co) / sqrt(var(co) + eps),  b'(co) = beta(co) - mean(co) gamma(co) /
-//   sqrt(var(co) + eps)
+// set_fused_norm(false) runs the three layers in sequence instead (the plain path the
+// tests compare against; the default is the switch CULLNET_FUSED_NORM, nn/switches.h).
+// Backward goes back through them. Inference mode runs ONE fused convolution: BatchNorm
+// folded into the conv's weights and bias,
+// clang-format off
+//   W'(co) = W(co) gamma(co) / sqrt(var(co) + eps),
+//   b'(co) = beta(co) - mean(co) gamma(co) / sqrt(var(co) + eps)
+// clang-format on
 // (running statistics), with the activation applied in the conv's output pass.
 //
 // Folding rule: prepare_inference() folds; set_training(false) calls it. Whoever changes
@@ -49,9 +52,10 @@ class ConvBnAct : public Layer {
   void prepare_inference();
   // Kernel choice for both the training conv and the folded one.
   void set_algorithm(ConvAlgorithm a);
-  // Training: LeakyReLU fused into BatchNorm (default true) or a layer of its own.
-  void set_fused_activation(bool on);
-  bool fused_activation() const { return fused_activation_; }
+  // Training: LeakyReLU fused into BatchNorm (default: fused_norm_default(), nn/switches.h)
+  // or a layer of its own.
+  void set_fused_norm(bool on);
+  bool fused_norm() const { return fused_norm_; }
 
   const ConvBnActOptions& options() const { return options_; }
   Shape output_shape(const Shape& input) const { return conv.output_shape(input); }
@@ -66,7 +70,7 @@ class ConvBnAct : public Layer {
 
   ConvBnActOptions options_;
   Conv2d folded_;  // inference: W', b', fused activation
-  bool fused_activation_ = true;
+  bool fused_norm_ = true;
   bool folded_valid_ = false;
   double folded_fingerprint_ = 0;
 };

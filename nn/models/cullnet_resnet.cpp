@@ -17,6 +17,7 @@
 #include "nn/models/init.h"
 #include "nn/models/network_file.h"
 #include "nn/reference/merge_ref.h"
+#include "nn/switches.h"
 
 namespace cullnet::nn::models {
 
@@ -78,15 +79,6 @@ void add_into(const Tensor& a, const Tensor& b, Tensor& out, bool use_reference)
     Eigen::Map<Eigen::ArrayXf>(out.data() + begin, end - begin) =
         ConstMap(a.data() + begin, end - begin) + ConstMap(b.data() + begin, end - begin);
   });
-}
-
-bool parse_fused_norm_environment() {
-  const char* env = std::getenv("CULLNET_FUSED_NORM");
-  if (!env || !*env) return true;
-  const std::string v = env;
-  if (v == "on") return true;
-  if (v == "off") return false;
-  throw std::invalid_argument("CULLNET_FUSED_NORM: unknown value '" + v + "' (expected on or off)");
 }
 
 }  // namespace
@@ -227,11 +219,6 @@ CullNetResNet::CullNetResNet(const CullNetConfig& config)
   }
   init(0);
   set_fused_norm(fused_norm_default());
-}
-
-bool CullNetResNet::fused_norm_default() {
-  static const bool on = parse_fused_norm_environment();
-  return on;
 }
 
 void CullNetResNet::set_fused_norm(bool on) {

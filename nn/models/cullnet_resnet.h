@@ -109,13 +109,11 @@ class CullNetResNet {
   // true: every GroupNorm that a ReLU (and in a bottleneck's last norm, the shortcut add)
   // follows applies them in its own output pass and backward (GroupNorm's fused epilogue);
   // false: separate GroupNorm, ReLU and Add layers. Same results up to rounding, same
-  // tensor names. Default: fused_norm_default(). A switch discards the last forward:
-  // backward before the next forward throws std::logic_error.
+  // tensor names. Default: fused_norm_default() (the switch CULLNET_FUSED_NORM,
+  // nn/switches.h). A switch discards the last forward: backward before the next forward
+  // throws std::logic_error.
   void set_fused_norm(bool on);
   bool fused_norm() const { return fused_norm_; }
-  // Process-wide default, read once from the environment: CULLNET_FUSED_NORM=on|off
-  // (unset or empty: on; another value throws std::invalid_argument naming it).
-  static bool fused_norm_default();
   // torchvision's init: conv kaiming_normal(fan_out, relu), GN gamma 1 / beta 0,
   // fc U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weight and bias; except that the last
   // GroupNorm of every bottleneck (gn3) starts with gamma 0 (torchvision's

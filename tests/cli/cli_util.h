@@ -56,9 +56,10 @@ inline std::string cli_scratch_dir(const std::string& name) {
 // A started `cullnet` process.
 class Child {
  public:
-  // Starts CULLNET_PROGRAM with `args`, stdout to `out_path`, stderr to `err_path`.
+  // Starts CULLNET_PROGRAM with `args`, stdout to `out_path`, stderr to `err_path`, and
+  // `env` ("NAME=value") added to this process's environment.
   Child(const std::vector<std::string>& args, const std::string& out_path,
-        const std::string& err_path)
+        const std::string& err_path, const std::vector<std::string>& env = {})
       : out_path_(out_path), err_path_(err_path) {
     // Everything the child needs is built before fork(): after it, only exec.
     std::vector<std::string> argv_s = {CULLNET_PROGRAM};
@@ -70,6 +71,7 @@ class Child {
     for (char** e = environ; *e != nullptr; ++e)
       if (std::strncmp(*e, "OMP_NUM_THREADS=", 16) != 0) env_s.emplace_back(*e);
     env_s.emplace_back("OMP_NUM_THREADS=1");
+    env_s.insert(env_s.end(), env.begin(), env.end());
     std::vector<char*> envp;
     for (auto& e : env_s) envp.push_back(e.data());
     envp.push_back(nullptr);
@@ -149,10 +151,11 @@ struct Outcome {
   std::string out, err;
 };
 
-// Runs `cullnet args...` to the end; its output files are `<dir>/<tag>.out|.err`.
+// Runs `cullnet args...` to the end, with `env` added to the environment; its output files
+// are `<dir>/<tag>.out|.err`.
 inline Outcome run_cullnet(const std::vector<std::string>& args, const std::string& dir,
-                           const std::string& tag) {
-  Child c(args, dir + "/" + tag + ".out", dir + "/" + tag + ".err");
+                           const std::string& tag, const std::vector<std::string>& env = {}) {
+  Child c(args, dir + "/" + tag + ".out", dir + "/" + tag + ".err", env);
   const int status = c.wait();
   Outcome o;
   if (WIFEXITED(status)) o.exit_code = WEXITSTATUS(status);

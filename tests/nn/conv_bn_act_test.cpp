@@ -78,7 +78,7 @@ class ConvBnActTraining : public ::testing::TestWithParam<std::tuple<BlockCase, 
 TEST_P(ConvBnActTraining, ForwardAndGradientsMatchDoubleComposition) {
   const auto [c, fused] = GetParam();
   ConvBnAct block = make_block(c);
-  block.set_fused_activation(fused);
+  block.set_fused_norm(fused);
   EXPECT_EQ(block.bn.fused_leaky_relu(), fused && c.leaky);
   Tensor x({c.N, c.Cin, c.H, c.W});
   fill(x, 54);
@@ -139,7 +139,7 @@ TEST(ConvBnAct, FusedActivationMatchesSeparateLayersInBothPaths) {
     std::vector<std::vector<float>> results[2];
     for (bool fused : {false, true}) {
       ConvBnAct block = make_block(c);
-      block.set_fused_activation(fused);
+      block.set_fused_norm(fused);
       block.bn.set_use_reference(reference);
       block.act.set_use_reference(reference);
       Tensor x({c.N, c.Cin, c.H, c.W});
@@ -176,7 +176,7 @@ TEST(ConvBnAct, InferenceFoldsBatchNormAndFusesActivation) {
       Tensor x({c.N, c.Cin, c.H, c.W});
       fill(x, 58);
       // Unfused: the same layers one after the other, in inference mode.
-      block.set_fused_activation(false);
+      block.set_fused_norm(false);
       block.conv.set_training(false);
       block.bn.set_training(false);
       block.act.set_training(false);
