@@ -290,8 +290,7 @@ void Communicator::average_gradients(const std::vector<nn::NamedTensor>& tensors
         ++last_reduce_.messages;
         last_reduce_.bytes += n * 4;
         // One message in flight: concurrent reductions compete for the same memory
-        // bandwidth (bench_allreduce, full KPN on 2 ranks of one node: 0.31 s with one in
-        // flight, 0.57 s with two).
+        // bandwidth (docs/kernels.md, "Allreduce one message in flight").
         m.wait_all(what);
       };
       for (const auto& t : tensors) {

@@ -1,10 +1,12 @@
 // Convolution as im2col + GEMM (see im2col.h), partitioned over OpenMP threads by us;
-// every GEMM is single-threaded (gemm.h: Eigen by default, our packed kernel with
-// CULLNET_GEMM=packed). W (or W^T) is packed once per call for all bands, or once per
-// weight update by the caller (inference). Small images: forward with the batch's
-// output columns <= 2 Cout runs all images as one GEMM split over output channels;
-// backward-data and backward-weights gather images with < 128 output columns into one
-// GEMM (columns of all images side by side).
+// every GEMM is single-threaded (gemm.h). W (or W^T) is packed once per call for all
+// bands, or once per weight update by the caller (inference). Small images: forward with
+// the batch's output columns <= 2 Cout runs all images as one GEMM split over output
+// channels; backward-data and backward-weights gather images with < 128 output columns
+// into one GEMM (columns of all images side by side). One file per pass
+// (conv_im2col_forward.cpp, _backward_data.cpp, _backward_weights.cpp), each entry point a
+// dispatcher over that pass's named variants; the rules and their figures are in
+// docs/kernels.md under "im2col ...".
 //
 //   forward:          y(n)(:, band) = W (Cout, K) * col(n, band) (K, Pb), then the epilogue
 //                     (training, by channels, < 256 columns: y^T = col^T W^T, transposed back)

@@ -25,9 +25,8 @@ void valid_columns(const ConvGeometry& g, int64_t kw, int64_t& lo, int64_t& hi) 
 
 // dst[i] = src[2 i] for i in [0, n): the stride-2 gather of im2col's rows. Reads src[0,
 // 2 n - 1), and src[2 n - 1] too if one_past says it may. With AVX-512, 16 outputs per
-// step from two loads and one permute: the plain loop took 23 % of the 416 -> 208 layer's
-// forward (perf), half as long as its GEMM; with the permutes the layer ran 7.7 instead
-// of 8.8 ms (bench_conv, 2 threads).
+// step from two loads and one permute, since the plain loop was a large share of the
+// stride-2 layers' forward (docs/kernels.md, "im2col stride-2 gather").
 inline void copy_even(const float* src, float* dst, int64_t n, bool one_past) {
 #if defined(__AVX512F__)
   const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);

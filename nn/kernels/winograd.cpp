@@ -152,10 +152,8 @@ int64_t scratch_floats(int64_t T) {
 
 // Columns [c0, c0 + n) of input row r of a plane (H rows of W floats), zero outside the
 // plane, into out: the rows a segment's tiles read, staged once so that the gathers below
-// run without bounds checks. Each of the 36 gathers used to find its own in-image range and
-// zero the rest, in loops of one or two floats on 7x7 and 14x14 images (3 alternating
-// runs, bench_conv forward of ResNet's 3x3 at 14: 1.21 against 1.35 ms; at 7: 0.96
-// against 1.09; Darknet's layers level).
+// run without bounds checks instead of each finding its own in-image range (see
+// docs/kernels.md, "Winograd row staging").
 void stage_row(const float* plane, int64_t H, int64_t W, int64_t r, int64_t c0, int64_t n,
                float* out) {
   if (r < 0 || r >= H) {
@@ -248,24 +246,6 @@ void output_gradient_transform_block(const ConvGeometry& g, const float* dy, int
   transform_tiles<4, 6>(apply_a, q, T, mid, d, d_stride, T);  // A dY A^T
 }
 
-}  // namespace
-
-bool winograd_pays_off(const ConvGeometry& g, bool transform_per_call) {
-  if (g.Cin < 16 || g.Cout < 16) return false;
-  const Tiling t = make_tiling(g);
-  // The share of the computed 4x4 tile outputs that are outputs of the image.
-  const double used = static_cast<double>(g.Ho * g.Wo) /
-                      static_cast<double>(kWinogradTile * kWinogradTile * t.th * t.tw);
-  if (!transform_per_call)
-    return kWinogradPositions * g.Cin * g.Cout <= kMaxCachedTransformFloats &&
-           t.tiles >= kMinTilesInference && used >= kMinUsedInference &&
-           g.Cin * g.Cout * t.tiles >= kMinInferenceWork;
-  return t.tiles >= kMinTilesPerCall && used >= kMinUsedPerCall &&
-         g.Cin * g.Cout * t.tiles >= kMinWorkPerCall;
-}
-
-namespace {
-
 constexpr int kLanes = 16;
 
 // kLanes floats as one value (GCC's and Clang's vector extension: one AVX-512 register, or
@@ -301,9 +281,9 @@ inline void apply_g(Lanes a0, Lanes a1, Lanes a2, Lanes r[6]) {
 }
 
 // The 36 U(xi) = (G g G^T)(i, j), xi = 6 i + j, of kLanes kernels at once: taps[a 3 + b][l]
-// holds tap (a, b) of kernel l; U(xi)'s lanes are written at u + xi stride. With the plain
-// 6 x 3 products (compiled to 256-bit vectors), this was 19 % of ResNet's backward-data at
-// 7 x 7.
+// holds tap (a, b) of kernel l; U(xi)'s lanes are written at u + xi stride. Written out in
+// lanes because the plain 6 x 3 products compiled to 256-bit vectors were a large share of
+// backward-data on small images (docs/kernels.md, "Winograd weight transform in lanes").
 void transform_lanes(const float taps[9][kLanes], float* u, int64_t stride) {
   Lanes gg[3][6];  // gg[b][i] = (G g)(i, b)
   for (int b = 0; b < 3; ++b)
@@ -330,8 +310,8 @@ inline void gather_taps(const float* w, int64_t rows, int64_t cols, bool flip, i
 }
 
 // All 16 lanes of taps at once, for kernels that all lie inside the matrix: lane l's kernel
-// starts at base + offset[l]. With AVX-512, one gather per tap (the lane-by-lane scalar
-// copies were most of backward-data's weight transform at 7x7, itself 42 % of the layer).
+// starts at base + offset[l]. With AVX-512, one gather per tap, in place of lane-by-lane
+// scalar copies (docs/kernels.md, "Winograd weight transform in lanes").
 inline void gather_taps_inside(const float* base, const int32_t offset[kLanes], bool flip,
                                float taps[9][kLanes]) {
 #if defined(__AVX512F__)
@@ -382,8 +362,8 @@ namespace {
 // Blocks of tiles: a block's V (36, Cin, T) and M (36, Cout, T) take 36 (Cin + Cout) T
 // floats. About kBlockFloats of them per block (8 MiB: L3-resident, while one xi's
 // U, V and M slices fit L2), but never fewer than kMinBlockTiles tiles, so that each of the
-// 36 GEMMs is wide enough to amortise Eigen's packing of U(xi) (measured: Eigen reaches
-// ~45 GFLOP/s at T = 13, ~120 at T >= 64 on (256 x 128) x (128 x T)).
+// 36 GEMMs is wide enough to amortise Eigen's packing of U(xi) (docs/kernels.md, "Winograd
+// tile blocks").
 constexpr int64_t kBlockFloats = int64_t{2} << 20;
 constexpr int64_t kMinBlockTiles = 64;
 constexpr int64_t kMaxBlockTiles = 512;

@@ -5,6 +5,7 @@
 
 #include "nn/kernels/conv_im2col.h"
 #include "nn/kernels/winograd.h"
+#include "nn/kernels/winograd_policy.h"
 #include "nn/reference/conv2d_ref.h"
 
 namespace cullnet::nn {
