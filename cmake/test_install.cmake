@@ -16,6 +16,19 @@ function(run)
 endfunction()
 
 run(${CMAKE_COMMAND} --install ${BUILD_DIR} --prefix ${prefix})
+# The API headers only (cmake/install.cmake): no kernel internals, no reference loops.
+set(include ${prefix}/include/cullnet)
+foreach(header nn/layers/conv2d.h nn/switches.h nn/kernels/conv_algorithm.h)
+  if(NOT EXISTS ${include}/${header})
+    message(FATAL_ERROR "test_install.cmake: ${header} was not installed")
+  endif()
+endforeach()
+foreach(header nn/kernels/gemm.h nn/kernels/winograd.h nn/reference/conv2d_ref.h
+               nn/loss/mse_ref.h)
+  if(EXISTS ${include}/${header})
+    message(FATAL_ERROR "test_install.cmake: the internal header ${header} was installed")
+  endif()
+endforeach()
 run(${CMAKE_COMMAND} -S ${EXAMPLE_DIR} -B ${WORK_DIR}/example -DCMAKE_BUILD_TYPE=Release
     -DCMAKE_PREFIX_PATH=${prefix})
 run(${CMAKE_COMMAND} --build ${WORK_DIR}/example -j2)

@@ -4,6 +4,7 @@
 #include <stdexcept>
 
 #include "nn/kernels/conv_im2col.h"
+#include "nn/kernels/gemm.h"
 #include "nn/kernels/winograd.h"
 #include "nn/kernels/winograd_policy.h"
 #include "nn/reference/conv2d_ref.h"
@@ -24,7 +25,78 @@ double sample_fingerprint(const Tensor& t) {
 
 }  // namespace
 
-Conv2d::Conv2d(const Conv2dOptions& o) : options_(o) {
+// What inference keeps of the weights: the forward's Winograd transform (36, Cout, Cin),
+// valid while winograd_valid is set, and the packed forward operand for packed_algorithm
+// (Im2col: packed_w, Winograd: packed_u; none while it is Default), both in Eigen's panel
+// layout in `packed`. fingerprint samples the weights they were made from.
+struct Conv2d::Derived {
+  Tensor winograd;
+  bool winograd_valid = false;
+  double fingerprint = 0;
+  Tensor packed;
+  PreparedA packed_w;
+  PreparedU packed_u;
+  ConvAlgorithm packed_algorithm = ConvAlgorithm::Default;
+
+  void invalidate() {
+    winograd_valid = false;
+    packed_algorithm = ConvAlgorithm::Default;
+  }
+  void check_fingerprint(const Tensor& weights) const {
+    if (sample_fingerprint(weights) != fingerprint)
+      throw std::logic_error(
+          "Conv2d: weights changed in inference mode without invalidate_weights() (see "
+          "conv2d.h)");
+  }
+  // The forward's plain Winograd transform of w (Cout, Cin, 3, 3), cached.
+  const Tensor& winograd_transform(const Tensor& w) {
+    if (winograd_valid) {
+      check_fingerprint(w);
+      return winograd;
+    }
+    const int64_t Cout = w.shape()[0], Cin = w.shape()[1];
+    winograd.resize({kWinogradPositions, Cout, Cin});
+    winograd_transform_weights(w.data(), Cout, Cin, false, winograd.data());
+    winograd_valid = true;
+    fingerprint = sample_fingerprint(w);
+    return winograd;
+  }
+  // W packed for im2col's forward on g, built if need be.
+  const PreparedA* packed_weights(const ConvGeometry& g, const Tensor& w) {
+    if (packed_algorithm == ConvAlgorithm::Im2col) {
+      check_fingerprint(w);
+      return &packed_w;
+    }
+    const int64_t K = g.K();
+    packed.resize({PreparedA::packed_floats(g.Cout, K)});
+    packed_w.prepare(GemmKernel::Eigen, g.Cout, K, MatrixView::row_major(w.data(), K),
+                     packed.data(), g.N * g.P(), 2);
+    packed_algorithm = ConvAlgorithm::Im2col;
+    fingerprint = sample_fingerprint(w);
+    return &packed_w;
+  }
+  // The 36 U(xi) packed for Winograd's forward on g, built if need be.
+  const PreparedU* packed_transforms(const ConvGeometry& g, const Tensor& w) {
+    if (packed_algorithm == ConvAlgorithm::Winograd) {
+      check_fingerprint(w);
+      return &packed_u;
+    }
+    const Tensor& u = winograd_transform(w);
+    packed.resize({winograd_prepared_floats(g)});
+    winograd_prepare_transforms(g, GemmKernel::Eigen, u.data(), packed.data(), packed_u);
+    // The packed copy is all the forwards read (Eigen): release the plain one.
+    winograd = Tensor();
+    winograd_valid = false;
+    packed_algorithm = ConvAlgorithm::Winograd;
+    return &packed_u;
+  }
+};
+
+Conv2d::Conv2d(Conv2d&&) noexcept = default;
+Conv2d& Conv2d::operator=(Conv2d&&) noexcept = default;
+Conv2d::~Conv2d() = default;
+
+Conv2d::Conv2d(const Conv2dOptions& o) : options_(o), derived_(std::make_unique<Derived>()) {
   if (o.in_channels < 1 || o.out_channels < 1 || o.kernel < 1 || o.stride < 1 || o.padding < 0)
     throw std::invalid_argument(
         "Conv2d: need in_channels, out_channels, kernel, stride >= 1 and padding >= 0, got in=" +
@@ -95,63 +167,7 @@ void Conv2d::set_training(bool training) {
 }
 
 void Conv2d::invalidate_weights() {
-  winograd_valid_ = false;
-  packed_algorithm_ = ConvAlgorithm::Default;
-}
-
-void Conv2d::check_fingerprint() const {
-  if (sample_fingerprint(weight.value) != fingerprint_)
-    throw std::logic_error(
-        "Conv2d: weights changed in inference mode without invalidate_weights() (see "
-        "conv2d.h)");
-}
-
-const Tensor& Conv2d::prepare_winograd() {
-  if (winograd_valid_) {
-    check_fingerprint();
-    return winograd_;
-  }
-  const int64_t Cout = options_.out_channels, Cin = options_.in_channels;
-  winograd_.resize({kWinogradPositions, Cout, Cin});
-  winograd_transform_weights(weight.value.data(), Cout, Cin, false, winograd_.data());
-  winograd_valid_ = true;
-  fingerprint_ = sample_fingerprint(weight.value);
-  return winograd_;
-}
-
-bool Conv2d::use_packed() const {
-  return !training_ && default_gemm_kernel() == GemmKernel::Eigen;
-}
-
-const PreparedA* Conv2d::packed_weights(const ConvGeometry& g) {
-  if (!use_packed()) return nullptr;
-  if (packed_algorithm_ == ConvAlgorithm::Im2col) {
-    check_fingerprint();
-    return &packed_w_;
-  }
-  const int64_t K = g.K();
-  packed_.resize({PreparedA::packed_floats(g.Cout, K)});
-  packed_w_.prepare(GemmKernel::Eigen, g.Cout, K, MatrixView::row_major(weight.value.data(), K),
-                    packed_.data(), g.N * g.P(), 2);
-  packed_algorithm_ = ConvAlgorithm::Im2col;
-  fingerprint_ = sample_fingerprint(weight.value);
-  return &packed_w_;
-}
-
-const PreparedU* Conv2d::packed_transforms(const ConvGeometry& g) {
-  if (!use_packed()) return nullptr;
-  if (packed_algorithm_ == ConvAlgorithm::Winograd) {
-    check_fingerprint();
-    return &packed_u_;
-  }
-  const Tensor& u = prepare_winograd();
-  packed_.resize({winograd_prepared_floats(g)});
-  winograd_prepare_transforms(g, GemmKernel::Eigen, u.data(), packed_.data(), packed_u_);
-  // The packed copy is all the forwards read (Eigen): release the plain one.
-  winograd_ = Tensor();
-  winograd_valid_ = false;
-  packed_algorithm_ = ConvAlgorithm::Winograd;
-  return &packed_u_;
+  if (derived_) derived_->invalidate();
 }
 
 const Tensor& Conv2d::forward(const Tensor& x) {
@@ -170,12 +186,19 @@ const Tensor& Conv2d::forward(const Tensor& x) {
                                                               g.Cout, g.P(), g.P());
   } else if (a == ConvAlgorithm::Winograd && training_) {
     winograd_conv_forward_per_call(g, x.data(), weight.value.data(), epilogue, y_.data());
-  } else if (a == ConvAlgorithm::Winograd) {
-    const PreparedU* packed = packed_transforms(g);
-    winograd_conv_forward(g, x.data(), packed ? nullptr : prepare_winograd().data(), epilogue,
-                          y_.data(), packed);
   } else {
-    im2col_conv_forward(g, x.data(), weight.value.data(), epilogue, y_.data(), packed_weights(g));
+    // Inference keeps the packed operand with the Eigen GEMM (Winograd's plain transform
+    // with another); training packs W in the call.
+    const bool packed = !training_ && default_gemm_kernel() == GemmKernel::Eigen;
+    if (a == ConvAlgorithm::Winograd && packed)
+      winograd_conv_forward(g, x.data(), nullptr, epilogue, y_.data(),
+                            derived_->packed_transforms(g, weight.value));
+    else if (a == ConvAlgorithm::Winograd)
+      winograd_conv_forward(g, x.data(), derived_->winograd_transform(weight.value).data(),
+                            epilogue, y_.data());
+    else
+      im2col_conv_forward(g, x.data(), weight.value.data(), epilogue, y_.data(),
+                          packed ? derived_->packed_weights(g, weight.value) : nullptr);
   }
   x_ = training_ ? &x : nullptr;
   return y_;
