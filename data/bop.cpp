@@ -19,6 +19,12 @@ using nlohmann::json;
 json read_json(const fs::path& path) {
   std::ifstream in(path);
   if (!in) throw DataError(path.string() + ": missing or unreadable file");
+  std::error_code ec;
+  const uintmax_t bytes = fs::file_size(path, ec);
+  if (!ec && bytes > kMaxJsonBytes)
+    throw DataError(path.string() + ": " + std::to_string(bytes) +
+                    " bytes, beyond the limit of " + std::to_string(kMaxJsonBytes) +
+                    " for a BOP JSON file (kMaxJsonBytes)");
   try {
     return json::parse(in);
   } catch (const json::exception& e) {
@@ -37,6 +43,16 @@ double number(const json& obj, const std::string& key, const std::string& where)
   const json& v = member(obj, key, where);
   if (!v.is_number()) throw DataError(where + ": \"" + key + "\" is not a number");
   return v.get<double>();
+}
+
+// A number of the file that must be an integer in [lo, hi] (checked before the cast: a
+// double outside int's range converts to int with undefined behaviour).
+int integer(const json& obj, const std::string& key, const std::string& where, int lo, int hi) {
+  const double v = number(obj, key, where);
+  if (!(v >= lo && v <= hi) || v != std::floor(v))
+    throw DataError(where + ": \"" + key + "\" = " + json(v).dump() + " is not an integer in " +
+                    std::to_string(lo) + ".." + std::to_string(hi));
+  return static_cast<int>(v);
 }
 
 template <int N>
@@ -60,15 +76,20 @@ std::vector<std::pair<int, std::string>> image_ids(const json& j, const std::str
   if (!j.is_object()) throw DataError(where + ": expected an object keyed by image id");
   std::vector<std::pair<int, std::string>> ids;
   for (auto it = j.begin(); it != j.end(); ++it) {
-    try {
-      size_t used = 0;
-      ids.emplace_back(std::stoi(it.key(), &used), it.key());
-      if (used != it.key().size()) throw std::invalid_argument(it.key());
-    } catch (const std::exception&) {
-      throw DataError(where + ": key \"" + it.key() + "\" is not an image id");
-    }
+    // Decimal digits only: std::stoi alone would also take " 1" and "+1", a second
+    // spelling of image 1.
+    const std::string& k = it.key();
+    if (k.empty() || k.size() > 6 ||
+        !std::all_of(k.begin(), k.end(), [](unsigned char c) { return std::isdigit(c) != 0; }))
+      throw DataError(where + ": key \"" + k + "\" is not an id in 0.." +
+                      std::to_string(kMaxBopId));
+    ids.emplace_back(std::stoi(k), k);
   }
   std::sort(ids.begin(), ids.end());
+  for (size_t i = 1; i < ids.size(); ++i)
+    if (ids[i].first == ids[i - 1].first)
+      throw DataError(where + ": keys \"" + ids[i - 1].second + "\" and \"" + ids[i].second +
+                      "\" are the same id");
   return ids;
 }
 
@@ -92,9 +113,8 @@ CameraJson read_camera(const fs::path& root) {
   const std::string w = path.string();
   cam.present = true;
   cam.K = {number(j, "fx", w), number(j, "fy", w), number(j, "cx", w), number(j, "cy", w)};
-  cam.width = static_cast<int>(number(j, "width", w));
-  cam.height = static_cast<int>(number(j, "height", w));
-  if (cam.width <= 0 || cam.height <= 0) throw DataError(w + ": image size must be positive");
+  cam.width = integer(j, "width", w, 1, render::kMaxImageSide);
+  cam.height = integer(j, "height", w, 1, render::kMaxImageSide);
   return cam;
 }
 
@@ -113,10 +133,7 @@ Instance read_instance(const json& gt, const json* info, const std::string& wher
                        const std::map<int, ObjectInfo>& objects, const ReadOptions& opt,
                        ReadSummary& summary) {
   Instance inst;
-  const double obj_id = number(gt, "obj_id", where);
-  if (obj_id != std::floor(obj_id))
-    throw DataError(where + ": obj_id " + std::to_string(obj_id) + " is not an integer");
-  inst.obj_id = static_cast<int>(obj_id);
+  inst.obj_id = integer(gt, "obj_id", where, 0, kMaxBopId);
   if (!objects.count(inst.obj_id))
     throw DataError(where + ": obj_id " + std::to_string(inst.obj_id) +
                     " is not in models_info.json");
@@ -285,8 +302,10 @@ Dataset read_bop(const std::string& root, const std::string& split, const ReadOp
   for (const auto& e : fs::directory_iterator(split_dir)) {
     if (!e.is_directory()) continue;
     const std::string name = e.path().filename().string();
-    if (name.empty() || !std::all_of(name.begin(), name.end(),
-                                     [](unsigned char c) { return std::isdigit(c) != 0; }))
+    // BOP names scenes with 6 digits; longer digit strings are not scenes (and overflow).
+    if (name.empty() || name.size() > 6 ||
+        !std::all_of(name.begin(), name.end(),
+                     [](unsigned char c) { return std::isdigit(c) != 0; }))
       continue;
     scenes.emplace_back(std::stoi(name), e.path());
   }

@@ -17,11 +17,22 @@
 // id. Translations and model extents are converted from mm to metres.
 #pragma once
 
+#include <cstdint>
 #include <string>
 
 #include "data/dataset.h"
 
 namespace cullnet::data {
+
+// Limits on what the files may declare, refused with a DataError naming the file, the
+// value and the limit before anything is allocated (docs/robustness.md lists them all):
+//   - a JSON file larger than kMaxJsonBytes is not parsed (BOP's largest, a train_pbr
+//     scene_gt.json, is about 5 MB);
+//   - image and object ids (keys of the JSON maps, obj_id) are integers in 0..kMaxBopId,
+//     as BOP's six-digit file names hold them; scene folders have at most 6 digits;
+//   - camera.json's width and height are in 1..render::kMaxImageSide.
+constexpr uintmax_t kMaxJsonBytes = uintmax_t{256} << 20;
+constexpr int kMaxBopId = 999999;
 
 // Reads models/models_info.json (and finds each obj_XXXXXX.ply). Throws DataError.
 std::map<int, ObjectInfo> read_bop_models(const std::string& root);

@@ -22,7 +22,9 @@ std::vector<double> read_label(const fs::path& path) {
   if (!in) throw DataError(path.string() + ": missing label file");
   std::vector<double> v;
   std::string tok;
-  while (in >> tok) {
+  // Stops at the 22nd number: a huge file is refused without being read (or held).
+  while (v.size() <= 21 && in >> tok) {
+    if (tok.size() > 64) throw DataError(path.string() + ": a token of more than 64 characters");
     try {
       size_t used = 0;
       v.push_back(std::stod(tok, &used));
@@ -35,18 +37,26 @@ std::vector<double> read_label(const fs::path& path) {
     throw DataError(path.string() +
                     ": expected 21 numbers (class, 9 x y points, x range, "
                     "y range), got " +
-                    std::to_string(v.size()));
+                    (v.size() > 21 ? std::string("more") : std::to_string(v.size())));
   for (double x : v)
     if (!std::isfinite(x)) throw DataError(path.string() + ": non-finite number");
   return v;
 }
 
+// fs::exists without the exception: a name from the image list may be one that no file
+// can have (fuzz_linemod: a 300-character line threw "File name too long" out of
+// read_linemod); such a file is missing, and reported as missing.
+bool file_exists(const fs::path& p) {
+  std::error_code ec;
+  return fs::exists(p, ec);
+}
+
 std::string find_mask(const fs::path& dir, const std::string& stem) {
   const fs::path same = dir / (stem + ".png");
-  if (fs::exists(same)) return same.string();
+  if (file_exists(same)) return same.string();
   if (stem.size() > 2 && stem.compare(0, 2, "00") == 0) {
     const fs::path short_name = dir / (stem.substr(2) + ".png");
-    if (fs::exists(short_name)) return short_name.string();
+    if (file_exists(short_name)) return short_name.string();
   }
   return "";
 }
@@ -104,9 +114,9 @@ Dataset read_linemod(const std::string& root, const std::string& object, const s
     s.K = opt.K;
     const fs::path jpg = dir / "JPEGImages" / (stem + ".jpg"),
                    png = dir / "JPEGImages" / (stem + ".png");
-    if (fs::exists(jpg)) {
+    if (file_exists(jpg)) {
       s.image_path = jpg.string();
-    } else if (fs::exists(png)) {
+    } else if (file_exists(png)) {
       s.image_path = png.string();
     } else {
       ++sum.images_skipped;

@@ -28,14 +28,35 @@ Eigen::Matrix4d to_eigen(const aiMatrix4x4& m) {
   return e;
 }
 
+// Node depth beyond which a scene is refused rather than recursed into (a file can nest
+// nodes arbitrarily deep; real models have a handful of levels).
+constexpr int kMaxNodeDepth = 256;
+// Vertex indices are int (Eigen::Matrix3Xi): at most this many vertices in all.
+constexpr size_t kMaxVertices = size_t{1} << 30;
+
 // Appends every mesh referenced by `node` and its children, each under its accumulated
 // node-to-root transform. A mirroring transform (det < 0) flips the winding back to CCW.
-void gather(const aiScene& scene, const aiNode& node, const Eigen::Matrix4d& parent, Gather* g) {
+// assimp does not validate what it returns (no aiProcess_ValidateDataStructure), so every
+// mesh reference and vertex index is checked here; throws std::runtime_error naming `path`.
+void gather(const aiScene& scene, const aiNode& node, const Eigen::Matrix4d& parent, int depth,
+            const std::string& path, Gather* g) {
+  const auto fail = [&](const std::string& what) {
+    return std::runtime_error("load_mesh: '" + path + "': " + what);
+  };
+  if (depth > kMaxNodeDepth)
+    throw fail("nodes nested deeper than " + std::to_string(kMaxNodeDepth) + " levels");
   const Eigen::Matrix4d T = parent * to_eigen(node.mTransformation);
   const Eigen::Matrix3d A = T.topLeftCorner<3, 3>();
   const bool mirrored = A.determinant() < 0;
   for (unsigned m = 0; m < node.mNumMeshes; ++m) {
-    const aiMesh& mesh = *scene.mMeshes[node.mMeshes[m]];
+    const unsigned index = node.mMeshes[m];
+    if (index >= scene.mNumMeshes || scene.mMeshes[index] == nullptr)
+      throw fail("node refers to mesh " + std::to_string(index) + " of " +
+                 std::to_string(scene.mNumMeshes));
+    const aiMesh& mesh = *scene.mMeshes[index];
+    if (mesh.mNumVertices > 0 && mesh.mVertices == nullptr) throw fail("mesh without vertices");
+    if (mesh.mNumVertices > kMaxVertices - g->vertices.size())
+      throw fail("more than " + std::to_string(kMaxVertices) + " vertices");
     const int base = static_cast<int>(g->vertices.size());
     const bool colored = mesh.HasVertexColors(0);
     g->all_colored = g->all_colored && colored;
@@ -49,9 +70,15 @@ void gather(const aiScene& scene, const aiNode& node, const Eigen::Matrix4d& par
         g->colors.emplace_back(1.f, 1.f, 1.f);
       }
     }
+    if (mesh.mNumFaces > 0 && mesh.mFaces == nullptr) throw fail("mesh without faces");
     for (unsigned f = 0; f < mesh.mNumFaces; ++f) {
       const aiFace& face = mesh.mFaces[f];
       if (face.mNumIndices != 3) continue;  // points and lines left after triangulation
+      for (int k = 0; k < 3; ++k)
+        if (face.mIndices[k] >= mesh.mNumVertices)
+          throw fail("face " + std::to_string(f) + " refers to vertex " +
+                     std::to_string(face.mIndices[k]) + " of a mesh with " +
+                     std::to_string(mesh.mNumVertices));
       Eigen::Vector3i tri(base + static_cast<int>(face.mIndices[0]),
                           base + static_cast<int>(face.mIndices[1]),
                           base + static_cast<int>(face.mIndices[2]));
@@ -59,7 +86,23 @@ void gather(const aiScene& scene, const aiNode& node, const Eigen::Matrix4d& par
       g->triangles.push_back(tri);
     }
   }
-  for (unsigned c = 0; c < node.mNumChildren; ++c) gather(scene, *node.mChildren[c], T, g);
+  for (unsigned c = 0; c < node.mNumChildren; ++c)
+    if (node.mChildren[c]) gather(scene, *node.mChildren[c], T, depth + 1, path, g);
+}
+
+// assimp 5.2's PLY reader does not return on a header without "end_header" (fuzz_mesh,
+// tests/fuzz/regressions/mesh/ply_header_without_end_hangs_assimp: over 100 s on 300
+// bytes), so a file that starts as PLY must show the end of its header early.
+constexpr size_t kMaxPlyHeader = 65536;
+
+void require_ply_header_end(std::istream& in, const std::string& path) {
+  std::string head(kMaxPlyHeader, '\0');
+  in.read(head.data(), static_cast<std::streamsize>(head.size()));
+  head.resize(static_cast<size_t>(in.gcount()));
+  if (head.compare(0, 3, "ply") != 0) return;
+  if (head.find("end_header") == std::string::npos)
+    throw std::runtime_error("load_mesh: '" + path + "' is a PLY file without \"end_header\" in " +
+                             "its first " + std::to_string(kMaxPlyHeader) + " bytes");
 }
 
 }  // namespace
@@ -68,17 +111,22 @@ Mesh load_mesh(const std::string& path, double scale) {
   if (!std::isfinite(scale) || scale <= 0) {
     throw std::invalid_argument("load_mesh(" + path + "): scale must be positive and finite");
   }
-  if (!std::ifstream(path).good()) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in.good()) {
     throw std::runtime_error("load_mesh: cannot open '" + path + "'");
   }
+  require_ply_header_end(in, path);
   Assimp::Importer importer;
-  const aiScene* scene =
-      importer.ReadFile(path, aiProcess_Triangulate | aiProcess_JoinIdenticalVertices);
+  // ValidateDataStructure runs first and refuses a scene with faces of no index or
+  // indices beyond their mesh: without it assimp's own later steps abort the process on
+  // such a file (fuzz_mesh, tests/fuzz/regressions/mesh/off_face_cut_short_aborts_assimp).
+  const aiScene* scene = importer.ReadFile(
+      path, aiProcess_ValidateDataStructure | aiProcess_Triangulate | aiProcess_JoinIdenticalVertices);
   if (scene == nullptr || scene->mRootNode == nullptr) {
     throw std::runtime_error("load_mesh: cannot read '" + path + "': " + importer.GetErrorString());
   }
   Gather g;
-  gather(*scene, *scene->mRootNode, Eigen::Matrix4d::Identity(), &g);
+  gather(*scene, *scene->mRootNode, Eigen::Matrix4d::Identity(), 0, path, &g);
   if (g.vertices.empty() || g.triangles.empty()) {
     throw std::runtime_error("load_mesh: '" + path + "' has no triangles");
   }

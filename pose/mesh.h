@@ -15,7 +15,9 @@ struct Mesh {
 
 // Loads PLY / OBJ / 3DS / anything assimp reads; all sub-meshes merged, faces
 // triangulated, node transforms applied; vertices multiplied by `scale`.
-// Throws std::runtime_error naming the file when it is missing, unreadable or empty.
+// Throws std::runtime_error naming the file when it is missing, unreadable or empty, and
+// when what assimp returns is inconsistent (a face index beyond its mesh's vertices, a
+// node naming a missing mesh, nodes nested deeper than 256 levels, non-finite vertices).
 Mesh load_mesh(const std::string& path, double scale = 1.0);
 
 }  // namespace cullnet::pose

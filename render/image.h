@@ -24,9 +24,21 @@ struct Image {
   }
 };
 
-// Reads PNG/JPEG/... through OpenCV's imgcodecs as RGB (channels 3) or, with
+// Largest image side accepted from a file, and the largest pixel count (width x height):
+// a PNG or JPEG header declaring more is refused before OpenCV allocates anything (a
+// 100-byte PNG can declare 2^31 x 2^31 pixels). 16384 is 4x the largest camera frame
+// the datasets hold; 2^27 pixels are 400 MB of RGB.
+constexpr int kMaxImageSide = 16384;
+constexpr int64_t kMaxImagePixels = int64_t{1} << 27;
+
+// Reads PNG/JPEG/WebP through OpenCV's imgcodecs as RGB (channels 3) or, with
 // grayscale = true, one channel. Throws std::runtime_error naming the file.
 Image load_image(const std::string& path, bool grayscale = false);
+// The same from the file's bytes; `source` names them in messages. Only PNG, JPEG and
+// WebP are decoded (by their first bytes, whatever the name says); their headers are
+// checked against kMaxImageSide / kMaxImagePixels before decoding.
+Image decode_image(const std::vector<uint8_t>& bytes, const std::string& source,
+                   bool grayscale = false);
 // Writes by extension (.png, .jpg); atomically (temporary file + rename). Throws on failure.
 void save_image(const std::string& path, const Image& image);
 

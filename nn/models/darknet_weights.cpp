@@ -1,5 +1,6 @@
 #include "nn/models/darknet_weights.h"
 
+#include <algorithm>
 #include <cstring>
 #include <fstream>
 #include <vector>
@@ -10,11 +11,18 @@ namespace cullnet::nn::models {
 
 namespace {
 
-std::vector<char> read_all(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
+// The first `limit` bytes of the file (all of it when shorter), and its full size in
+// `file_size`: a file larger than the network it loads into is never held in memory.
+std::vector<char> read_prefix(const std::string& path, uint64_t limit, uint64_t* file_size) {
+  std::ifstream in(path, std::ios::binary | std::ios::ate);
   if (!in) throw FormatError(path + ": cannot open Darknet weights file");
-  std::vector<char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  if (in.bad()) throw FormatError(path + ": read error");
+  const std::streamoff end = in.tellg();
+  if (end < 0) throw FormatError(path + ": cannot tell the file's size");
+  *file_size = static_cast<uint64_t>(end);
+  std::vector<char> bytes(std::min(*file_size, limit));
+  in.seekg(0);
+  if (!in.read(bytes.data(), static_cast<std::streamsize>(bytes.size())))
+    throw FormatError(path + ": read error");
   return bytes;
 }
 
@@ -29,7 +37,20 @@ T read_scalar(const std::vector<char>& bytes, size_t offset) {
 
 DarknetLoadResult load_darknet_weights(const std::string& path, KeypointProposalNet& net,
                                        int max_convs) {
-  const std::vector<char> bytes = read_all(path);
+  // Every byte the network can take: the largest header and every conv layer.
+  const auto convs = net.convs();
+  uint64_t network_bytes = 20;
+  for (const auto& [index, cv] : convs) {
+    int64_t n = cv->conv().weight.value.numel();
+    n += cv->bn() ? 4 * cv->bn()->weight.value.numel() : cv->conv().bias.value.numel();
+    network_bytes += static_cast<uint64_t>(n) * sizeof(float);
+  }
+  uint64_t file_size = 0;
+  const std::vector<char> bytes = read_prefix(path, network_bytes, &file_size);
+  if (max_convs < 0 && file_size > network_bytes)
+    throw FormatError(path + ": " + std::to_string(file_size) + " bytes, more than the " +
+                      std::to_string(network_bytes) + " that the network's " +
+                      std::to_string(convs.size()) + " conv layers and a header can hold");
   DarknetLoadResult r;
   if (bytes.size() < 12)
     throw FormatError(path + ": " + std::to_string(bytes.size()) +
@@ -49,7 +70,6 @@ DarknetLoadResult load_darknet_weights(const std::string& path, KeypointProposal
   r.header.seen = header_bytes == 20 ? read_scalar<int64_t>(bytes, 12)
                                      : static_cast<int64_t>(read_scalar<int32_t>(bytes, 12));
 
-  const auto convs = net.convs();
   if (max_convs > static_cast<int>(convs.size()))
     throw FormatError(path + ": " + std::to_string(max_convs) + " conv layers requested, the " +
                       "network has " + std::to_string(convs.size()));
@@ -84,7 +104,7 @@ DarknetLoadResult load_darknet_weights(const std::string& path, KeypointProposal
     throw FormatError(path + ": " + std::to_string(bytes.size() - offset) +
                       " bytes left after all " + std::to_string(r.convs_loaded) +
                       " conv layers of the network");
-  r.trailing_bytes = static_cast<int64_t>(bytes.size() - offset);
+  r.trailing_bytes = static_cast<int64_t>(file_size - offset);
   return r;
 }
 

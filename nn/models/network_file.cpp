@@ -1,5 +1,6 @@
 #include "nn/models/network_file.h"
 
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <stdexcept>
@@ -59,6 +60,43 @@ Config validated(Config c, const std::string& source) {
   return c;
 }
 
+// Limits on what a file's metadata may ask for, checked before the network is built
+// (weights_format.md, "Limits on network metadata"). Hard caps keep the head and the
+// activations of a forward bounded; the width is checked against the file's own size.
+constexpr double kMaxWidth = 4.0;
+constexpr int64_t kMaxInputSize = 4096;
+constexpr int64_t kMaxKeypoints = 1024, kMaxClasses = 1024, kMaxInChannels = 64;
+
+void require_at_most(const std::string& source, const std::string& key, double value,
+                     double limit) {
+  // Whole numbers as integers ("5000", not format_double's shortest "5e+03").
+  const auto text = [](double v) {
+    return v == std::floor(v) && std::abs(v) < 1e18 ? std::to_string(static_cast<int64_t>(v))
+                                                    : format_double(v);
+  };
+  if (value > limit)
+    throw FormatError(source + ": metadata '" + key + "' = " + text(value) +
+                      " exceeds the limit " + text(limit));
+}
+
+// Parameters scale with width^2, so the network a file rebuilds needs about
+// width^2 * params_at_width_1 floats; refuse a file holding fewer than half of them before
+// that memory is allocated (max(1, round(c * width)) channels make tiny widths larger, and
+// the slack of 2^20 covers them). A file must hold every tensor, so this refuses only
+// files that apply_weights would refuse later.
+void require_plausible_size(const TensorFile& file, const std::string& source, double width,
+                            double params_at_width_1) {
+  const std::string optim = kOptimiserStatePrefix;
+  uint64_t floats = 0;
+  for (const auto& [name, t] : file.tensors)
+    if (name.compare(0, optim.size(), optim) != 0) floats += static_cast<uint64_t>(t.numel());
+  const double needed = width * width * params_at_width_1;
+  if (needed / 2 > static_cast<double>(floats) + double(1 << 20))
+    throw FormatError(source + ": metadata 'width' = " + format_double(width) +
+                      " needs about " + std::to_string(static_cast<uint64_t>(needed)) +
+                      " parameters, the file holds " + std::to_string(floats) + " floats");
+}
+
 Metadata merged(Metadata base, const Metadata& extra) {
   for (const auto& [k, v] : extra) {
     if (base.count(k))
@@ -94,6 +132,10 @@ KpnConfig kpn_config_from_metadata(const Metadata& m, const std::string& source)
   c.input_size = parse_int(m, "input_size", source);
   c.keypoints = parse_int(m, "keypoints", source);
   c.classes = parse_int(m, "classes", source);
+  require_at_most(source, "width", c.width, kMaxWidth);
+  require_at_most(source, "input_size", double(c.input_size), double(kMaxInputSize));
+  require_at_most(source, "keypoints", double(c.keypoints), double(kMaxKeypoints));
+  require_at_most(source, "classes", double(c.classes), double(kMaxClasses));
   return validated(c, source);
 }
 
@@ -104,6 +146,9 @@ CullNetConfig cullnet_config_from_metadata(const Metadata& m, const std::string&
   c.input_size = parse_int(m, "input_size", source);
   c.in_channels = parse_int(m, "in_channels", source);
   c.channels_per_group = parse_int(m, "channels_per_group", source);
+  require_at_most(source, "width", c.width, kMaxWidth);
+  require_at_most(source, "input_size", double(c.input_size), double(kMaxInputSize));
+  require_at_most(source, "in_channels", double(c.in_channels), double(kMaxInChannels));
   return validated(c, source);
 }
 
@@ -146,9 +191,13 @@ LoadedNetwork load_network(const std::string& path) {
     throw FormatError(path + ": not a network weights file (no 'arch' metadata key)");
   const std::string& arch = net.metadata.at("arch");
   if (arch == kKpnArch) {
-    net.kpn = std::make_unique<KeypointProposalNet>(kpn_config_from_metadata(net.metadata, path));
+    const KpnConfig c = kpn_config_from_metadata(net.metadata, path);
+    require_plausible_size(file, path, c.width, kKpnParamsAtWidth1);
+    net.kpn = std::make_unique<KeypointProposalNet>(c);
   } else if (arch == kCullNetArch) {
-    net.cullnet = std::make_unique<CullNetResNet>(cullnet_config_from_metadata(net.metadata, path));
+    const CullNetConfig c = cullnet_config_from_metadata(net.metadata, path);
+    require_plausible_size(file, path, c.width, kCullNetParamsAtWidth1);
+    net.cullnet = std::make_unique<CullNetResNet>(c);
   } else {
     throw FormatError(path + ": unknown arch '" + arch + "' (expected '" + kKpnArch + "' or '" +
                       kCullNetArch + "')");

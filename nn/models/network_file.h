@@ -25,6 +25,12 @@ inline const std::string kCullNetArch = "cullnet-resnet50-gn";
 
 using Metadata = std::map<std::string, std::string>;
 
+// Parameters and buffers (floats) of each network at width 1 with its default config:
+// load_network's size check before building a network from a file's metadata
+// (network_file_test checks them against the built networks).
+constexpr double kKpnParamsAtWidth1 = 61579932;
+constexpr double kCullNetParamsAtWidth1 = 23513217;
+
 Metadata kpn_metadata(const KpnConfig& config);
 Metadata cullnet_metadata(const CullNetConfig& config);
 // `source` names the file in error messages. Throw nn::FormatError for a missing key,
@@ -53,8 +59,9 @@ struct LoadedNetwork {
 };
 
 // Reads the metadata, builds the network it names and loads every tensor (names and
-// shapes checked by apply_weights). Throws nn::FormatError naming the file. The network
-// is in inference mode.
+// shapes checked by apply_weights). Throws nn::FormatError naming the file, also before
+// anything is built when the metadata exceed a limit (weights_format.md, "Limits on
+// network metadata": the value and the limit are named). The network is in inference mode.
 LoadedNetwork load_network(const std::string& path);
 
 // save_weights(path, net.metadata() + extra, net.collect()); extra may not override

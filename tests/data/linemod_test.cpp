@@ -144,6 +144,38 @@ TEST(Linemod, BadLabelsAndMissingImagesAreSkippedAndReported) {
   EXPECT_TRUE(read_linemod(dir.str(), "ape", "train", opt).samples.empty());
 }
 
+// Limit: a label file is read up to its 22nd number (a huge one is refused unread) and
+// up to 64 characters a token.
+TEST(Linemod, OverlongLabelsAreRefusedUnread) {
+  TempDir dir;
+  write_linemod(dir.path(), 3);
+  const fs::path labels = dir.path() / "ape" / "labels";
+  {
+    std::ofstream out(labels / "000001.txt");
+    for (int i = 0; i < 200000; ++i) out << "0.5 ";
+  }
+  std::ofstream(labels / "000002.txt") << "0 " << std::string(65, '1') << "\n";
+  const Dataset ds = read_linemod(dir.str(), "ape", "train");
+  ASSERT_EQ(ds.summary.skipped.size(), 2u);
+  const auto& m = ds.summary.skipped;
+  EXPECT_TRUE(contains(m[0], "000001.txt: expected 21 numbers") && contains(m[0], "got more"))
+      << m[0];
+  EXPECT_TRUE(contains(m[1], "000002.txt: a token of more than 64 characters")) << m[1];
+}
+
+// fuzz_linemod's finding (tests/fuzz/regressions/linemod/): a list line longer than any
+// file name is a missing image, reported with its line, not a filesystem_error.
+TEST(Linemod, ListLinesLongerThanAFileNameAreMissingImages) {
+  TempDir dir;
+  write_linemod(dir.path(), 1);
+  std::ofstream(dir.path() / "ape" / "train.txt", std::ios::app) << std::string(300, '7') << "\n";
+  const Dataset ds = read_linemod(dir.str(), "ape", "train");
+  EXPECT_EQ(ds.samples.size(), 1u);
+  ASSERT_EQ(ds.summary.skipped.size(), 1u);
+  EXPECT_TRUE(contains(ds.summary.skipped[0], "train.txt line 2: missing image"))
+      << ds.summary.skipped[0];
+}
+
 TEST(Linemod, MissingFilesAreNamed) {
   TempDir dir;
   EXPECT_THROW(read_linemod(dir.str(), "ape", "train"), DataError);

@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
 
 #include "model_test_util.h"
@@ -180,6 +181,23 @@ TEST(DarknetWeights, TruncatedAndMalformedFiles) {
   const std::string empty = write_darknet("empty.weights", src, 0, 0, 2);
   EXPECT_EQ(load_darknet_weights(empty, dst).convs_loaded, 0);
   std::remove(empty.c_str());
+}
+
+// Limit: a file larger than the network (its header and every conv layer) is refused
+// from its size alone, and a prefix by count reads only what it needs. The 64 GiB file
+// is sparse, so the test costs no disk; reading it would take minutes and the memory.
+TEST(DarknetWeights, OversizedFileRefusedBeforeReading) {
+  KeypointProposalNet src(tiny()), dst(tiny());
+  randomise(src, 400);
+  const std::string path = write_darknet("huge.weights", src, 75, 0, 2);
+  std::filesystem::resize_file(path, uint64_t{64} << 30);
+  const std::string e = load_error(path, dst, -1);
+  EXPECT_NE(e.find("68719476736 bytes, more than the"), std::string::npos) << e;
+  EXPECT_NE(e.find("75 conv layers and a header can hold"), std::string::npos) << e;
+  const DarknetLoadResult r = load_darknet_weights(path, dst, 10);
+  EXPECT_EQ(r.convs_loaded, 10);
+  EXPECT_GT(r.trailing_bytes, int64_t{60} << 30);
+  std::remove(path.c_str());
 }
 
 }  // namespace

@@ -72,6 +72,39 @@ TEST(Mesh, BadInputThrowsNamingTheFile) {
   EXPECT_THROW(load_mesh(junk, -1.0), std::invalid_argument);
 }
 
+// fuzz_mesh's regression input (tests/fuzz/regressions/mesh/): a quad naming vertices
+// 6..8 of a file that has 5. Whatever assimp makes of it, load_mesh either refuses it
+// naming the file or returns only indices of vertices it has.
+TEST(Mesh, FacesBeyondTheVerticesNeverReachTheMesh) {
+  const std::string path = temp_path("beyond.obj");
+  std::ofstream(path) << "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\n"
+                         "f 2 3 4\no quad\nv 0 1 2\nf 5 6 7 8\n";
+  try {
+    const Mesh m = load_mesh(path);
+    EXPECT_GE(m.triangles.minCoeff(), 0);
+    EXPECT_LT(m.triangles.maxCoeff(), m.vertices.cols());
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+  }
+  std::filesystem::remove(path);
+}
+
+// fuzz_mesh's finding (tests/fuzz/regressions/mesh/): assimp never returns on a PLY
+// header without end_header, so load_mesh refuses it first.
+TEST(Mesh, PlyWithoutEndHeaderIsRefusedBeforeAssimp) {
+  const std::string path = temp_path("no_end.ply");
+  std::ofstream(path) << "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n0\n";
+  try {
+    load_mesh(path);
+    FAIL() << "no exception";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find(path + "' is a PLY file without \"end_header\""),
+              std::string::npos)
+        << e.what();
+  }
+  std::filesystem::remove(path);
+}
+
 TEST(Mesh, Glmark2ModelsWhenInstalled) {
   const std::string dir = "/usr/share/glmark2/models/";
   int loaded = 0;
