@@ -2,6 +2,7 @@
 
 #include <cerrno>
 #include <cstdlib>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -105,6 +106,11 @@ TrainCounters Checkpointer::start(bool resume, const std::vector<nn::NamedTensor
   TrainCounters counters;
   counters.kind = run_.kind;
   counters.seed = run_.seed;
+  // A run killed while saving left its temporary beside the checkpoint; nothing else
+  // would ever remove it.
+  if (writer_)
+    for (const std::string& f : nn::remove_stale_temporaries(path_))
+      std::fprintf(stderr, "checkpoint: removed stale temporary %s\n", f.c_str());
   if (resume) {
     if (!std::filesystem::exists(path_))
       throw std::invalid_argument(path_ +

@@ -71,7 +71,9 @@ class Checkpointer {
   // `sgd` (all or nothing), and cuts the log back to the checkpoint's iteration. Either
   // way every rank of `comm` then holds rank 0's weights (Communicator::broadcast), and
   // the writer creates the checkpoint's folder when missing (so a trainer should create
-  // no output before start() has checked its input).
+  // no output before start() has checked its input). First of all, the writer removes the
+  // "<checkpoint>.tmp-<pid>" files a run killed while saving left behind
+  // (nn::remove_stale_temporaries), a line on stderr for each.
   TrainCounters start(bool resume, const std::vector<nn::NamedTensor>& tensors, nn::Sgd& sgd,
                       Communicator& comm) const;
 

@@ -45,6 +45,13 @@ struct TensorFile {
 // `path` is left untouched, and std::system_error (I/O) or std::invalid_argument (a name,
 // key, value or rank the format cannot hold, duplicate names) is thrown naming `path`.
 void save_tensor_file(const std::string& path, const TensorFile& file);
+// Removes what a save_tensor_file(path, ...) killed mid-write left behind: every
+// "<path>.tmp-<pid>" beside `path` whose process is gone (kill(pid, 0) says no such
+// process) or is this one (call it when this process is not saving `path`). A temporary
+// of another live process is left alone: that process may be writing it. Returns the
+// removed files with a line for each ("<file> (left by process <pid>, not running)").
+// Files of other base names and names that only look alike (".tmp-12x") are not touched.
+std::vector<std::string> remove_stale_temporaries(const std::string& path);
 // Checks magic, version, bounds, shapes and checksums; throws FormatError.
 TensorFile load_tensor_file(const std::string& path);
 

@@ -3,6 +3,8 @@
 #include "pipeline/checkpoint.h"
 
 #include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include <filesystem>
 #include <fstream>
@@ -195,6 +197,46 @@ TEST_F(CheckpointerTest, ResumeWithoutACheckpointSaysSo) {
         << e.what();
   }
   EXPECT_FALSE(fs::exists(dir_ + "/out"));
+}
+
+// A run killed inside save_tensor_file leaves "<checkpoint>.tmp-<pid>"; the next run's
+// start removes it (and says so), whether it resumes or not, and leaves alone the
+// temporary of a live process that is not this one and files that only look alike.
+TEST_F(CheckpointerTest, StartRemovesTheTemporariesOfKilledRuns) {
+  const pid_t dead = fork();
+  ASSERT_GE(dead, 0);
+  if (dead == 0) _exit(0);
+  ASSERT_EQ(waitpid(dead, nullptr, 0), dead);  // reaped: no process has that pid now
+  const std::string stale = ckpt_ + ".tmp-" + std::to_string(dead);
+  const std::string live = ckpt_ + ".tmp-" + std::to_string(getppid());
+  const std::string lookalike = ckpt_ + ".tmp-12x", other = ckpt_ + "2.tmp-" + std::to_string(dead);
+  for (int resume = 0; resume < 2; ++resume) {
+    fs::create_directories(fs::path(ckpt_).parent_path());
+    for (const std::string& f : {stale, live, lookalike, other}) std::ofstream(f) << "partial";
+    Toy a(1.f);
+    Communicator comm(Communicator::Launch::kSingleProcess);
+    const Checkpointer ck(ckpt_, log_, run(), true);
+    if (resume) {
+      TrainCounters c;
+      c.kind = "toy";
+      c.seed = 7;
+      ck.save(a.tensors, a.sgd, c);
+    }
+    testing::internal::CaptureStderr();
+    ck.start(resume == 1, a.tensors, a.sgd, comm);
+    const std::string err = testing::internal::GetCapturedStderr();
+    EXPECT_FALSE(fs::exists(stale)) << resume;
+    EXPECT_NE(err.find("checkpoint: removed stale temporary " + stale + " (left by process " +
+                       std::to_string(dead) + ", not running)"),
+              std::string::npos)
+        << err;
+    EXPECT_TRUE(fs::exists(live) && fs::exists(lookalike) && fs::exists(other)) << resume;
+    // A reader (a rank other than 0) removes nothing.
+    std::ofstream(stale) << "partial";
+    Checkpointer(ckpt_, log_, run(), false).start(false, a.tensors, a.sgd, comm);
+    EXPECT_TRUE(fs::exists(stale));
+    for (const std::string& f : {stale, live, lookalike, other}) fs::remove(f);
+  }
 }
 
 TEST_F(CheckpointerTest, CountersWithoutAStageReadAsZero) {
