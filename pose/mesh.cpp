@@ -5,6 +5,7 @@
 
 #include <Eigen/LU>
 #include <assimp/Importer.hpp>
+#include <cctype>
 #include <cmath>
 #include <fstream>
 #include <stdexcept>
@@ -73,17 +74,23 @@ void gather(const aiScene& scene, const aiNode& node, const Eigen::Matrix4d& par
     if (mesh.mNumFaces > 0 && mesh.mFaces == nullptr) throw fail("mesh without faces");
     for (unsigned f = 0; f < mesh.mNumFaces; ++f) {
       const aiFace& face = mesh.mFaces[f];
-      if (face.mNumIndices != 3) continue;  // points and lines left after triangulation
-      for (int k = 0; k < 3; ++k)
+      if (face.mNumIndices < 3 || face.mIndices == nullptr) continue;  // points and lines
+      for (unsigned k = 0; k < face.mNumIndices; ++k)
         if (face.mIndices[k] >= mesh.mNumVertices)
           throw fail("face " + std::to_string(f) + " refers to vertex " +
                      std::to_string(face.mIndices[k]) + " of a mesh with " +
                      std::to_string(mesh.mNumVertices));
-      Eigen::Vector3i tri(base + static_cast<int>(face.mIndices[0]),
-                          base + static_cast<int>(face.mIndices[1]),
-                          base + static_cast<int>(face.mIndices[2]));
-      if (mirrored) std::swap(tri[1], tri[2]);
-      g->triangles.push_back(tri);
+      // Polygons as a fan from their first vertex: what assimp's aiProcess_Triangulate
+      // does for the convex polygons of real models, which we do not ask for because its
+      // internal assertion aborts the process on some files (fuzz_mesh,
+      // tests/fuzz/regressions/mesh/ply_polygons_abort_assimps_triangulation).
+      for (unsigned k = 1; k + 1 < face.mNumIndices; ++k) {
+        Eigen::Vector3i tri(base + static_cast<int>(face.mIndices[0]),
+                            base + static_cast<int>(face.mIndices[k]),
+                            base + static_cast<int>(face.mIndices[k + 1]));
+        if (mirrored) std::swap(tri[1], tri[2]);
+        g->triangles.push_back(tri);
+      }
     }
   }
   for (unsigned c = 0; c < node.mNumChildren; ++c)
@@ -95,14 +102,30 @@ void gather(const aiScene& scene, const aiNode& node, const Eigen::Matrix4d& par
 // bytes), so a file that starts as PLY must show the end of its header early.
 constexpr size_t kMaxPlyHeader = 65536;
 
+// A ".ply" name must hold a PLY file: on anything else assimp probes its other importers,
+// one of which corrupts its heap (fuzz_mesh, ASan "double free" inside libassimp:
+// tests/fuzz/regressions/mesh/not_ply_named_ply_corrupts_assimps_heap).
 void require_ply_header_end(std::istream& in, const std::string& path) {
   std::string head(kMaxPlyHeader, '\0');
   in.read(head.data(), static_cast<std::streamsize>(head.size()));
   head.resize(static_cast<size_t>(in.gcount()));
+  std::string ext = path.size() >= 4 ? path.substr(path.size() - 4) : "";
+  for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  if (ext == ".ply" && head.compare(0, 3, "ply") != 0)
+    throw std::runtime_error("load_mesh: '" + path + "' does not start with \"ply\": not a PLY file");
   if (head.compare(0, 3, "ply") != 0) return;
-  if (head.find("end_header") == std::string::npos)
-    throw std::runtime_error("load_mesh: '" + path + "' is a PLY file without \"end_header\" in " +
-                             "its first " + std::to_string(kMaxPlyHeader) + " bytes");
+  // A line that is "end_header" (the spec's one spelling; "\r" of CRLF files allowed):
+  // assimp does not take "end_header" inside another token (fuzz_mesh again, 43 s).
+  bool found = false;
+  for (size_t at = head.find("end_header"); at != std::string::npos && !found;
+       at = head.find("end_header", at + 1)) {
+    const size_t end = at + 10;
+    found = (at == 0 || head[at - 1] == '\n') &&
+            (end == head.size() || head[end] == '\n' || head[end] == '\r');
+  }
+  if (!found)
+    throw std::runtime_error("load_mesh: '" + path + "' is a PLY file without an \"end_header\" " +
+                             "line in its first " + std::to_string(kMaxPlyHeader) + " bytes");
 }
 
 }  // namespace
@@ -121,7 +144,7 @@ Mesh load_mesh(const std::string& path, double scale) {
   // indices beyond their mesh: without it assimp's own later steps abort the process on
   // such a file (fuzz_mesh, tests/fuzz/regressions/mesh/off_face_cut_short_aborts_assimp).
   const aiScene* scene = importer.ReadFile(
-      path, aiProcess_ValidateDataStructure | aiProcess_Triangulate | aiProcess_JoinIdenticalVertices);
+      path, aiProcess_ValidateDataStructure | aiProcess_JoinIdenticalVertices);
   if (scene == nullptr || scene->mRootNode == nullptr) {
     throw std::runtime_error("load_mesh: cannot read '" + path + "': " + importer.GetErrorString());
   }

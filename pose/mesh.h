@@ -13,8 +13,8 @@ struct Mesh {
   Eigen::Matrix3Xf colors;     // (3, V) RGB in [0, 1], or empty (0 columns) when the file has none
 };
 
-// Loads PLY / OBJ / 3DS / anything assimp reads; all sub-meshes merged, faces
-// triangulated, node transforms applied; vertices multiplied by `scale`.
+// Loads PLY / OBJ / 3DS / anything assimp reads; all sub-meshes merged, polygons
+// triangulated as fans, node transforms applied; vertices multiplied by `scale`.
 // Throws std::runtime_error naming the file when it is missing, unreadable or empty, and
 // when what assimp returns is inconsistent (a face index beyond its mesh's vertices, a
 // node naming a missing mesh, nodes nested deeper than 256 levels, non-finite vertices).

@@ -93,14 +93,17 @@ TEST(Mesh, FacesBeyondTheVerticesNeverReachTheMesh) {
 // header without end_header, so load_mesh refuses it first.
 TEST(Mesh, PlyWithoutEndHeaderIsRefusedBeforeAssimp) {
   const std::string path = temp_path("no_end.ply");
-  std::ofstream(path) << "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n0\n";
-  try {
-    load_mesh(path);
-    FAIL() << "no exception";
-  } catch (const std::runtime_error& e) {
-    EXPECT_NE(std::string(e.what()).find(path + "' is a PLY file without \"end_header\""),
-              std::string::npos)
-        << e.what();
+  for (const char* tail : {"", "element facend_header\n"}) {
+    std::ofstream(path) << "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n"
+                        << tail << "0\n";
+    try {
+      load_mesh(path);
+      FAIL() << "no exception";
+    } catch (const std::runtime_error& e) {
+      EXPECT_NE(std::string(e.what()).find(path + "' is a PLY file without an \"end_header\""),
+                std::string::npos)
+          << e.what();
+    }
   }
   std::filesystem::remove(path);
 }
