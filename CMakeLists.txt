@@ -9,6 +9,9 @@ option(CULLNET_BUILD_TESTS "Build the GoogleTest suites" ON)
 option(CULLNET_BUILD_BENCH "Build the Google Benchmark programs" ON)
 option(CULLNET_WERROR "Treat warnings in the project's own code as errors" ON)
 option(CULLNET_MPI "Data-parallel training over MPI when MPI is found" ON)
+# The two robustness builds of scripts/test.sh (docs/robustness.md), both with clang:
+option(CULLNET_FUZZ "Only the libraries the loaders need and the libFuzzer targets (tests/fuzz), with ASan + UBSan" OFF)
+option(CULLNET_TSAN "Build with ThreadSanitizer (with clang's libomp, whose libarcher annotates OpenMP)" OFF)
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
@@ -43,6 +46,9 @@ target_compile_options(cullnet_flags INTERFACE -Wall -Wextra -Wno-unused-paramet
 if(CULLNET_WERROR)
   target_compile_options(cullnet_flags INTERFACE -Werror)
 endif()
+# Clang (the fuzz and TSan builds): sources silence GCC-only warnings by pragma
+# (-Wmaybe-uninitialized), which clang does not know.
+target_compile_options(cullnet_flags INTERFACE $<$<CXX_COMPILER_ID:Clang>:-Wno-unknown-warning-option>)
 if(CULLNET_NATIVE)
   target_compile_options(cullnet_flags INTERFACE -march=native)
   # GCC 12 reports a false -Wmaybe-uninitialized inside avx512fintrin.h (`__m512d __Y = __Y`)
@@ -57,6 +63,21 @@ if(CULLNET_SANITIZE)
   # AVX-512 GEMM is inlined; the Release build keeps the warning as an error.
   target_compile_options(cullnet_flags INTERFACE $<$<CXX_COMPILER_ID:GNU>:-Wno-uninitialized>)
 endif()
+if(CULLNET_FUZZ OR CULLNET_TSAN)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "CULLNET_FUZZ and CULLNET_TSAN need clang (-DCMAKE_CXX_COMPILER=clang++)")
+  endif()
+endif()
+if(CULLNET_FUZZ)
+  # fuzzer-no-link: coverage instrumentation for libFuzzer; the targets link its main.
+  target_compile_options(cullnet_flags INTERFACE -fsanitize=fuzzer-no-link,address,undefined
+                                                 -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
+  target_link_options(cullnet_flags INTERFACE -fsanitize=address,undefined)
+endif()
+if(CULLNET_TSAN)
+  target_compile_options(cullnet_flags INTERFACE -fsanitize=thread -fno-omit-frame-pointer)
+  target_link_options(cullnet_flags INTERFACE -fsanitize=thread)
+endif()
 # Eigen: no assertion overhead in Release, and never let Eigen spawn its own threads
 # (we partition work over OpenMP ourselves and call single-threaded GEMMs).
 target_compile_definitions(cullnet_flags INTERFACE EIGEN_DONT_PARALLELIZE $<$<CONFIG:Release>:EIGEN_NO_DEBUG>)
@@ -67,6 +88,15 @@ add_subdirectory(nn)        # cullnet_nn: tensors, layers, networks, tensor file
 add_subdirectory(pose)      # cullnet_pose: geometry, EPnP, proposals, metrics
 add_subdirectory(render)    # cullnet_render: rasteriser, patches, renderer, overlays
 add_subdirectory(data)      # cullnet_data: dataset readers, synthesis, augmentation, loader
+if(CULLNET_FUZZ)
+  # The fuzz build is -O0 for its compile time (scripts/build-fuzz.sh), but EPnP and the
+  # pose refinement that every LINEMOD label goes through are Eigen code that -O0 makes
+  # about 100x slower: fuzz_linemod ran 0.3 inputs/s.
+  target_compile_options(cullnet_pose PRIVATE -O1)
+  # The fuzz targets need no more than the readers: skip pipeline, programs, tests, install.
+  add_subdirectory(tests/fuzz)
+  return()
+endif()
 add_subdirectory(pipeline)  # cullnet_pipeline: training, inference (PoseEstimator), evaluation
 # Data-parallel training over MPI (pipeline/distributed.h): on when MPI is found.
 if(CULLNET_MPI AND MPI_CXX_FOUND AND TARGET cullnet_pipeline)
@@ -81,7 +111,9 @@ foreach(lib cullnet_nn cullnet_pose cullnet_render cullnet_data cullnet_pipeline
     target_link_libraries(cullnet_all INTERFACE ${lib})
   endif()
 endforeach()
-add_subdirectory(apps)
+if(NOT CULLNET_TSAN)  # the TSan build is for the threaded tests only
+  add_subdirectory(apps)
+endif()
 
 if(CULLNET_BUILD_TESTS)
   enable_testing()

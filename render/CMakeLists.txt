@@ -8,4 +8,9 @@ if(CULLNET_RENDER_SOURCES)
   target_link_libraries(cullnet_render PUBLIC cullnet_pose cullnet_nn
                                        PRIVATE cullnet_opencv_io
                                                $<BUILD_INTERFACE:cullnet_flags>)
+  # The rasteriser combines comparisons with bitwise & and | on purpose (branch-free
+  # setup of every triangle); clang warns about that.
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    set_source_files_properties(mask_rasterizer.cpp PROPERTIES COMPILE_OPTIONS -Wno-bitwise-instead-of-logical)
+  endif()
 endif()

@@ -12,6 +12,10 @@ packages=(
   nlohmann-json3-dev libnanoflann-dev libcli11-dev
   libopenmpi-dev openmpi-bin
   glmark2-data
+  # The fuzz and ThreadSanitizer builds of scripts/test.sh (docs/robustness.md): clang 14,
+  # its sanitizer and libFuzzer runtimes, and LLVM's OpenMP runtime with libarcher, which
+  # tells ThreadSanitizer about OpenMP's synchronisation (libgomp cannot).
+  clang libclang-rt-14-dev libomp-14-dev
   # Photographs for synth/train-kpn --backgrounds (the paper uses SUN397 / PASCAL VOC, which
   # Debian does not ship): mate-backgrounds' nature/ folder is 12 photos; the Plasma
   # wallpapers add about 10 more photos among drawn art.

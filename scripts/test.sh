@@ -1,11 +1,16 @@
 #!/usr/bin/env bash
-# Builds cullnet three times and runs the tests in each build:
+# Builds cullnet five times and runs the tests in each build:
 #   build/release   Release (-O3, -march=native unless CULLNET_NATIVE=OFF): every test
 #   build/sanitize  AddressSanitizer + UndefinedBehaviorSanitizer (-O1 -g): every test
 #   build/portable  Release with CULLNET_NATIVE=OFF (x86-64 baseline, no AVX-512): test_nn,
 #                   the kernels' code for other CPUs (Eigen's SSE panels, the fallbacks
 #                   of the intrinsics), which nothing else builds
-# Usage: scripts/test.sh [--release-only] [--sanitize-only] [--portable-only]
+#   build/fuzz      clang, ASan + UBSan + libFuzzer (CULLNET_FUZZ=ON): each fuzz target of
+#                   tests/fuzz for a fixed number of inputs, and every kept regression input
+#   build/tsan      clang, ThreadSanitizer (CULLNET_TSAN=ON): the tests of test_nn and
+#                   test_pipeline that run threads (docs/robustness.md)
+# Usage: scripts/test.sh [--release-only] [--sanitize-only] [--portable-only] [--fuzz-only]
+#                        [--tsan-only]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -13,12 +18,17 @@ jobs=$(nproc)
 do_release=1
 do_sanitize=1
 do_portable=1
+do_fuzz=1
+do_tsan=1
+only() { do_release=0; do_sanitize=0; do_portable=0; do_fuzz=0; do_tsan=0; }
 for arg in "$@"; do
   case "$arg" in
-    --release-only) do_sanitize=0; do_portable=0 ;;
-    --sanitize-only) do_release=0; do_portable=0 ;;
-    --portable-only) do_release=0; do_sanitize=0 ;;
-    -h|--help) sed -n '2,8p' "$0"; exit 0 ;;
+    --release-only) only; do_release=1 ;;
+    --sanitize-only) only; do_sanitize=1 ;;
+    --portable-only) only; do_portable=1 ;;
+    --fuzz-only) only; do_fuzz=1 ;;
+    --tsan-only) only; do_tsan=1 ;;
+    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
     *) echo "test.sh: unknown option $arg" >&2; exit 2 ;;
   esac
 done
@@ -61,5 +71,47 @@ if [ $do_portable -eq 1 ]; then
   echo "== test $dir (test_nn)"
   unset CULLNET_SANITIZED
   "$dir/tests/test_nn"
+fi
+if [ $do_fuzz -eq 1 ]; then
+  dir=build/fuzz
+  echo "== build $dir (tests/fuzz)"
+  scripts/build-fuzz.sh "$dir"
+  # Leaks inside assimp itself, each with its reason.
+  export LSAN_OPTIONS="suppressions=$PWD/tests/fuzz/lsan.supp"
+  # A fixed number of inputs per target (not a time), so that a run is reproducible
+  # (-seed=1) and takes the same work on any machine: a few seconds a target (the counts
+  # follow each target's speed: network_file builds a network per input, bop and linemod
+  # write a dataset). docs/robustness.md has the long runs.
+  declare -A runs=([tensor_file]=3000 [network_file]=100 [darknet_weights]=1000 [bop]=300
+                   [linemod]=300 [mesh]=1000 [image]=3000)
+  for t in tensor_file network_file darknet_weights bop linemod mesh image; do
+    echo "== fuzz $t"
+    rm -rf "$dir/ci_corpus/$t" && mkdir -p "$dir/ci_corpus/$t" "$dir/ci_findings/$t"
+    regressions=()
+    if [ -d "tests/fuzz/regressions/$t" ]; then
+      regressions=(tests/fuzz/regressions/"$t"/*)
+      # Replays each kept input once: each was a crash, hang or sanitizer report once.
+      OMP_NUM_THREADS=1 "$dir/tests/fuzz/fuzz_$t" -timeout=30 -rss_limit_mb=2048 \
+        "${regressions[@]}" > "$dir/ci_findings/$t.replay.log" 2>&1 ||
+        { cat "$dir/ci_findings/$t.replay.log"; exit 1; }
+    fi
+    OMP_NUM_THREADS=1 "$dir/tests/fuzz/fuzz_$t" -runs="${runs[$t]}" -seed=1 \
+      -timeout=30 -rss_limit_mb=2048 -artifact_prefix="$dir/ci_findings/$t/" \
+      "$dir/ci_corpus/$t" "$dir/fuzz_seeds/$t" > "$dir/ci_findings/$t.log" 2>&1 ||
+      { tail -n 60 "$dir/ci_findings/$t.log"; exit 1; }
+    grep -E "^(#[0-9]+|Done)" "$dir/ci_findings/$t.log" | tail -n 1
+  done
+fi
+if [ $do_tsan -eq 1 ]; then
+  dir=build/tsan
+  echo "== configure $dir (CULLNET_TSAN=ON)"
+  cmake -S . -B "$dir" -DCMAKE_CXX_COMPILER=clang++ -DCULLNET_TSAN=ON -DCULLNET_BUILD_BENCH=OFF \
+    -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+    -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -gline-tables-only" \
+    > "$dir.configure.log" 2>&1 || { cat "$dir.configure.log"; exit 1; }
+  echo "== build $dir (test_nn test_pipeline)"
+  cmake --build "$dir" -j"$jobs" --target test_nn test_pipeline
+  echo "== test $dir"
+  scripts/tsan-tests.sh "$dir"
 fi
 echo "== all tests passed in $(( $(date +%s) - start )) s"

@@ -2,8 +2,26 @@
 # Tests may read data generated under the build tree; nothing from the machine.
 include(GoogleTest)
 set(CULLNET_TEST_SUITES nn models pose render data pipeline cli)
+# The ThreadSanitizer build (scripts/tsan-tests.sh) compiles only the test files that run
+# threads: the whole of test_nn and test_pipeline would double its build time.
+set(CULLNET_TSAN_TEST_SOURCES nn/batchnorm2d_test.cpp nn/gemm_test.cpp nn/groupnorm_test.cpp
+    nn/pooling_test.cpp nn/winograd_test.cpp pipeline/pose_estimator_test.cpp
+    pipeline/train_cull_test.cpp)
+if(CULLNET_TSAN)
+  set(CULLNET_TEST_SUITES nn pipeline)
+endif()
 foreach(suite ${CULLNET_TEST_SUITES})
   file(GLOB CULLNET_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${suite}/*.cpp)
+  if(CULLNET_TSAN)
+    set(kept)
+    foreach(f ${CULLNET_TEST_SOURCES})
+      file(RELATIVE_PATH rel ${CMAKE_CURRENT_SOURCE_DIR} ${f})
+      if(rel IN_LIST CULLNET_TSAN_TEST_SOURCES)
+        list(APPEND kept ${f})
+      endif()
+    endforeach()
+    set(CULLNET_TEST_SOURCES ${kept})
+  endif()
   if(CULLNET_TEST_SOURCES)
     add_executable(test_${suite} ${CULLNET_TEST_SOURCES})
     target_include_directories(test_${suite} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
@@ -21,6 +39,6 @@ if(TARGET test_cli)
 endif()
 
 # Data-parallel training over MPI (pipeline/distributed.h): runs under mpirun.
-if(MPI_CXX_FOUND AND CULLNET_MPI)
+if(MPI_CXX_FOUND AND CULLNET_MPI AND NOT CULLNET_TSAN)
   add_subdirectory(mpi)
 endif()
