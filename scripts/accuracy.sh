@@ -87,6 +87,11 @@ elif [ "$backgrounds" = none ]; then
   backgrounds=""
 fi
 
+# OpenMP threads spin briefly at barriers, then sleep: spinning doubled the KPN loop's speed
+# on an idle 2-core machine against OMP_WAIT_POLICY=passive, and a short spin count keeps
+# a shared machine from the cost of long spins (docs/kernels.md, "OpenMP waiting").
+[ -n "${OMP_WAIT_POLICY:-}" ] || export GOMP_SPINCOUNT=${GOMP_SPINCOUNT:-10000}
+
 start=$(date +%s)
 run=$out/${recipe}_s$seed
 mkdir -p "$run"
