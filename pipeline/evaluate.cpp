@@ -7,6 +7,8 @@
 #include <fstream>
 #include <limits>
 #include <map>
+#include <sstream>
+#include <utility>
 
 #include "data/bop.h"
 #include "pipeline/correlation.h"
@@ -22,6 +24,73 @@ namespace cullnet::pipeline {
 namespace fs = std::filesystem;
 
 namespace {
+
+std::string html_escape(const std::string& s) {
+  std::string out;
+  for (char c : s) {
+    if (c == '&')
+      out += "&amp;";
+    else if (c == '<')
+      out += "&lt;";
+    else if (c == '>')
+      out += "&gt;";
+    else if (c == '"')
+      out += "&quot;";
+    else
+      out += c;
+  }
+  return out;
+}
+
+// index.html of a report: metrics.md (its tables as HTML tables, other lines as
+// paragraphs), the figures and the overlays, each referenced by its file name in the
+// report folder.
+std::string report_html(const std::string& md, const std::vector<std::string>& figures,
+                        const std::vector<std::string>& overlays) {
+  std::string h =
+      "<!doctype html>\n<html><head><meta charset=\"utf-8\"><title>cullnet evaluation</title>\n"
+      "<style>body{font-family:sans-serif;margin:1em 2em}table{border-collapse:collapse}"
+      "td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}img{margin:4px}</style>"
+      "</head><body>\n<h1>cullnet evaluation</h1>\n";
+  std::istringstream in(md);
+  std::string line;
+  bool in_table = false;
+  while (std::getline(in, line)) {
+    const bool row = !line.empty() && line.front() == '|';
+    if (row && line.find("---") != std::string::npos) continue;  // the separator row
+    if (row) {
+      std::vector<std::string> cells;
+      std::stringstream cs(line.substr(1));
+      std::string cell;
+      while (std::getline(cs, cell, '|')) {
+        const size_t a = cell.find_first_not_of(' '), b = cell.find_last_not_of(' ');
+        cells.push_back(a == std::string::npos ? "" : cell.substr(a, b - a + 1));
+      }
+      const char* tag = in_table ? "td" : "th";
+      if (!in_table) h += "<table>\n";
+      in_table = true;
+      h += "<tr>";
+      for (const auto& c : cells)
+        h += std::string("<") + tag + ">" + html_escape(c) + "</" + tag + ">";
+      h += "</tr>\n";
+      continue;
+    }
+    if (in_table) h += "</table>\n";
+    in_table = false;
+    if (!line.empty()) h += "<p>" + html_escape(line) + "</p>\n";
+  }
+  if (in_table) h += "</table>\n";
+  h += "<h2>Figures</h2>\n";
+  for (const auto& f : figures)
+    h += "<img src=\"" + html_escape(f) + "\" alt=\"" + html_escape(f) + "\">\n";
+  if (!overlays.empty()) {
+    h += "<h2>Overlays</h2>\n<p>Projected 3D box of the estimate (green) and of the ground truth "
+         "(blue), with the chosen pose's confidence.</p>\n";
+    for (const auto& f : overlays)
+      h += "<img src=\"" + html_escape(f) + "\" alt=\"" + html_escape(f) + "\">\n";
+  }
+  return h + "</body></html>\n";
+}
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
 
@@ -369,24 +438,42 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
       (fs::path(o.out_dir) / "confidence_scatter.svg").string(),
       svg_scatter_plot(sc, {"Predicted vs true calibrated confidence (Fig. 1)",
                             "true calibrated confidence", "predicted", 640, 420, 0, 1, 0, 1}));
-  if (!o.learning_curves.empty()) {
-    std::vector<PlotSeries> lc;
-    for (const auto& path : o.learning_curves) {
-      std::ifstream in(path);
-      if (!in) throw std::invalid_argument("eval: learning-curve log '" + path + "' not found");
-      PlotSeries s{fs::path(path).stem().string(), {}, {}, ""};
-      std::string line;
-      while (std::getline(in, line)) {
-        const auto j = nlohmann::json::parse(line, nullptr, false);
-        if (j.is_discarded() || !j.contains("loss") || !j["loss"].is_number()) continue;
-        s.x.push_back(j["iteration"].get<double>());
-        s.y.push_back(std::log10(std::max(1e-12, j["loss"].get<double>())));
-      }
-      lc.push_back(s);
+  // Learning curves: one plot per training log, the raw per-step loss in light grey and
+  // its exponential moving average (span: 2 % of the steps) over it, on a log scale.
+  std::vector<std::string> figures = {"curve_2d.svg", "curve_add.svg", "confidence_scatter.svg"};
+  for (const auto& path : o.learning_curves) {
+    std::ifstream in(path);
+    if (!in) throw std::invalid_argument("eval: learning-curve log '" + path + "' not found");
+    std::string name = fs::path(path).stem().string();
+    if (name.size() > 4 && name.compare(name.size() - 4, 4, "_log") == 0)
+      name.resize(name.size() - 4);
+    PlotSeries raw{"loss per step", {}, {}, "#cccccc"};
+    std::string line;
+    while (std::getline(in, line)) {
+      const auto j = nlohmann::json::parse(line, nullptr, false);
+      if (j.is_discarded() || !j.contains("loss") || !j["loss"].is_number()) continue;
+      raw.x.push_back(j["iteration"].get<double>());
+      raw.y.push_back(std::log10(std::max(1e-12, j["loss"].get<double>())));
     }
-    write_text_file((fs::path(o.out_dir) / "learning_curves.svg").string(),
-                    svg_line_plot(lc, {"Training loss", "iteration", "log10 loss"}));
+    PlotSeries smooth{"moving average", raw.x, {}, "#1f77b4"};
+    const double span = std::clamp(0.02 * static_cast<double>(raw.y.size()), 1.0, 1000.0);
+    const double alpha = 2.0 / (span + 1.0);
+    double ema = raw.y.empty() ? 0.0 : raw.y.front();
+    for (double y : raw.y) smooth.y.push_back(ema = alpha * y + (1 - alpha) * ema);
+    const std::string file = "learning_" + name + ".svg";
+    write_text_file(
+        (fs::path(o.out_dir) / file).string(),
+        svg_line_plot({raw, smooth}, {"Training loss: " + name, "iteration", "log10 loss"}));
+    figures.push_back(file);
   }
+  std::vector<std::string> overlay_files;
+  if (o.overlays > 0)
+    for (const auto& entry : fs::directory_iterator(fs::path(o.out_dir) / "overlays"))
+      if (entry.path().extension() == ".png")
+        overlay_files.push_back("overlays/" + entry.path().filename().string());
+  std::sort(overlay_files.begin(), overlay_files.end());
+  write_text_file((fs::path(o.out_dir) / "index.html").string(),
+                  report_html(md, figures, overlay_files));
   write_text_file((fs::path(o.out_dir) / "metrics.md").string(), md);
   write_text_file((fs::path(o.out_dir) / "metrics.json").string(), out.dump(2) + "\n");
   return out;
@@ -405,6 +492,8 @@ pose::BiasCorrection compute_bias(const BiasOptions& o) {
   eo.class_id = tg.class_index;
   PoseEstimator est(o.kpn, o.cullnet, tg.info->model_path, eo);
   std::vector<double> ez;
+  std::vector<std::pair<pose::Pose, pose::Pose>> fitted;  // (estimate, truth) per e_z
+  std::vector<pose::Intrinsics> fitted_K;
   std::vector<const data::Sample*> samples;
   for (const auto& sample : ds.samples)
     if (instance_of(sample, tg.obj) != nullptr &&
@@ -418,7 +507,11 @@ pose::BiasCorrection compute_bias(const BiasOptions& o) {
   for (const data::Sample* sample : samples) {
     const data::Instance* inst = instance_of(*sample, tg.obj);
     const PoseEstimate e = est.estimate(render::load_image(sample->image_path), sample->K);
-    if (e.found()) ez.push_back(inst->pose.t.z() - e.best().pose.t.z());  // e_z = t_z gt - t_z est
+    if (e.found()) {
+      ez.push_back(inst->pose.t.z() - e.best().pose.t.z());  // e_z = t_z gt - t_z est
+      fitted.emplace_back(e.best().pose, inst->pose);
+      fitted_K.push_back(sample->K);
+    }
     bar.update(++n, 1, {});
   }
   bar.finish();
@@ -427,7 +520,20 @@ pose::BiasCorrection compute_bias(const BiasOptions& o) {
                              o.split + "'");
   pose::BiasCorrection b =
       pose::fit_z_bias(fs::path(tg.info->model_path).stem().string(), ez, o.bins);
-  pose::check_z_bias(b, ez, o.force);
+  // The poses' 2D and ADD errors without and with the fitted offset: it must not make them
+  // worse (pose/bias_correction.h).
+  pose::BiasEvidence evidence;
+  const Eigen::Matrix3Xd& V = est.mesh().vertices;
+  for (size_t i = 0; i < fitted.size(); ++i) {
+    const pose::Pose& truth = fitted[i].second;
+    const pose::Pose corrected = pose::apply_bias(b, fitted[i].first);
+    evidence.proj_before.push_back(
+        pose::reprojection_error_2d(fitted_K[i], V, fitted[i].first, truth));
+    evidence.proj_after.push_back(pose::reprojection_error_2d(fitted_K[i], V, corrected, truth));
+    evidence.add_before.push_back(pose::add_error(V, fitted[i].first, truth));
+    evidence.add_after.push_back(pose::add_error(V, corrected, truth));
+  }
+  pose::check_z_bias(b, ez, o.force, &evidence);
   if (!b.accepted)
     std::fprintf(stderr, "bias: warning: %s the fitted offset %.4f m: %s%s\n",
                  o.force ? "--force applies" : "refused", b.fitted_offset, b.reason.c_str(),

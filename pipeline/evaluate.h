@@ -16,7 +16,8 @@
 // "data" entry and to the end of metrics.md.
 //
 // Files written to out_dir: metrics.json, metrics.md (the table), curve_2d.svg,
-// curve_add.svg, confidence_scatter.svg, learning_curves.svg (when logs are given) and
+// curve_add.svg, confidence_scatter.svg, learning_<log>.svg per training log given (the
+// raw loss and its moving average), index.html (one page with all of it) and
 // overlays/ (the first `overlays` test images: estimate green, ground truth blue).
 #pragma once
 

@@ -2,6 +2,9 @@
 
 #include <cstdio>
 #include <filesystem>
+#include <string>
+#include <utility>
+#include <vector>
 
 #include "pipeline/svg_plot.h"
 #include "render/overlay.h"
@@ -59,12 +62,13 @@ nlohmann::ordered_json estimate_to_json(const std::string& image, const PoseEsti
 
 render::Image draw_estimate(const render::Image& image, const pose::Intrinsics& K,
                             const Eigen::Matrix3Xd& model_keypoints, const PoseEstimate& e,
-                            bool use_cullnet, const pose::Pose* truth) {
+                            bool use_cullnet, const pose::Pose* truth, bool others) {
   render::Image out = image;
-  for (size_t i = e.hypotheses.size(); i-- > 1;)
-    if (e.hypotheses[i].valid)
-      render::draw_box(out, pose::project(K, e.hypotheses[i].pose, model_keypoints),
-                       {150, 150, 150});
+  if (others)
+    for (size_t i = e.hypotheses.size(); i-- > 1;)
+      if (e.hypotheses[i].valid)
+        render::draw_box(out, pose::project(K, e.hypotheses[i].pose, model_keypoints),
+                         {150, 150, 150});
   if (truth) render::draw_box(out, pose::project(K, *truth, model_keypoints), {40, 90, 255}, 2);
   if (e.found()) {
     const PoseHypothesis& b = e.best();
@@ -74,6 +78,17 @@ render::Image draw_estimate(const render::Image& image, const pose::Intrinsics& 
     std::snprintf(text, sizeof text, "%s %.2f", use_cullnet ? "CULLNET" : "KPN",
                   std::isfinite(c) ? c : 0.0);
     render::draw_text(out, 4, 4, text, {255, 255, 0}, 2);
+  }
+  // The legend: one word per colour drawn, from the bottom-left corner (5x7 font, 6 px a
+  // character).
+  std::vector<std::pair<std::string, render::Rgb>> legend;
+  if (e.found()) legend.push_back({"ESTIMATE", {40, 230, 40}});
+  if (truth) legend.push_back({"TRUTH", {40, 90, 255}});
+  if (others && e.hypotheses.size() > 1) legend.push_back({"OTHER PROPOSALS", {150, 150, 150}});
+  int x = 4;
+  for (const auto& [word, color] : legend) {
+    render::draw_text(out, x, out.height - 11, word, color);
+    x += 6 * static_cast<int>(word.size() + 2);
   }
   return out;
 }

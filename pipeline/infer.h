@@ -27,11 +27,13 @@ struct InferOptions {
 nlohmann::ordered_json estimate_to_json(const std::string& image, const PoseEstimate& e,
                                         bool use_cullnet);
 
-// A copy of the image with every candidate's projected 3D box (grey), the chosen one
-// (green) and its confidence as text; `truth` (optional) drawn in blue.
+// A copy of the image with the chosen pose's projected 3D box (green) and its confidence
+// as text, `truth` (optional) in blue, the other candidates in grey when `others` is set,
+// and a legend along the bottom naming each colour drawn.
 render::Image draw_estimate(const render::Image& image, const pose::Intrinsics& K,
                             const Eigen::Matrix3Xd& model_keypoints, const PoseEstimate& e,
-                            bool use_cullnet, const pose::Pose* truth = nullptr);
+                            bool use_cullnet, const pose::Pose* truth = nullptr,
+                            bool others = false);
 
 // Runs the whole command: checks every image exists before loading networks; throws
 // std::invalid_argument naming a missing image or a bad camera string. Returns the JSON

@@ -86,7 +86,9 @@ struct CullTrainOptions {
   // Time budget in seconds from the call's start (< 0: none): the schedule is fitted to
   // it (above); a run still over it stops with a checkpoint and its weights.
   double max_seconds = -1;
-  WarmupWindow budget_warmup;  // steps skipped, then timed, before the plan
+  // Steps skipped, then timed, before the plan: CullNet's steps (128 patches) are long and
+  // even, so fewer than the KPN's.
+  WarmupWindow budget_warmup{3, 15};
   bool progress = true;
   std::function<void(std::vector<nn::NamedTensor>&)> gradient_hook;
   // Data parallelism (pipeline/distributed.h), as in train-kpn: batch_size is the global

@@ -52,7 +52,8 @@ BiasCorrection fit_z_bias(const std::string& object, const std::vector<double>& 
   return b;
 }
 
-void check_z_bias(BiasCorrection& b, const std::vector<double>& z_errors, bool force) {
+void check_z_bias(BiasCorrection& b, const std::vector<double>& z_errors, bool force,
+                  const BiasEvidence* evidence) {
   if (z_errors.empty()) throw std::invalid_argument("check_z_bias(" + b.object + "): no samples");
   b.fitted_offset = b.z_offset;
   std::vector<double> before, after;
@@ -73,6 +74,25 @@ void check_z_bias(BiasCorrection& b, const std::vector<double>& z_errors, bool f
                   "after)",
                   b.fitted_offset, b.median_abs_before, b.median_abs_after);
     b.reason = buf;
+  } else if (evidence != nullptr) {
+    const BiasEvidence& v = *evidence;
+    if (v.proj_before.size() != z_errors.size() || v.proj_after.size() != z_errors.size() ||
+        v.add_before.size() != z_errors.size() || v.add_after.size() != z_errors.size())
+      throw std::invalid_argument("check_z_bias(" + b.object +
+                                  "): evidence of another length than the errors");
+    const double p0 = median_of(v.proj_before), p1 = median_of(v.proj_after);
+    const double a0 = median_of(v.add_before), a1 = median_of(v.add_after);
+    if (p1 > p0) {
+      std::snprintf(buf, sizeof buf,
+                    "the offset %.4f m raises the median 2D error (%.2f px before, %.2f px after)",
+                    b.fitted_offset, p0, p1);
+      b.reason = buf;
+    } else if (a1 > a0) {
+      std::snprintf(buf, sizeof buf,
+                    "the offset %.4f m raises the median ADD (%.4f m before, %.4f m after)",
+                    b.fitted_offset, a0, a1);
+      b.reason = buf;
+    }
   }
   b.accepted = b.reason.empty();
   b.z_offset = (b.accepted || force) ? b.fitted_offset : 0.0;

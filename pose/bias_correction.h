@@ -7,8 +7,11 @@
 // hundred poses of a weak network, 400 bins hold one or two errors each and the "mode" can
 // land anywhere in the range (a demo run fitted -1.06 m on 200 validation images and took
 // 2D < 5 px to 0). `check_z_bias` therefore accepts an offset only when it makes the
-// median |e_z| of the samples it was fitted on smaller; otherwise the file records the
-// refusal and an offset of 0.
+// median |e_z| of the samples it was fitted on smaller and, given the poses' errors with
+// and without it, raises neither their median 2D reprojection error nor their median ADD
+// (another demo run's -0.245 m lowered the median |e_z| from 0.177 to 0.158 m and still
+// took 2D < 5 px from 2.8 % to 0); otherwise the file records the refusal and an offset
+// of 0.
 //
 // The offset is saved per object in a small JSON file (version 2; version 1 files, without
 // the last four keys, still load as accepted):
@@ -46,12 +49,20 @@ BiasCorrection fit_z_bias(const std::string& object, const std::vector<double>& 
 // Fewest samples check_z_bias accepts an offset from.
 constexpr long kMinBiasSamples = 20;
 
+// The fitting poses' errors without and with the fitted offset (same order, same length):
+// 2D reprojection (pixels) and ADD (metres), pose/metrics.h.
+struct BiasEvidence {
+  std::vector<double> proj_before, proj_after, add_before, add_after;
+};
+
 // Decides whether the fitted mode is applied: accepted when there are at least
 // kMinBiasSamples errors and subtracting the mode lowers their median absolute value
 // (the correction helps on the very poses it was fitted on). Fills fitted_offset, the two
 // medians, accepted and reason; a refused correction gets z_offset = 0. `force` applies
 // the mode anyway (the medians and the would-be reason are still recorded).
-void check_z_bias(BiasCorrection& bias, const std::vector<double>& z_errors, bool force = false);
+// With `evidence`, the offset must also not raise the median 2D error or the median ADD.
+void check_z_bias(BiasCorrection& bias, const std::vector<double>& z_errors, bool force = false,
+                  const BiasEvidence* evidence = nullptr);
 
 // t_z += z_offset.
 Pose apply_bias(const BiasCorrection& bias, const Pose& estimate);

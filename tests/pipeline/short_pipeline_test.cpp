@@ -5,6 +5,8 @@
 
 #include <filesystem>
 #include <fstream>
+#include <iterator>
+#include <string>
 
 #include "pipeline/evaluate.h"
 #include "pipeline/train_cull.h"
@@ -83,8 +85,28 @@ TEST(ShortPipeline, TrainCullBiasEvalWriteTheReport) {
   }
   EXPECT_GT(m["confidence_correlation"]["proposals"].get<int>(), 0);
   for (const char* f : {"metrics.md", "metrics.json", "curve_2d.svg", "curve_add.svg",
-                        "confidence_scatter.svg", "learning_curves.svg"})
+                        "confidence_scatter.svg", "learning_cullnet.svg", "index.html"})
     EXPECT_TRUE(fs::exists(eo.out_dir + "/" + f)) << f;
+  // index.html: every file it references exists, and it references the plots, the
+  // learning curve and both overlays; its table is the metrics table.
+  {
+    std::ifstream in(eo.out_dir + "/index.html");
+    const std::string html((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    int refs = 0, overlays = 0;
+    for (size_t at = html.find("src=\""); at != std::string::npos;
+         at = html.find("src=\"", at + 1)) {
+      const size_t end = html.find('"', at + 5);
+      ASSERT_NE(end, std::string::npos);
+      const std::string file = html.substr(at + 5, end - at - 5);
+      EXPECT_TRUE(fs::is_regular_file(eo.out_dir + "/" + file)) << file;
+      ++refs;
+      if (file.rfind("overlays/", 0) == 0) ++overlays;
+    }
+    EXPECT_EQ(refs, 4 + 2);
+    EXPECT_EQ(overlays, 2);
+    EXPECT_NE(html.find("<th>method</th>"), std::string::npos);
+    EXPECT_NE(html.find("<td>kpn-argmax</td>"), std::string::npos);
+  }
   EXPECT_EQ(
       std::distance(fs::directory_iterator(eo.out_dir + "/overlays"), fs::directory_iterator()), 2);
   std::ifstream md(eo.out_dir + "/metrics.md");

@@ -84,23 +84,23 @@ TEST(TrainKpnStage, ABudgetFitsThePlanAfterTheWarmupAndRecordsIt) {
   o.out_dir = root + "/run";
   o.width = 1.0 / 32;
   o.input_size = 64;
-  o.batch_size = 1;  // 4 steps per epoch, 40 in all: more than the 30-step warm-up
-  o.epochs_stage1 = 2;
-  o.epochs_stage2 = 8;
-  o.lr_steps = {5, 8};
+  o.batch_size = 1;  // 4 steps per epoch, 80 in all: more than the 60-step warm-up
+  o.epochs_stage1 = 4;
+  o.epochs_stage2 = 16;
+  o.lr_steps = {10, 16};
   o.workers = 1;
   o.progress = false;
   o.max_seconds = 1e6;  // everything fits: the epoch schedule is kept
   const KpnTrainResult r = train_kpn(o);
   EXPECT_TRUE(r.finished);
-  EXPECT_EQ(r.iterations, 40);
+  EXPECT_EQ(r.iterations, 80);
   const std::string ckpt = o.out_dir + "/kpn_checkpoint.cnt";
   const TrainCounters c = read_counters(nn::load_tensor_file(ckpt), ckpt, "kpn");
-  EXPECT_EQ(c.plan.iterations, 40);
-  EXPECT_EQ(c.plan.stage2_iteration, 8);
-  EXPECT_EQ(c.plan.lr_steps, (std::vector<int64_t>{20, 32}));
+  EXPECT_EQ(c.plan.iterations, 80);
+  EXPECT_EQ(c.plan.stage2_iteration, 16);
+  EXPECT_EQ(c.plan.lr_steps, (std::vector<int64_t>{40, 64}));
   EXPECT_FALSE(c.plan.scaled);
-  // The log says when the plan was fixed (after step 30) and what it is.
+  // The log says when the plan was fixed (after step 60) and what it is.
   std::ifstream in(o.out_dir + "/kpn_log.jsonl");
   std::string line, plan;
   int64_t at = -1;
@@ -110,8 +110,8 @@ TEST(TrainKpnStage, ABudgetFitsThePlanAfterTheWarmupAndRecordsIt) {
     if (j.contains("plan")) plan = j.at("plan"), at = j.at("iteration");
     if (j.contains("lr")) lr_last = j.at("lr");
   }
-  EXPECT_EQ(at, 30);
-  EXPECT_NE(plan.find("the epoch schedule fits: 40 iterations"), std::string::npos) << plan;
+  EXPECT_EQ(at, 60);
+  EXPECT_NE(plan.find("the epoch schedule fits: 80 iterations"), std::string::npos) << plan;
   EXPECT_NEAR(lr_last, o.lr * 0.01, 1e-12);  // both lr steps were applied
   fs::remove_all(root);
 }

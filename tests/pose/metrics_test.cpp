@@ -152,6 +152,30 @@ TEST(BiasCorrection, CheckAcceptsAHelpfulOffsetAndRefusesASpuriousOne) {
   EXPECT_FALSE(forced.accepted);
   EXPECT_DOUBLE_EQ(forced.z_offset, forced.fitted_offset);
 
+  // A mode that lowers the median |e_z| but raises the poses' median 2D error or ADD is
+  // refused too; one that lowers both is kept.
+  BiasEvidence worse{std::vector<double>(200, 2.0), std::vector<double>(200, 3.0),
+                     std::vector<double>(200, 0.05), std::vector<double>(200, 0.04)};
+  BiasCorrection w = fit_z_bias("cat", good);
+  check_z_bias(w, good, false, &worse);
+  EXPECT_FALSE(w.accepted);
+  EXPECT_DOUBLE_EQ(w.z_offset, 0.0);
+  EXPECT_NE(w.reason.find("raises the median 2D error (2.00 px before, 3.00 px after)"),
+            std::string::npos)
+      << w.reason;
+  worse.proj_after.assign(200, 1.5);
+  worse.add_after.assign(200, 0.06);
+  BiasCorrection w2 = fit_z_bias("cat", good);
+  check_z_bias(w2, good, false, &worse);
+  EXPECT_FALSE(w2.accepted);
+  EXPECT_NE(w2.reason.find("raises the median ADD"), std::string::npos) << w2.reason;
+  worse.add_after.assign(200, 0.03);
+  BiasCorrection better = fit_z_bias("cat", good);
+  check_z_bias(better, good, false, &worse);
+  EXPECT_TRUE(better.accepted) << better.reason;
+  worse.add_after.resize(3);
+  EXPECT_THROW(check_z_bias(better, good, false, &worse), std::invalid_argument);
+
   // Too few samples.
   std::vector<double> few(good.begin(), good.begin() + kMinBiasSamples - 1);
   BiasCorrection f = fit_z_bias("cat", few);
