@@ -4,15 +4,15 @@
 // Each distinct shape once, with `count` = how often it occurs, for forward (inference
 // mode, cached transforms), backward-data (training: Winograd transform included) and
 // backward-weights, and the training forward (fwd_train: nothing kept between calls, so
-// Winograd's weight transform and im2col's packing of W are included). Counters: GFLOPs = effective rate (direct-conv FLOPs /
-// time, whatever algorithm ran), pct_peak = GFLOPs / the FMA peak measured in this same
-// program with all threads (fma_peak/1 and fma_peak/0 = all threads report it). The label
-// names the algorithm. The *_cpu counters use process CPU time per thread instead of wall
-// time: on a shared machine that others load, they estimate the rate with a core per
-// thread (spinning at OpenMP barriers counts as busy, so they are not flattering).
-// darknet53_fpn_conv_sum runs all 75 convs of the network forward, as in one inference.
-// CULLNET_GEMM=eigen_product runs Eigen's product expression (weights packed in every
-// product, none kept in inference; nn/switches.h).
+// Winograd's weight transform and im2col's packing of W are included). Counters: GFLOPs = effective
+// rate (direct-conv FLOPs / time, whatever algorithm ran), pct_peak = GFLOPs / the FMA peak
+// measured in this same program with all threads (fma_peak/1 and fma_peak/0 = all threads report
+// it). The label names the algorithm. The *_cpu counters use process CPU time per thread instead of
+// wall time: on a shared machine that others load, they estimate the rate with a core per thread
+// (spinning at OpenMP barriers counts as busy, so they are not flattering). darknet53_fpn_conv_sum
+// runs all 75 convs of the network forward, as in one inference. CULLNET_GEMM=eigen_product runs
+// Eigen's product expression (weights packed in every product, none kept in inference;
+// nn/switches.h).
 //
 //   bench_conv --benchmark_format=json --benchmark_out=conv.json
 //   python3 bench/torch_conv_compare.py conv.json     # PyTorch on the same shapes

@@ -22,9 +22,8 @@ json read_json(const fs::path& path) {
   std::error_code ec;
   const uintmax_t bytes = fs::file_size(path, ec);
   if (!ec && bytes > kMaxJsonBytes)
-    throw DataError(path.string() + ": " + std::to_string(bytes) +
-                    " bytes, beyond the limit of " + std::to_string(kMaxJsonBytes) +
-                    " for a BOP JSON file (kMaxJsonBytes)");
+    throw DataError(path.string() + ": " + std::to_string(bytes) + " bytes, beyond the limit of " +
+                    std::to_string(kMaxJsonBytes) + " for a BOP JSON file (kMaxJsonBytes)");
   try {
     return json::parse(in);
   } catch (const json::exception& e) {

@@ -33,7 +33,9 @@ Eigen::Vector3d uniform_zone(const Eigen::Vector3d& up, double lo, double hi, Rn
   return s * (std::cos(phi) * e1 + std::sin(phi) * e2) + h * up;
 }
 
-bool full_sphere(const SynthOptions& o) { return o.elevation_min <= -90 && o.elevation_max >= 90; }
+bool full_sphere(const SynthOptions& o) {
+  return o.elevation_min <= -90 && o.elevation_max >= 90;
+}
 
 }  // namespace
 
@@ -59,14 +61,15 @@ SynthRange synth_range(const Eigen::Matrix3Xd& vertices, const SynthOptions& opt
     throw std::invalid_argument("synth: image size and focal lengths must be positive");
   if (!(opt.elevation_min >= -90 && opt.elevation_min < opt.elevation_max &&
         opt.elevation_max <= 90))
-    throw std::invalid_argument("synth: need -90 <= elevation_min < elevation_max <= 90 degrees, "
-                                "got " + std::to_string(opt.elevation_min) + ", " +
-                                std::to_string(opt.elevation_max));
+    throw std::invalid_argument(
+        "synth: need -90 <= elevation_min < elevation_max <= 90 degrees, "
+        "got " +
+        std::to_string(opt.elevation_min) + ", " + std::to_string(opt.elevation_max));
   if (opt.effects &&
-      !(opt.specular_min >= 0 && opt.specular_min <= opt.specular_max &&
-        opt.shininess_min > 0 && opt.shininess_min <= opt.shininess_max && opt.tint_max >= 0 &&
-        opt.tint_max < 1 && opt.blur_max >= 0 && opt.noise_max >= 0 &&
-        opt.jpeg_probability >= 0 && opt.jpeg_probability <= 1 && opt.jpeg_quality_min >= 1 &&
+      !(opt.specular_min >= 0 && opt.specular_min <= opt.specular_max && opt.shininess_min > 0 &&
+        opt.shininess_min <= opt.shininess_max && opt.tint_max >= 0 && opt.tint_max < 1 &&
+        opt.blur_max >= 0 && opt.noise_max >= 0 && opt.jpeg_probability >= 0 &&
+        opt.jpeg_probability <= 1 && opt.jpeg_quality_min >= 1 &&
         opt.jpeg_quality_min <= opt.jpeg_quality_max && opt.jpeg_quality_max <= 100))
     throw std::invalid_argument(
         "synth: look ranges must be ordered and non-negative (shininess > 0, tint < 1, "
@@ -105,9 +108,9 @@ SynthView sample_view(const Eigen::Vector3d& box_centre, const SynthRange& range
   // Rotation: the model-frame direction -s (s: where the camera sits) maps to the viewing
   // ray d through c; then a twist about d.
   const Eigen::Vector3d up = opt.up.normalized();
-  const Eigen::Vector3d s =
-      full_sphere(opt) ? uniform_sphere(rng)
-                       : uniform_zone(up, opt.elevation_min, opt.elevation_max, rng);
+  const Eigen::Vector3d s = full_sphere(opt)
+                                ? uniform_sphere(rng)
+                                : uniform_zone(up, opt.elevation_min, opt.elevation_max, rng);
   const Eigen::Vector3d d = c.normalized();
   Eigen::Matrix3d A, B;  // columns: orthonormal frames in model and camera coordinates
   A.col(2) = -s;
@@ -151,9 +154,8 @@ SynthLook sample_look(const SynthOptions& opt, Rng& rng) {
   look.blur_sigma = rng.uniform(0, opt.blur_max);
   look.noise_sigma = rng.uniform(0, opt.noise_max);
   const bool jpeg = rng.coin(opt.jpeg_probability);
-  const int q = opt.jpeg_quality_min +
-                static_cast<int>(rng.below(static_cast<uint64_t>(
-                    std::max(1, opt.jpeg_quality_max - opt.jpeg_quality_min + 1))));
+  const int q = opt.jpeg_quality_min + static_cast<int>(rng.below(static_cast<uint64_t>(std::max(
+                                           1, opt.jpeg_quality_max - opt.jpeg_quality_min + 1))));
   look.jpeg_quality = jpeg ? q : 0;
   look.noise_seed = rng.next();
   return look;

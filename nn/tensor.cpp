@@ -107,7 +107,9 @@ Tensor& Tensor::operator=(Tensor&& o) noexcept {
   return *this;
 }
 
-Tensor::~Tensor() { std::free(data_); }
+Tensor::~Tensor() {
+  std::free(data_);
+}
 
 void Tensor::resize(const Shape& shape) {
   const int64_t n = shape.numel();
@@ -126,10 +128,13 @@ void Tensor::zero() {
   if (numel_) std::memset(data_, 0, numel_ * sizeof(float));
 }
 
-void Tensor::fill(float v) { std::fill(data_, data_ + numel_, v); }
+void Tensor::fill(float v) {
+  std::fill(data_, data_ + numel_, v);
+}
 
 int64_t Tensor::dim4(int i) const {
-  if (shape_.rank() != 4) throw ShapeError("expected a rank-4 (N, C, H, W) tensor, got " + shape_.str());
+  if (shape_.rank() != 4)
+    throw ShapeError("expected a rank-4 (N, C, H, W) tensor, got " + shape_.str());
   return shape_[i];
 }
 

@@ -51,8 +51,7 @@ SchedulePlan refit_plan(const SchedulePlan& current, const SchedulePlan& full, i
 
 // Steps of the warm-up whose rate fit_plan uses, after `skip` steps that touch fresh
 // memory and run slower: measured from step skip to step skip + measure. The defaults are
-// the KPN's: its first ~25 steps ran at a third of the later rate (20 against 65-74
-// images/s in the demo, 2026-12-20), and a plan fitted on them was far too short.
+// the KPN's, past its slow first steps (docs/kernels.md, "Budget warm-up").
 struct WarmupWindow {
   int64_t skip = 30;
   int64_t measure = 30;

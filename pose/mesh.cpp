@@ -112,7 +112,8 @@ void require_ply_header_end(std::istream& in, const std::string& path) {
   std::string ext = path.size() >= 4 ? path.substr(path.size() - 4) : "";
   for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
   if (ext == ".ply" && head.compare(0, 3, "ply") != 0)
-    throw std::runtime_error("load_mesh: '" + path + "' does not start with \"ply\": not a PLY file");
+    throw std::runtime_error("load_mesh: '" + path +
+                             "' does not start with \"ply\": not a PLY file");
   if (head.compare(0, 3, "ply") != 0) return;
   // A line that is "end_header" (the spec's one spelling; "\r" of CRLF files allowed):
   // assimp does not take "end_header" inside another token (fuzz_mesh again, 43 s).
@@ -143,8 +144,8 @@ Mesh load_mesh(const std::string& path, double scale) {
   // ValidateDataStructure runs first and refuses a scene with faces of no index or
   // indices beyond their mesh: without it assimp's own later steps abort the process on
   // such a file (fuzz_mesh, tests/fuzz/regressions/mesh/off_face_cut_short_aborts_assimp).
-  const aiScene* scene = importer.ReadFile(
-      path, aiProcess_ValidateDataStructure | aiProcess_JoinIdenticalVertices);
+  const aiScene* scene =
+      importer.ReadFile(path, aiProcess_ValidateDataStructure | aiProcess_JoinIdenticalVertices);
   if (scene == nullptr || scene->mRootNode == nullptr) {
     throw std::runtime_error("load_mesh: cannot read '" + path + "': " + importer.GetErrorString());
   }

@@ -4,9 +4,9 @@
 
 #include <algorithm>
 #include <cstdio>
-#include <iterator>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <stdexcept>
@@ -15,11 +15,19 @@ namespace cullnet::render {
 
 namespace {
 
-uint32_t be16(const uint8_t* p) { return (uint32_t{p[0]} << 8) | p[1]; }
-uint32_t be32(const uint8_t* p) { return (be16(p) << 16) | be16(p + 2); }
+uint32_t be16(const uint8_t* p) {
+  return (uint32_t{p[0]} << 8) | p[1];
+}
+uint32_t be32(const uint8_t* p) {
+  return (be16(p) << 16) | be16(p + 2);
+}
 
-uint32_t le16(const uint8_t* p) { return uint32_t{p[0]} | (uint32_t{p[1]} << 8); }
-uint32_t le24(const uint8_t* p) { return le16(p) | (uint32_t{p[2]} << 16); }
+uint32_t le16(const uint8_t* p) {
+  return uint32_t{p[0]} | (uint32_t{p[1]} << 8);
+}
+uint32_t le24(const uint8_t* p) {
+  return le16(p) | (uint32_t{p[2]} << 16);
+}
 
 // The formats the datasets and backgrounds come in; OpenCV's other decoders (TIFF, BMP,
 // PPM, OpenEXR, ...) are not exposed to outside files.
@@ -95,7 +103,8 @@ Format declared_size(const std::vector<uint8_t>& b, uint32_t* width, uint32_t* h
 Image load_image(const std::string& path, bool grayscale) {
   std::ifstream in(path, std::ios::binary);
   if (!in) throw std::runtime_error("load_image: cannot open image file " + path);
-  std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(in)),
+                             std::istreambuf_iterator<char>());
   if (in.bad()) throw std::runtime_error("load_image: read error in " + path);
   return decode_image(bytes, path, grayscale);
 }
@@ -112,7 +121,8 @@ Image decode_image(const std::vector<uint8_t>& bytes, const std::string& source,
                              std::to_string(kMaxImagePixels) + " in all (kMaxImageSide)");
   cv::Mat m;
   try {
-    if (!bytes.empty()) m = cv::imdecode(bytes, grayscale ? cv::IMREAD_GRAYSCALE : cv::IMREAD_COLOR);
+    if (!bytes.empty())
+      m = cv::imdecode(bytes, grayscale ? cv::IMREAD_GRAYSCALE : cv::IMREAD_COLOR);
   } catch (const cv::Exception& e) {
     throw std::runtime_error("load_image: cannot read " + source + ": " + e.what());
   }

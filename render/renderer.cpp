@@ -32,7 +32,8 @@ void Renderer::render(const Image& background, const pose::Intrinsics& K,
     throw std::invalid_argument("Renderer: light direction must be non-zero and finite");
   if (!(light.shininess > 0) || !std::isfinite(light.shininess) || !std::isfinite(light.specular) ||
       !light.color.allFinite())
-    throw std::invalid_argument("Renderer: light shininess must be > 0, specular and colour finite");
+    throw std::invalid_argument(
+        "Renderer: light shininess must be > 0, specular and colour finite");
   if (!std::isfinite(K.fx) || !std::isfinite(K.fy) || !(K.fx > 0) || !(K.fy > 0))
     throw std::invalid_argument("Renderer: bad intrinsics fx=" + std::to_string(K.fx));
   const int W = background.width, H = background.height;
@@ -69,7 +70,8 @@ void Renderer::draw_object(int id, const RenderObject& obj, const pose::Intrinsi
   // equals MaskRasterizer's bit for bit.
   cam_.resize(3, V);
   for (Eigen::Index v = 0; v < V; ++v)
-    cam_.col(v) = to_camera(obj.pose, mesh.vertices(0, v), mesh.vertices(1, v), mesh.vertices(2, v));
+    cam_.col(v) =
+        to_camera(obj.pose, mesh.vertices(0, v), mesh.vertices(1, v), mesh.vertices(2, v));
   if (!cam_.allFinite())
     throw std::invalid_argument("Renderer: object " + std::to_string(id) +
                                 ": vertices or pose are not finite");
@@ -243,9 +245,9 @@ void add_noise(Image& image, double sigma, uint64_t seed) {
   uint64_t state = seed;
   for (uint8_t& v : image.data) {
     const uint64_t z = splitmix64(state);
-    const float sum = static_cast<float>((z & 0xFFFF) + ((z >> 16) & 0xFFFF) +
-                                         ((z >> 32) & 0xFFFF) + (z >> 48)) -
-                      2.0f * 65535.0f;
+    const float sum =
+        static_cast<float>((z & 0xFFFF) + ((z >> 16) & 0xFFFF) + ((z >> 32) & 0xFFFF) + (z >> 48)) -
+        2.0f * 65535.0f;
     v = static_cast<uint8_t>(std::clamp(v + sum * scale + 0.5f, 0.0f, 255.0f));
   }
 }

@@ -16,6 +16,8 @@ packages=(
   # its sanitizer and libFuzzer runtimes, and LLVM's OpenMP runtime with libarcher, which
   # tells ThreadSanitizer about OpenMP's synchronisation (libgomp cannot).
   clang libclang-rt-14-dev libomp-14-dev
+  # scripts/format.sh, which scripts/test.sh runs first.
+  clang-format
   # Photographs for synth/train-kpn --backgrounds (the paper uses SUN397 / PASCAL VOC, which
   # Debian does not ship): mate-backgrounds' nature/ folder is 12 photos; the Plasma
   # wallpapers add about 10 more photos among drawn art.

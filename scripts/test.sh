@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Builds cullnet five times and runs the tests in each build:
+# Checks the format (scripts/format.sh), then builds cullnet five times and runs the tests
+# in each build:
 #   build/release   Release (-O3, -march=native unless CULLNET_NATIVE=OFF): every test
 #   build/sanitize  AddressSanitizer + UndefinedBehaviorSanitizer (-O1 -g): every test
 #   build/portable  Release with CULLNET_NATIVE=OFF (x86-64 baseline, no AVX-512): test_nn,
@@ -28,7 +29,7 @@ for arg in "$@"; do
     --portable-only) only; do_portable=1 ;;
     --fuzz-only) only; do_fuzz=1 ;;
     --tsan-only) only; do_tsan=1 ;;
-    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
     *) echo "test.sh: unknown option $arg" >&2; exit 2 ;;
   esac
 done
@@ -50,6 +51,8 @@ export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-passive}
 
 mkdir -p build
 start=$(date +%s)
+echo "== format (scripts/format.sh)"
+scripts/format.sh
 if [ $do_release -eq 1 ]; then
   run_suite build/release -DCMAKE_BUILD_TYPE=Release
 fi

@@ -55,8 +55,10 @@ Eigen::Vector3d parse_up(const std::string& s) {
   std::istringstream in(s);
   if (!(in >> u.x() >> c1 >> u.y() >> c2 >> u.z()) || c1 != ',' || c2 != ',' || !in.eof() ||
       !(u.norm() > 0))
-    throw std::invalid_argument("--up: expected an axis (x, y, z, -x, -y, -z) or a non-zero "
-                                "vector ux,uy,uz, got \"" + s + "\"");
+    throw std::invalid_argument(
+        "--up: expected an axis (x, y, z, -x, -y, -z) or a non-zero "
+        "vector ux,uy,uz, got \"" +
+        s + "\"");
   return u;
 }
 

@@ -17,7 +17,6 @@ int main(int argc, char** argv) {
   cullnet::app::add_convert_darknet_command(app);
   cullnet::app::add_synth_command(app);
 
-
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -29,7 +29,9 @@ pid_t temporary_pid(const std::string& name, const std::string& base) {
 }
 
 // EPERM: the process exists but belongs to another user.
-bool running(pid_t pid) { return ::kill(pid, 0) == 0 || errno == EPERM; }
+bool running(pid_t pid) {
+  return ::kill(pid, 0) == 0 || errno == EPERM;
+}
 
 }  // namespace
 

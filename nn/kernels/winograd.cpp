@@ -675,8 +675,8 @@ void winograd_conv_backward_weights(const ConvGeometry& g, const float* x, const
 #pragma omp for schedule(static)
       for (int64_t co = 0; co < g.Cout; ++co)
         output_gradient_transform_block(g, dy, co, blk, D + co * Tb, g.Cout * Tb, mine);
-      // Z(xi) (Cout, Cin) += D(xi) (Cout, Tb) V(xi)^T (Tb, Cin); static: each thread keeps
-      // its xi (and their Z) across blocks.
+        // Z(xi) (Cout, Cin) += D(xi) (Cout, Tb) V(xi)^T (Tb, Cin); static: each thread keeps
+        // its xi (and their Z) across blocks.
 #pragma omp for schedule(static)
       for (int64_t xi = 0; xi < kWinogradPositions; ++xi)
         gemm(g.Cout, g.Cin, Tb, MatrixView::row_major(D + xi * g.Cout * Tb, Tb),

@@ -75,8 +75,8 @@ void require_at_most(const std::string& source, const std::string& key, double v
                                                     : format_double(v);
   };
   if (value > limit)
-    throw FormatError(source + ": metadata '" + key + "' = " + text(value) +
-                      " exceeds the limit " + text(limit));
+    throw FormatError(source + ": metadata '" + key + "' = " + text(value) + " exceeds the limit " +
+                      text(limit));
 }
 
 // Parameters scale with width^2, so the network a file rebuilds needs about
@@ -92,8 +92,8 @@ void require_plausible_size(const TensorFile& file, const std::string& source, d
     if (name.compare(0, optim.size(), optim) != 0) floats += static_cast<uint64_t>(t.numel());
   const double needed = width * width * params_at_width_1;
   if (needed / 2 > static_cast<double>(floats) + double(1 << 20))
-    throw FormatError(source + ": metadata 'width' = " + format_double(width) +
-                      " needs about " + std::to_string(static_cast<uint64_t>(needed)) +
+    throw FormatError(source + ": metadata 'width' = " + format_double(width) + " needs about " +
+                      std::to_string(static_cast<uint64_t>(needed)) +
                       " parameters, the file holds " + std::to_string(floats) + " floats");
 }
 

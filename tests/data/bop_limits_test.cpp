@@ -29,7 +29,9 @@ nlohmann::json read_json(const fs::path& p) {
   return nlohmann::json::parse(in);
 }
 
-void write_json(const fs::path& p, const nlohmann::json& j) { std::ofstream(p) << j.dump(); }
+void write_json(const fs::path& p, const nlohmann::json& j) {
+  std::ofstream(p) << j.dump();
+}
 
 bool contains(const std::string& s, const std::string& part) {
   return s.find(part) != std::string::npos;
@@ -42,8 +44,7 @@ TEST(BopLimits, JsonFileSize) {
   const fs::path gt = dir.path() / "train" / "000001" / "scene_gt.json";
   fs::resize_file(gt, kMaxJsonBytes + 1);
   const std::string e = error_of(dir.str());
-  EXPECT_TRUE(contains(e, gt.string() + ": 268435457 bytes, beyond the limit of 268435456"))
-      << e;
+  EXPECT_TRUE(contains(e, gt.string() + ": 268435457 bytes, beyond the limit of 268435456")) << e;
 }
 
 TEST(BopLimits, CameraImageSize) {
@@ -74,8 +75,9 @@ TEST(BopLimits, ObjectIds) {
   const Dataset ds = read_bop(dir.str(), "train");
   EXPECT_EQ(ds.samples.size(), 1u);
   ASSERT_FALSE(ds.summary.skipped.empty());
-  EXPECT_TRUE(contains(ds.summary.skipped[0], "\"obj_id\" = 10000000000.0 is not an integer in "
-                                              "0..999999"))
+  EXPECT_TRUE(contains(ds.summary.skipped[0],
+                       "\"obj_id\" = 10000000000.0 is not an integer in "
+                       "0..999999"))
       << ds.summary.skipped[0];
 }
 

@@ -86,7 +86,7 @@ TEST(SynthView, ElevationAndInPlaneRanges) {
   double lo = 90, hi = -90, twist_max = 0, mean_sin = 0;
   for (int i = 0; i < n; ++i) {
     const SynthView v = sample_view(Eigen::Vector3d::Zero(), range, opt, rng);
-    const Eigen::Vector3d d = v.pose.t.normalized();  // viewing ray, camera frame
+    const Eigen::Vector3d d = v.pose.t.normalized();        // viewing ray, camera frame
     const Eigen::Vector3d s = v.pose.R.transpose() * (-d);  // camera direction, model frame
     const double elevation = std::asin(s.y()) * deg;
     lo = std::min(lo, elevation), hi = std::max(hi, elevation);

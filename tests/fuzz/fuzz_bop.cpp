@@ -35,7 +35,8 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     const std::string r = cullnet::fuzz::scratch() + "/bop";
     fs::create_directories(r + "/models");
     fs::create_directories(r + "/train/000000/rgb");
-    for (int i = 0; i < 4; ++i) write_file(r + "/train/000000/rgb/00000" + std::to_string(i) + ".png", "");
+    for (int i = 0; i < 4; ++i)
+      write_file(r + "/train/000000/rgb/00000" + std::to_string(i) + ".png", "");
     return r;
   }();
   const std::vector<std::string> parts = cullnet::fuzz::split_at_nul(data, size);

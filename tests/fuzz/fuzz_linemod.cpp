@@ -16,7 +16,8 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     const std::string r = fuzz::scratch() + "/linemod";
     fs::create_directories(r + "/ape/JPEGImages");
     fs::create_directories(r + "/ape/labels");
-    for (int i = 0; i < 8; ++i) fuzz::write_file(r + "/ape/JPEGImages/00000" + std::to_string(i) + ".jpg", "");
+    for (int i = 0; i < 8; ++i)
+      fuzz::write_file(r + "/ape/JPEGImages/00000" + std::to_string(i) + ".jpg", "");
     // A 10 x 8 x 6 cm box, the size of LINEMOD's ape.
     pose::Mesh box;
     box.vertices.resize(3, 8);

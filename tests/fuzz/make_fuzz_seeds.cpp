@@ -94,8 +94,9 @@ void meshes() {
   seed("mesh", "tetra_obj",
        "\x01v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
        "o quad\nv 0 0 2\nv 1 0 2\nv 1 1 2\nv 0 1 2\nf 5 6 7 8\n");
-  seed("mesh", "tetra_off", "\x02OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n"
-                            "3 0 3 2\n3 1 2 3\n");
+  seed("mesh", "tetra_off",
+       "\x02OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n"
+       "3 0 3 2\n3 1 2 3\n");
   seed("mesh", "triangle_stl",
        "\x03solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
        "endloop\nendfacet\nendsolid t\n");

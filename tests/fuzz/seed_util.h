@@ -24,7 +24,9 @@ inline void seed(const std::string& target, const std::string& name, const std::
   std::ofstream(out_dir + "/" + target + "/" + name, std::ios::binary) << bytes;
 }
 
-inline std::string scratch(const std::string& name) { return out_dir + "/.scratch/" + name; }
+inline std::string scratch(const std::string& name) {
+  return out_dir + "/.scratch/" + name;
+}
 
 // main() of a seed generator: `program OUT`, then `write` with out_dir = OUT.
 inline int seed_main(int argc, char** argv, void (*write)()) {

@@ -48,7 +48,8 @@ TEST(NetworkLimits, KpnMetadata) {
   expect_refused(good, "width", "4.5", "'width' = 4.5 exceeds the limit 4");
   expect_refused(good, "input_size", "4128", "'input_size' = 4128 exceeds the limit 4096");
   expect_refused(good, "keypoints", "1025", "'keypoints' = 1025 exceeds the limit 1024");
-  expect_refused(good, "classes", "100000000000", "'classes' = 100000000000 exceeds the limit 1024");
+  expect_refused(good, "classes", "100000000000",
+                 "'classes' = 100000000000 exceeds the limit 1024");
 }
 
 TEST(NetworkLimits, CullNetMetadata) {
@@ -94,8 +95,7 @@ TEST(NetworkLimits, ParameterConstantsMatchTheNetworks) {
     KpnConfig k;
     k.width = w;
     KeypointProposalNet kpn(k);
-    EXPECT_GE(static_cast<double>(floats_of(kpn.collect())), w * w * kKpnParamsAtWidth1 / 2)
-        << w;
+    EXPECT_GE(static_cast<double>(floats_of(kpn.collect())), w * w * kKpnParamsAtWidth1 / 2) << w;
     CullNetConfig c;
     c.width = w;
     CullNetResNet cull(c);

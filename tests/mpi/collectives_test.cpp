@@ -113,14 +113,13 @@ TEST(Mpi, AverageGradientsBucketedAndReferenceAgreeExactly) {
   // Tensors of 5, 1, 37, 16, 3, 6 floats; one of at least half a bucket goes alone, in
   // place, the others are packed in order into buckets.
   const Case cases[] = {
-      {true, 4, 6},       // 1 float: every tensor alone
-      {true, 28, 5},      // 7 floats: 5, 37, 16, 6 alone, {1, 3} packed
-      {true, 64, 3},      // 16 floats: 37, 16 alone, {5, 1, 3, 6} packed
-      {true, 52, 4},      // 13 floats: 37, 16 alone, {5, 1, 3} and {6} packed
-      {true, 4 * 62, 2},  // 62 floats: 37 alone, {5, 1, 16, 3, 6} packed
-      {true, 4 * 75, 1},  // every tensor below half a bucket: one message
-      {true, 1 << 20, 1},
-      {false, 4, 6},  // reference: one message per tensor
+      {true, 4, 6},                       // 1 float: every tensor alone
+      {true, 28, 5},                      // 7 floats: 5, 37, 16, 6 alone, {1, 3} packed
+      {true, 64, 3},                      // 16 floats: 37, 16 alone, {5, 1, 3, 6} packed
+      {true, 52, 4},                      // 13 floats: 37, 16 alone, {5, 1, 3} and {6} packed
+      {true, 4 * 62, 2},                  // 62 floats: 37 alone, {5, 1, 16, 3, 6} packed
+      {true, 4 * 75, 1},                  // every tensor below half a bucket: one message
+      {true, 1 << 20, 1}, {false, 4, 6},  // reference: one message per tensor
   };
   for (const Case& c : cases) {
     CommunicatorOptions o = saved;

@@ -30,8 +30,8 @@ struct GradCheckResult {
 // `skip(i)`, when given, excludes points where f has a kink inside [-h, h] (ReLU at 0,
 // max-pool ties).
 inline GradCheckResult check_gradient(const std::function<double(const std::vector<double>&)>& f,
-                                      std::vector<double> theta,
-                                      const std::vector<float>& analytic, double h = 1e-4,
+                                      std::vector<double> theta, const std::vector<float>& analytic,
+                                      double h = 1e-4,
                                       const std::function<bool(size_t)>& skip = nullptr) {
   GradCheckResult r;
   EXPECT_EQ(theta.size(), analytic.size());
@@ -58,7 +58,9 @@ inline std::vector<float> random_floats(size_t n, uint32_t seed, float lo = -1, 
   return v;
 }
 
-inline std::vector<double> to_double(const float* p, size_t n) { return {p, p + n}; }
+inline std::vector<double> to_double(const float* p, size_t n) {
+  return {p, p + n};
+}
 
 // L = sum_i r_i y_i, accumulated in double.
 template <class T>

@@ -38,15 +38,30 @@ std::vector<uint8_t> png_header(uint32_t w, uint32_t h) {
 
 // SOI, an APP0 segment to skip, then SOF0 with the size.
 std::vector<uint8_t> jpeg_header(uint16_t w, uint16_t h) {
-  return {0xFF, 0xD8, 0xFF, 0xE0, 0x00, 0x04, 'J', 'F', 0xFF, 0xC0, 0x00, 0x11, 8,
-          static_cast<uint8_t>(h >> 8), static_cast<uint8_t>(h), static_cast<uint8_t>(w >> 8),
-          static_cast<uint8_t>(w), 3};
+  return {0xFF,
+          0xD8,
+          0xFF,
+          0xE0,
+          0x00,
+          0x04,
+          'J',
+          'F',
+          0xFF,
+          0xC0,
+          0x00,
+          0x11,
+          8,
+          static_cast<uint8_t>(h >> 8),
+          static_cast<uint8_t>(h),
+          static_cast<uint8_t>(w >> 8),
+          static_cast<uint8_t>(w),
+          3};
 }
 
 // RIFF container with a VP8X chunk: canvas size - 1 in 24 bits each.
 std::vector<uint8_t> webp_header(uint32_t w, uint32_t h) {
   std::vector<uint8_t> b = {'R', 'I', 'F', 'F', 30, 0, 0, 0, 'W', 'E', 'B', 'P',
-                            'V', 'P', '8', 'X', 10, 0, 0, 0, 0, 0, 0, 0};
+                            'V', 'P', '8', 'X', 10, 0, 0, 0, 0,   0,   0,   0};
   for (uint32_t v : {w - 1, h - 1})
     for (int i = 0; i < 3; ++i) b.push_back(static_cast<uint8_t>(v >> (8 * i)));
   return b;
@@ -55,9 +70,8 @@ std::vector<uint8_t> webp_header(uint32_t w, uint32_t h) {
 const std::string kSideLimit = "beyond the limit of 16384 per side and 134217728 in all";
 
 TEST(ImageLimits, SidePerFormat) {
-  for (const auto& bytes : {png_header(16385, 1), png_header(1, 0xFFFFFFFF),
-                            jpeg_header(20000, 8), jpeg_header(8, 65535),
-                            webp_header(16777216, 2)}) {
+  for (const auto& bytes : {png_header(16385, 1), png_header(1, 0xFFFFFFFF), jpeg_header(20000, 8),
+                            jpeg_header(8, 65535), webp_header(16777216, 2)}) {
     const std::string e = error_of(bytes);
     EXPECT_NE(e.find("hostile.img declares "), std::string::npos) << e;
     EXPECT_NE(e.find(kSideLimit), std::string::npos) << e;
@@ -66,8 +80,8 @@ TEST(ImageLimits, SidePerFormat) {
 
 TEST(ImageLimits, PixelCount) {
   // 12000 x 12000 is within the side limit, 144e6 pixels is not within 2^27.
-  for (const auto& bytes : {png_header(12000, 12000), jpeg_header(12000, 12000),
-                            webp_header(12000, 12000)}) {
+  for (const auto& bytes :
+       {png_header(12000, 12000), jpeg_header(12000, 12000), webp_header(12000, 12000)}) {
     const std::string e = error_of(bytes);
     EXPECT_NE(e.find("declares 12000x12000 pixels, " + kSideLimit), std::string::npos) << e;
   }
