@@ -59,6 +59,9 @@ fi
 if [ $do_sanitize -eq 1 ]; then
   # Sanitized builds are slow: tests read CULLNET_SANITIZED to shrink their sizes.
   export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1
+  # assimp's own leak on an OBJ face beyond the vertices (Mesh.FacesBeyondTheVertices...),
+  # suppressed with its reason in the file.
+  export LSAN_OPTIONS="suppressions=$PWD/tests/fuzz/lsan.supp"
   export CULLNET_SANITIZED=1
   run_suite build/sanitize -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCULLNET_SANITIZE=ON \
     -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g"
