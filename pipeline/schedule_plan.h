@@ -102,7 +102,6 @@ class BudgetFitter {
                            const SchedulePlan& plan) const;
 
   bool active() const { return budget_s_ >= 0; }
-  bool planned() const { return planned_; }
   bool spent(Clock::time_point now) const;
   double rate() const { return rate_; }  // steps/s behind the latest fit (0: none yet)
   double refit_interval_s() const;       // max(30 s, 2 % of the budget)
