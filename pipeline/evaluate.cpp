@@ -1,6 +1,7 @@
 #include "pipeline/evaluate.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -112,7 +113,7 @@ Target find_object(const data::Dataset& ds, int object_id, const std::string& ro
     throw std::invalid_argument("object " + std::to_string(t.obj) + " has no mesh in '" + root +
                                 "'");
   t.info = &it->second;
-  t.class_index = static_cast<int>(std::distance(ds.objects.begin(), it));
+  t.class_index = data::class_index(ds, t.obj);
   return t;
 }
 
@@ -192,8 +193,8 @@ void check_options(const EvalOptions& o) {
     if (k < 1) throw std::invalid_argument("eval: k must be >= 1, got " + std::to_string(k));
 }
 
-// The rows of the table: KPN argmax, then CullNet (with a CullNet) and RANSAC for each k;
-// each without and (with a bias file) with the bias correction.
+// The rows of the table: KPN argmax, then CullNet (with a CullNet), RANSAC and the oracle
+// for each k; each without and (with a bias file) with the bias correction.
 std::vector<Row> make_rows(const std::vector<int>& ks, bool with_cull, bool with_bias) {
   std::vector<Row> rows;
   auto add_row = [&](const std::string& m, int k) {
@@ -206,6 +207,7 @@ std::vector<Row> make_rows(const std::vector<int>& ks, bool with_cull, bool with
   for (int k : ks) {
     if (with_cull) add_row("cullnet", k);
     add_row("ransac", k);
+    add_row("oracle", k);
   }
   return rows;
 }
@@ -254,6 +256,10 @@ struct Tally {
   // CullNet's (NaN without one); the paper's Figure 1.
   std::vector<double> true_conf, kpn_conf, cull_conf;
   std::vector<double> latency_ms;  // per image
+  // Per image: how many cells the KPN argmax's cell is from the responsible one (the cell
+  // of its scale holding the projected centre; Chebyshev distance), and its 2D error.
+  std::vector<int> argmax_cell_distance;
+  std::vector<double> argmax_error_2d;
   // results.csv: per image the pose a user of PoseEstimator gets (CullNet's pick over the
   // largest k, or the KPN's argmax without CullNet; bias applied when given).
   std::vector<BopEstimate> bop;
@@ -293,6 +299,20 @@ int cullnet_pick(const std::vector<PoseHypothesis>& hyps, size_t n) {
     if (hyps[i].valid && (best < 0 || hyps[i].cullnet_confidence >
                                           hyps[static_cast<size_t>(best)].cullnet_confidence))
       best = static_cast<int>(i);
+  return best;
+}
+
+// The oracle: the valid one of the first n proposals nearest the truth in 2D error, which
+// no selection among them can beat (CullNet's headroom); -1: none.
+int oracle_pick(const EvalSetup& e, const data::Sample& sample,
+                const std::vector<PoseHypothesis>& hyps, size_t n, const pose::Pose& truth) {
+  int best = -1;
+  double best_error = kInf;
+  for (size_t i = 0; i < n; ++i) {
+    if (!hyps[i].valid) continue;
+    const double err = pose::reprojection_error_2d(sample.K, e.V, hyps[i].pose, truth);
+    if (err < best_error) best_error = err, best = static_cast<int>(i);
+  }
   return best;
 }
 
@@ -346,6 +366,20 @@ void add_bop_estimate(const EvalSetup& e, const data::Sample& sample,
   tally.bop.push_back(b);
 }
 
+// Chebyshev distance from the proposing cell of h to the responsible cell of its scale
+// (pose/proposals.h: the grid maps [0, W) onto the image's width); -1 when the centre
+// projects outside the image.
+int cell_distance(const EvalSetup& e, const data::Sample& sample, const PoseHypothesis& h,
+                  const pose::Pose& truth) {
+  const int64_t G = e.est.kpn_input_size() >> (5 - h.scale);  // S/32, S/16, S/8
+  const Eigen::Vector3d centre = e.est.model_keypoints().col(0);
+  const Eigen::Vector2d c = pose::project(sample.K, truth, centre);
+  const double x = c.x() / sample.width * static_cast<double>(G);
+  const double y = c.y() / sample.height * static_cast<double>(G);
+  if (!(x >= 0 && y >= 0 && x < static_cast<double>(G) && y < static_cast<double>(G))) return -1;
+  return std::max(std::abs(h.col - static_cast<int>(x)), std::abs(h.row - static_cast<int>(y)));
+}
+
 // One test image: its proposals (scored by CullNet when there is one), their confidences
 // for Figure 1, every method's pick for every k, the overlay when asked, and the latency.
 void evaluate_image(const EvalSetup& e, const data::Sample& sample, bool overlay, Tally& tally) {
@@ -363,6 +397,11 @@ void evaluate_image(const EvalSetup& e, const data::Sample& sample, bool overlay
   const ImageRecorder rec(e, sample, truth, tally);
   const bool any = !hyps.empty() && hyps[0].valid;
   rec.record("kpn-argmax", 1, any, any ? hyps[0].pose : pose::Pose{});
+  if (any) {
+    tally.argmax_cell_distance.push_back(cell_distance(e, sample, hyps[0], truth));
+    tally.argmax_error_2d.push_back(
+        pose::reprojection_error_2d(sample.K, e.V, hyps[0].pose, truth));
+  }
   for (int k : e.o.ks) {
     const size_t n = std::min(hyps.size(), static_cast<size_t>(k));
     if (e.with_cull) {
@@ -372,11 +411,36 @@ void evaluate_image(const EvalSetup& e, const data::Sample& sample, bool overlay
     }
     const RansacResult rr = ransac_pick(e, sample, hyps, n);
     rec.record("ransac", k, rr.pnp.ok, rr.pnp.pose);
+    const int nearest = oracle_pick(e, sample, hyps, n, truth);
+    rec.record("oracle", k, nearest >= 0,
+               nearest >= 0 ? hyps[static_cast<size_t>(nearest)].pose : pose::Pose{});
   }
   if (overlay) save_overlay(e, sample, img, hyps, truth);
   tally.latency_ms.push_back(tm.resize + tm.kpn + tm.decode + tm.epnp + tm.masks + tm.patches +
                              tm.cullnet);
   add_bop_estimate(e, sample, hyps, tally.latency_ms.back(), tally);
+}
+
+// The KPN argmax's cell against the responsible one, grouped by distance (0, 1, more),
+// with the median 2D error of each group: how much of the argmax's error is a cell that
+// the keypoint loss trains less or not at all (pipeline/kpn_loss.h, cell_radius).
+struct CellGroup {
+  const char* name;
+  int count = 0;
+  std::vector<double> errors;
+};
+
+std::array<CellGroup, 3> argmax_cell_groups(const Tally& t) {
+  std::array<CellGroup, 3> g = {CellGroup{"the responsible cell", 0, {}},
+                                CellGroup{"one cell off", 0, {}},
+                                CellGroup{"farther (or the centre off the image)", 0, {}}};
+  for (size_t i = 0; i < t.argmax_cell_distance.size(); ++i) {
+    const int d = t.argmax_cell_distance[i];
+    CellGroup& c = g[d == 0 ? 0 : d == 1 ? 1 : 2];
+    ++c.count;
+    c.errors.push_back(t.argmax_error_2d[i]);
+  }
+  return g;
 }
 
 // metrics.json's description of the run, ahead of its results.
@@ -393,6 +457,14 @@ nlohmann::ordered_json run_json(const EvalSetup& e, size_t images, size_t withou
   out["symmetric"] = e.tg.info->symmetric;
   out["bias_z_offset_m"] = e.bias;
   out["mean_latency_ms"] = mean(tally.latency_ms);
+  nlohmann::ordered_json cells = nlohmann::ordered_json::array();
+  for (const CellGroup& c : argmax_cell_groups(tally))
+    cells.push_back(
+        {{"cell", c.name},
+         {"images", c.count},
+         {"median_2d_px",
+          c.errors.empty() ? nlohmann::ordered_json() : nlohmann::ordered_json(median(c.errors))}});
+  out["argmax_cell"] = cells;
   if (e.with_bias)
     out["bias_correction"] = {{"z_offset_m", bias_file.z_offset},
                               {"fitted_offset_m", bias_file.fitted_offset},
@@ -506,6 +578,20 @@ std::string confidence_correlation(const Tally& t, bool with_cull, int kmax,
   return md + ".\n";
 }
 
+std::string argmax_cell_markdown(const Tally& t) {
+  if (t.argmax_cell_distance.empty()) return "";
+  std::string md = "\nKPN argmax's cell:";
+  const char* sep = " ";
+  for (const CellGroup& c : argmax_cell_groups(t)) {
+    char part[160];
+    std::snprintf(part, sizeof part, "%s%s in %d images (median 2D %s px)", sep, c.name, c.count,
+                  c.errors.empty() ? "-" : format_number(median(c.errors)).c_str());
+    md += part;
+    sep = "; ";
+  }
+  return md + ".\n";
+}
+
 // metrics.md's closing notes: images and latency, the bias correction, the data.
 std::string notes_markdown(const EvalSetup& e, size_t images, size_t without_object,
                            const pose::BiasCorrection& b, const Tally& t) {
@@ -523,6 +609,7 @@ std::string notes_markdown(const EvalSetup& e, size_t images, size_t without_obj
                   b.reason.c_str());
     md += line;
   }
+  md += argmax_cell_markdown(t);
   return md + "\nData: " + std::to_string(without_object) + " images of the split without object " +
          std::to_string(e.tg.obj) + " skipped. " + data::summary_line(e.ds) + "\n";
 }

@@ -25,12 +25,34 @@ int64_t channels_of(int64_t keypoints, int64_t C) {
 
 KpnLoss::KpnLoss(const KpnLossOptions& options) : options_(options) {
   set_stage(options.stage);
+  if (options.cell_radius < 0)
+    throw std::invalid_argument("KPN loss: cell radius must be >= 0, got " +
+                                std::to_string(options.cell_radius));
+  if (options.cell_radius > 0 && options.sigmoid_centre)
+    throw std::invalid_argument(
+        "KPN loss: neighbour cells (cell radius " + std::to_string(options.cell_radius) +
+        ") predict a centre outside themselves, which the sigmoid centre offset cannot; "
+        "use the free (linear) centre offset");
 }
 
 void KpnLoss::set_stage(int stage) {
   if (stage != 1 && stage != 2)
     throw std::invalid_argument("KPN loss stage must be 1 or 2, got " + std::to_string(stage));
   options_.stage = stage;
+}
+
+Eigen::Matrix2Xd KpnLoss::decode(const nn::Tensor& output, int64_t n, int64_t i, int64_t j,
+                                 double cell) const {
+  const int64_t C = output.c(), G = output.h(), plane = G * G, K = options_.keypoints;
+  const float* o = output.data() + n * C * plane + i * G + j;
+  Eigen::Matrix2Xd predicted(2, K);
+  for (int64_t k = 0; k < K; ++k) {
+    double x = o[(2 * k) * plane], y = o[(2 * k + 1) * plane];
+    if (k == 0 && options_.sigmoid_centre) x = sigmoid(x), y = sigmoid(y);  // the centre's
+    predicted(0, k) = (static_cast<double>(j) + x) * cell;
+    predicted(1, k) = (static_cast<double>(i) + y) * cell;
+  }
+  return predicted;
 }
 
 KpnScaleTargets KpnLoss::build_targets(const nn::Tensor& output,
@@ -65,55 +87,47 @@ KpnScaleTargets KpnLoss::build_targets(const nn::Tensor& output,
       if (!inst.keypoints.allFinite())
         throw std::invalid_argument("KPN loss: non-finite ground-truth keypoints");
       truth[static_cast<size_t>(n)].push_back(inst.keypoints);
-      // Responsible cell: the one containing the projected centre (keypoint 0).
+      // Responsible cell: the one containing the projected centre (keypoint 0); with
+      // cell_radius r, the cells within r of it too (header comment).
       const double gx = inst.keypoints(0, 0) / cell, gy = inst.keypoints(1, 0) / cell;
-      const int64_t j = static_cast<int64_t>(std::floor(gx));
-      const int64_t i = static_cast<int64_t>(std::floor(gy));
-      if (i < 0 || j < 0 || i >= G || j >= G) continue;  // centre outside the input
-      KpnScaleTargets::Cell c;
-      c.n = n, c.i = i, c.j = j, c.class_id = inst.class_id;
-      c.offsets.resize(2 * K);
-      for (int64_t k = 0; k < K; ++k) {
-        c.offsets[2 * k] = inst.keypoints(0, k) / cell - static_cast<double>(j);
-        c.offsets[2 * k + 1] = inst.keypoints(1, k) / cell - static_cast<double>(i);
+      const int64_t j0 = static_cast<int64_t>(std::floor(gx));
+      const int64_t i0 = static_cast<int64_t>(std::floor(gy));
+      if (i0 < 0 || j0 < 0 || i0 >= G || j0 >= G) continue;  // centre outside the input
+      const int64_t r = options_.cell_radius;
+      for (int64_t i = std::max<int64_t>(0, i0 - r); i <= std::min(G - 1, i0 + r); ++i) {
+        for (int64_t j = std::max<int64_t>(0, j0 - r); j <= std::min(G - 1, j0 + r); ++j) {
+          KpnScaleTargets::Cell c;
+          c.n = n, c.i = i, c.j = j, c.class_id = inst.class_id;
+          c.distance =
+              std::hypot(gx - (static_cast<double>(j) + 0.5), gy - (static_cast<double>(i) + 0.5));
+          if (i == i0 && j == j0) c.distance = -1;  // the responsible cell wins ties
+          c.offsets.resize(2 * K);
+          for (int64_t k = 0; k < K; ++k) {
+            c.offsets[2 * k] = inst.keypoints(0, k) / cell - static_cast<double>(j);
+            c.offsets[2 * k + 1] = inst.keypoints(1, k) / cell - static_cast<double>(i);
+          }
+          // c^ = eq. 1 averaged over the keypoints, predicted vs ground truth, in
+          // pixels.
+          c.confidence = pose::keypoint_confidence(decode(output, n, i, j, cell), inst.keypoints,
+                                                   {options_.alpha, options_.d_th});
+          auto [it, fresh] = index.emplace(std::make_tuple(n, i, j), t.cells.size());
+          if (fresh)
+            t.cells.push_back(std::move(c));
+          else if (c.distance <= t.cells[it->second].distance)
+            t.cells[it->second] = std::move(c);  // the later one of two equally near
+        }
       }
-      // c^ = eq. 1 averaged over the keypoints, predicted vs ground truth, in
-      // pixels.
-      const float* o = output.data();
-      const int64_t plane = G * G, base = n * C * plane + i * G + j;
-      Eigen::Matrix2Xd predicted(2, K);
-      for (int64_t k = 0; k < K; ++k) {
-        double x = o[base + (2 * k) * plane], y = o[base + (2 * k + 1) * plane];
-        if (k == 0) x = sigmoid(x), y = sigmoid(y);
-        predicted(0, k) = (static_cast<double>(j) + x) * cell;
-        predicted(1, k) = (static_cast<double>(i) + y) * cell;
-      }
-      c.confidence =
-          pose::keypoint_confidence(predicted, inst.keypoints, {options_.alpha, options_.d_th});
-      auto [it, fresh] = index.emplace(std::make_tuple(n, i, j), t.cells.size());
-      if (fresh)
-        t.cells.push_back(std::move(c));
-      else
-        t.cells[it->second] = std::move(c);
     }
   }
   if (options_.noobj_target == KpnConfidenceTarget::kPaper) {
     // Eq. 6 as the paper writes it: every cell's target is eq. 1 of its own keypoints.
-    const float* o = output.data();
     const int64_t plane = G * G, K = options_.keypoints;
     const pose::ConfidenceParams params{options_.alpha, options_.d_th};
     t.noobj_confidence.assign(static_cast<size_t>(N * plane), 0.f);
-    Eigen::Matrix2Xd predicted(2, K);
     for (int64_t n = 0; n < N; ++n) {
       if (truth[static_cast<size_t>(n)].empty()) continue;
       for (int64_t p = 0; p < plane; ++p) {
-        const int64_t i = p / G, j = p % G, base = n * C * plane + p;
-        for (int64_t k = 0; k < K; ++k) {
-          double x = o[base + (2 * k) * plane], y = o[base + (2 * k + 1) * plane];
-          if (k == 0) x = sigmoid(x), y = sigmoid(y);  // kpn_loss.h: the centre's offset
-          predicted(0, k) = (static_cast<double>(j) + x) * cell;
-          predicted(1, k) = (static_cast<double>(i) + y) * cell;
-        }
+        const Eigen::Matrix2Xd predicted = decode(output, n, p / G, p % G, cell);
         double c = 0;
         for (const Eigen::Matrix2Xd& g : truth[static_cast<size_t>(n)])
           if (g.cols() == K) c = std::max(c, pose::keypoint_confidence(predicted, g, params));
@@ -173,7 +187,7 @@ double kpn_scale_loss(const T* out, int64_t N, int64_t C, int64_t G, int64_t key
       // Eq. 5: keypoint offsets (sigmoid on the centre's).
       for (int64_t m = 0; m < 2 * keypoints; ++m) {
         const int64_t q = base + m * plane;
-        const bool squashed = m < 2;
+        const bool squashed = m < 2 && options.sigmoid_centre;
         const T x = squashed ? sigmoid(out[q]) : out[q];
         const T d = x - static_cast<T>(c.offsets[m]);
         pt += static_cast<double>(d * d);

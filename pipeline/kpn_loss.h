@@ -27,6 +27,16 @@
 // against the image's object (the best match when there are several), so a cell whose
 // keypoints happen to land on the object is not pushed to 0; kZero (YOLO-6D's form) uses
 // c^(b) = 0.
+// Neighbour cells (cell_radius r > 0, not in the paper): every cell within Chebyshev
+// distance r of an instance's responsible cell is an object cell too, in R with its own
+// offsets and its own c^, so that the keypoints of the cells around the object are trained
+// and a top-1 that lands one cell off still decodes good keypoints. Measured on the demo's
+// KPN (paper form, 500 test images): its argmax was the responsible cell in 117 (median 2D
+// 8.0 px), one cell off in 240 (19.2 px), farther in 143 (50.9 px); with r = 1 the median 2D
+// of the argmax went from 19.6 to 13.1 px (docs/accuracy.md, "Neighbour cells"). Such a cell's
+// centre lies outside it, so r > 0 needs the free centre offset (sigmoid_centre false):
+//   x_0 = o_0, y_0 = o_1 like the corners. A cell near two instances takes the nearer one
+// (its responsible cell first).
 // Staged schedule (paper: 50 + 50 epochs): stage 1 uses only L_pt and L_id (the
 // predictions are too poor for a meaningful confidence target), stage 2 all terms.
 #pragma once
@@ -66,10 +76,21 @@ struct KpnLossOptions {
   // kZero with lambda_obj 5 / lambda_noobj 30 is our default; the paper's loss is kPaper
   // with lambda_obj = lambda_noobj = 1 (`train-kpn --conf-loss paper`).
   KpnConfidenceTarget noobj_target = KpnConfidenceTarget::kZero;
+  // Object cells around each responsible cell (0: the paper's one cell), and the centre
+  // offset's decoding; it must match the network's KpnConfig::sigmoid_centre.
+  int64_t cell_radius = 0;
+  bool sigmoid_centre = true;
   int stage = 2;       // 1: L_pt + L_id; 2: all terms
   double alpha = 2.0;  // eq. 1 sharpness
   double d_th = 30.0;  // eq. 1 distance threshold, pixels of the network input
 };
+
+// The options with cell_radius r and the free centre offset it needs.
+inline KpnLossOptions with_neighbour_cells(int64_t r, KpnLossOptions o = {}) {
+  o.cell_radius = r;
+  o.sigmoid_centre = r == 0;
+  return o;
+}
 
 struct KpnLossTerms {
   double total = 0;         // L (weighted, stage applied)
@@ -88,8 +109,9 @@ struct KpnScaleTargets {
     Eigen::VectorXd offsets;      // (2n) target x^_0, y^_0, x^_1, ... in grid units
     double confidence = 0;        // c^ of eq. 1 (from the prediction, detached)
     int class_id = 0;
+    double distance = 0;  // from the cell's centre to the instance's centre, grid units
   };
-  std::vector<Cell> cells;  // responsible cells, unique (n, i, j)
+  std::vector<Cell> cells;  // object cells (responsible and neighbours), unique (n, i, j)
   // kPaper only: c^(b) of every cell (N, G, G), eq. 1 of the cell's predicted keypoints
   // against the image's objects (the best match), from the output the targets were built
   // from (detached); empty under kZero (c^(b) = 0).
@@ -119,6 +141,10 @@ class KpnLoss {
                                 int64_t input_size) const;
 
  private:
+  // (2, n) keypoints, pixels of the input, that cell (i, j) of image n predicts.
+  Eigen::Matrix2Xd decode(const nn::Tensor& output, int64_t n, int64_t i, int64_t j,
+                          double cell) const;
+
   KpnLossOptions options_;
   std::array<KpnScaleTargets, 3> targets_;
   std::array<nn::Tensor, 3> grads_;

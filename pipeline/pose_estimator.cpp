@@ -75,6 +75,7 @@ struct PoseEstimator::Impl {
     const auto& kc = kpn.kpn->config();
     layout.num_keypoints = static_cast<int>(kc.keypoints);
     layout.num_classes = static_cast<int>(kc.classes);
+    layout.sigmoid_centre = kc.sigmoid_centre;
     input_size = kc.input_size;
     if (kc.keypoints != 9)
       throw std::invalid_argument(kpn_path + ": a KPN with " + std::to_string(kc.keypoints) +
@@ -116,6 +117,9 @@ double PoseEstimator::object_diameter() const {
 }
 const Eigen::Matrix3Xd& PoseEstimator::model_keypoints() const {
   return impl_->info.keypoints;
+}
+int64_t PoseEstimator::kpn_input_size() const {
+  return impl_->input_size;
 }
 const pose::Mesh& PoseEstimator::mesh() const {
   return impl_->mesh;

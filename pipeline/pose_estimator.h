@@ -101,6 +101,7 @@ class PoseEstimator {
   double bias_offset() const;                       // metres added to t.z (0 without a bias file)
   double object_diameter() const;                   // metres, of the mesh
   const Eigen::Matrix3Xd& model_keypoints() const;  // (3, 9)
+  int64_t kpn_input_size() const;                   // S: the KPN's grids are S/32, S/16, S/8
   const pose::Mesh& mesh() const;                   // metres
 
  private:

@@ -159,7 +159,7 @@ PoseEstimator make_estimator(const CullTrainOptions& o, const data::Dataset& ds,
   eo.use_cullnet = false;
   eo.mesh_scale = oit->second.model_scale;
   eo.patch_size = static_cast<int>(o.patch_size);
-  eo.class_id = static_cast<int>(std::distance(ds.objects.begin(), oit));
+  eo.class_id = data::class_index(ds, oit->first);
   return PoseEstimator(o.kpn_weights, "", oit->second.model_path, eo);
 }
 

@@ -73,6 +73,8 @@ nn::models::KpnConfig network_config(const KpnTrainOptions& o, const data::Datas
   cfg.keypoints = 9;
   cfg.classes = static_cast<int64_t>(dataset.objects.size());
   cfg.width = o.width;
+  // Neighbour cells predict a centre outside themselves (pipeline/kpn_loss.h).
+  cfg.sigmoid_centre = o.loss.cell_radius == 0;
   cfg.validate();
   return cfg;
 }
@@ -174,6 +176,7 @@ class KpnTraining {
 KpnLossOptions loss_options(const KpnTrainOptions& o, const nn::models::KpnConfig& cfg) {
   KpnLossOptions lopt = o.loss;
   lopt.keypoints = cfg.keypoints;
+  lopt.sigmoid_centre = cfg.sigmoid_centre;
   return lopt;
 }
 

@@ -75,8 +75,12 @@ struct KpnTrainOptions {
   bool augment = true;
   std::string backgrounds;  // photo folder(s) for background replacement (data/background.h)
   double occlusion = 0.4;   // chance of pasting occluders over the object (0: never)
-  KpnLossOptions loss;      // keypoints and stage are set by the trainer
-  bool progress = true;     // progress bar on stderr
+  // keypoints, stage and sigmoid_centre are set by the trainer. The trainer's default is
+  // one ring of neighbour cells (cell_radius 1; 0 is the paper's single cell): on the demo's
+  // data, 3125 iterations, the argmax's median 2D error went from 19.6 to 13.1 px
+  // (docs/accuracy.md, "Neighbour cells").
+  KpnLossOptions loss = with_neighbour_cells(1);
+  bool progress = true;  // progress bar on stderr
   // Called with the network's tensors after backward, before the optimiser step (e.g. to
   // average gradients across processes).
   std::function<void(std::vector<nn::NamedTensor>&)> gradient_hook;

@@ -90,7 +90,7 @@ Eigen::Matrix2Xd decode_cell(const ScaleOutput& s, const KpnLayout& L, int i, in
   Eigen::Matrix2Xd kp(2, L.num_keypoints);
   for (int k = 0; k < L.num_keypoints; ++k) {
     double tx = at(s, 2 * k, i, j), ty = at(s, 2 * k + 1, i, j);
-    if (k == 0) {  // the centre is squashed into its cell
+    if (k == 0 && L.sigmoid_centre) {  // the centre is squashed into its cell
       tx = sigmoid(tx);
       ty = sigmoid(ty);
     }

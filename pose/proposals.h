@@ -10,6 +10,8 @@
 //   keypoint 0 (centre): x = (sigmoid(t_x) + j) / W * image_width,  y = (sigmoid(t_y) + i) / H *
 //   image_height keypoints 1..n-1:    x = (t_x + j) / W * image_width,           y = (t_y + i) / H
 //   * image_height confidence = sigmoid(logit), class scores = softmax(class logits).
+//   With KpnLayout::sigmoid_centre false (a network trained with neighbour cells,
+//   pipeline/kpn_loss.h) the centre is decoded like the others, without the sigmoid.
 // The grid maps [0, W) onto [0, image_width): targets and decoding use the same map, so pixel
 // coordinates are those of the camera model (pose/camera.h) with no added offset.
 // Proposals are ranked by confidence over all scales; the top k (6 by default) are kept,
@@ -29,8 +31,9 @@
 namespace cullnet::pose {
 
 struct KpnLayout {
-  int num_keypoints = 9;  // n
-  int num_classes = 1;    // c_cls
+  int num_keypoints = 9;       // n
+  int num_classes = 1;         // c_cls
+  bool sigmoid_centre = true;  // keypoint 0's offset through a sigmoid (KpnConfig)
   int channels() const { return 2 * num_keypoints + 1 + num_classes; }
 };
 

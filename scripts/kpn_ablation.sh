@@ -7,21 +7,26 @@
 # fixed number of iterations makes the result independent of how busy the machine is (only
 # the seconds change). Finished configurations are skipped.
 #
-# Usage: scripts/kpn_ablation.sh [--out DIR] [--cullnet BIN] NAME:ARGS...
+# Usage: scripts/kpn_ablation.sh [--out DIR] [--cullnet BIN] [--epochs S1,S2] NAME:ARGS...
 #   e.g. scripts/kpn_ablation.sh "adam3e-3:--optimizer adam --lr 3e-3" "sgd:--optimizer sgd"
+#   --epochs S1,S2: epochs of stage 1 and stage 2 instead of 1,9 (125 iterations each).
 # Needs the benchmark data: bash scripts/accuracy.sh demo --stop-after data
 set -uo pipefail
 cd "$(dirname "$0")/.."
 out=out/ablation
 bin=build/release/apps/cullnet
+epochs=1,9
 while [ $# -gt 0 ]; do
   case "$1" in
     --out) out=$2; shift 2 ;;
     --cullnet) bin=$2; shift 2 ;;
-    -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
+    --epochs) epochs=$2; shift 2 ;;
+    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
     *) break ;;
   esac
 done
+[[ "$epochs" =~ ^[0-9]+,[0-9]+$ ]] ||
+  { echo "kpn_ablation.sh: --epochs wants S1,S2 (two whole numbers), got '$epochs'" >&2; exit 2; }
 [ $# -gt 0 ] || { echo "kpn_ablation.sh: give at least one NAME:ARGS (see --help)" >&2; exit 2; }
 data=out/accuracy/data
 [ -f "$data/train_demo/.complete" ] && [ -f "$data/test/.complete" ] ||
@@ -45,7 +50,7 @@ for cfg in "$@"; do
   [[ " $args " == *" --width "* ]] || net+=(--width 0.125)
   [[ " $args " == *" --input-size "* ]] || net+=(--input-size 160)
   "$bin" train-kpn --data "$data/train_demo" --out "$d/kpn" "${net[@]}" \
-    --batch 8 --epochs-stage1 1 --epochs-stage2 9 --seed 1 --checkpoint-every 1000 --no-progress \
+    --batch 8 --epochs-stage1 "${epochs%,*}" --epochs-stage2 "${epochs#*,}" --seed 1 --checkpoint-every 1000 --no-progress \
     ${bg:+--backgrounds "$bg"} $args > "$d/train.log" 2>&1 || { echo "$name: train-kpn failed, see $d/train.log" >&2; continue; }
   t=$(date +%s)
   "$bin" eval --data "$data/test" --split test --kpn "$d/kpn/kpn.cnt" --k 1 --max-images 200 \

@@ -1,35 +1,32 @@
 #!/usr/bin/env bash
-# Checks the format (scripts/format.sh), then builds cullnet five times and runs the tests
+# Checks the format (scripts/format.sh), then builds cullnet four times and runs the tests
 # in each build:
 #   build/release   Release (-O3, -march=native unless CULLNET_NATIVE=OFF): every test
-#   build/sanitize  clang, AddressSanitizer + UndefinedBehaviorSanitizer (-O1): every test
-#   build/portable  Release with CULLNET_NATIVE=OFF (x86-64 baseline, no AVX-512): test_nn,
-#                   the kernels' code for other CPUs (Eigen's SSE panels, the fallbacks
-#                   of the intrinsics), which nothing else builds
+#   build/sanitize  clang, AddressSanitizer + UndefinedBehaviorSanitizer (-O1), and
+#                   CULLNET_NATIVE=OFF (x86-64 baseline, no AVX-512): every test, on the
+#                   kernels' code for other CPUs (Eigen's SSE panels, the fallbacks of the
+#                   intrinsics), which the release build does not compile
 #   build/fuzz      clang, ASan + UBSan + libFuzzer (CULLNET_FUZZ=ON): each fuzz target of
 #                   tests/fuzz for a fixed number of inputs, and every kept regression input
 #   build/tsan      clang, ThreadSanitizer (CULLNET_TSAN=ON): the tests of test_nn and
 #                   test_pipeline that run threads (docs/robustness.md)
-# Usage: scripts/test.sh [--release-only] [--sanitize-only] [--portable-only] [--fuzz-only]
-#                        [--tsan-only]
+# Usage: scripts/test.sh [--release-only] [--sanitize-only] [--fuzz-only] [--tsan-only]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 jobs=$(nproc)
 do_release=1
 do_sanitize=1
-do_portable=1
 do_fuzz=1
 do_tsan=1
-only() { do_release=0; do_sanitize=0; do_portable=0; do_fuzz=0; do_tsan=0; }
+only() { do_release=0; do_sanitize=0; do_fuzz=0; do_tsan=0; }
 for arg in "$@"; do
   case "$arg" in
     --release-only) only; do_release=1 ;;
     --sanitize-only) only; do_sanitize=1 ;;
-    --portable-only) only; do_portable=1 ;;
     --fuzz-only) only; do_fuzz=1 ;;
     --tsan-only) only; do_tsan=1 ;;
-    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
     *) echo "test.sh: unknown option $arg" >&2; exit 2 ;;
   esac
 done
@@ -64,21 +61,13 @@ if [ $do_sanitize -eq 1 ]; then
   export LSAN_OPTIONS="suppressions=$PWD/tests/fuzz/lsan.supp"
   export CULLNET_SANITIZED=1
   # Clang with line tables only: it compiles the sanitized sources in about 40 % less time
-  # than GCC with -g (docs/robustness.md, "CI time").
+  # than GCC with -g (docs/robustness.md, "CI time"). Portable code (no -march=native):
+  # the one build of the other CPUs' kernel paths, which once hid a static_assert that held
+  # only for AVX-512's panel width; a separate portable build of test_nn took 185 s of CI.
   run_suite build/sanitize -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_BUILD_TYPE=RelWithDebInfo \
-    -DCULLNET_SANITIZE=ON -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -gline-tables-only"
-fi
-if [ $do_portable -eq 1 ]; then
-  # (Without it, a static_assert that held only for AVX-512's panel width went unnoticed.)
-  dir=build/portable
-  echo "== configure $dir (CULLNET_NATIVE=OFF)"
-  cmake -S . -B "$dir" -DCULLNET_BUILD_BENCH=OFF -DCMAKE_BUILD_TYPE=Release -DCULLNET_NATIVE=OFF \
-    > "$dir.configure.log" 2>&1 || { cat "$dir.configure.log"; exit 1; }
-  echo "== build $dir (test_nn)"
-  cmake --build "$dir" -j"$jobs" --target test_nn
-  echo "== test $dir (test_nn)"
+    -DCULLNET_SANITIZE=ON -DCULLNET_NATIVE=OFF \
+    -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -gline-tables-only"
   unset CULLNET_SANITIZED
-  "$dir/tests/test_nn"
 fi
 if [ $do_fuzz -eq 1 ]; then
   dir=build/fuzz

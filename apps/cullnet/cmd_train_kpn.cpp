@@ -98,6 +98,12 @@ void add_train_kpn_command(CLI::App& app) {
       ->check(CLI::IsMember({"zero", "paper"}))
       ->capture_default_str();
   cmd->add_option("--lambda-id", o->loss.lambda_id, "Class loss weight")->capture_default_str();
+  cmd->add_option("--cell-radius", o->loss.cell_radius,
+                  "Train the keypoints and confidence of every cell within this many cells "
+                  "of the responsible one too (0: the paper's one cell; > 0 decodes the "
+                  "centre without the sigmoid; docs/accuracy.md, \"Neighbour cells\")")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 8));
   cmd->add_flag("!--no-progress", o->progress, "No progress bar");
   auto benchmark = std::make_shared<int>(0);
   cmd->add_option(

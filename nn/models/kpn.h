@@ -42,6 +42,11 @@ struct KpnConfig {
   int64_t keypoints = 9;     // n: the 8 box corners and the centroid
   int64_t classes = 1;       // c
   double width = 1.0;        // channel multiplier; 1.0 is the paper's network
+  // How the centre keypoint's offset is decoded (pose/proposals.h): true, the paper's
+  // sigmoid, which keeps the centre inside its cell; false, a free offset like the corners',
+  // which neighbour cells need to predict the centre (pipeline/kpn_loss.h, cell_radius).
+  // Files without the metadata key are the sigmoid form.
+  bool sigmoid_centre = true;
 
   int64_t output_channels() const { return 2 * keypoints + 1 + classes; }
   int64_t channels(int64_t cfg_channels) const;  // max(1, round(cfg_channels * width))

@@ -110,11 +110,15 @@ Metadata merged(Metadata base, const Metadata& extra) {
 }  // namespace
 
 Metadata kpn_metadata(const KpnConfig& c) {
-  return {{"arch", kKpnArch},
-          {"width", format_double(c.width)},
-          {"input_size", std::to_string(c.input_size)},
-          {"keypoints", std::to_string(c.keypoints)},
-          {"classes", std::to_string(c.classes)}};
+  Metadata m = {{"arch", kKpnArch},
+                {"width", format_double(c.width)},
+                {"input_size", std::to_string(c.input_size)},
+                {"keypoints", std::to_string(c.keypoints)},
+                {"classes", std::to_string(c.classes)}};
+  // Written only for the non-default form, so that a paper-form network's file is the
+  // same as before the key existed.
+  if (!c.sigmoid_centre) m["centre_offset"] = "linear";
+  return m;
 }
 
 Metadata cullnet_metadata(const CullNetConfig& c) {
@@ -132,6 +136,12 @@ KpnConfig kpn_config_from_metadata(const Metadata& m, const std::string& source)
   c.input_size = parse_int(m, "input_size", source);
   c.keypoints = parse_int(m, "keypoints", source);
   c.classes = parse_int(m, "classes", source);
+  if (auto it = m.find("centre_offset"); it != m.end()) {
+    if (it->second != "linear" && it->second != "sigmoid")
+      throw FormatError(source + ": metadata 'centre_offset' = '" + it->second +
+                        "', expected 'sigmoid' or 'linear'");
+    c.sigmoid_centre = it->second == "sigmoid";
+  }
   require_at_most(source, "width", c.width, kMaxWidth);
   require_at_most(source, "input_size", double(c.input_size), double(kMaxInputSize));
   require_at_most(source, "keypoints", double(c.keypoints), double(kMaxKeypoints));

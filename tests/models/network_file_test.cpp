@@ -120,6 +120,23 @@ TEST(NetworkFile, MetadataErrors) {
   EXPECT_TRUE(contains(broken("input_size", &hundred), "multiple of 32"));
   EXPECT_TRUE(contains(broken("arch", &other), "w.cnt: arch 'resnet'"));
   EXPECT_THROW(cullnet_config_from_metadata(good, "w.cnt"), FormatError);
+  // The centre offset's decoding: absent (files before the key) is the paper's sigmoid.
+  EXPECT_EQ(good.count("centre_offset"), 0u);
+  EXPECT_TRUE(kpn_config_from_metadata(good, "f").sigmoid_centre);
+  KpnConfig linear;
+  linear.sigmoid_centre = false;
+  EXPECT_EQ(kpn_metadata(linear).at("centre_offset"), "linear");
+  EXPECT_FALSE(kpn_config_from_metadata(kpn_metadata(linear), "f").sigmoid_centre);
+  const std::string sig = "sigmoid", tanh_name = "tanh";
+  EXPECT_TRUE(kpn_config_from_metadata(
+                  [&] {
+                    Metadata m = good;
+                    m["centre_offset"] = sig;
+                    return m;
+                  }(),
+                  "f")
+                  .sigmoid_centre);
+  EXPECT_TRUE(contains(broken("centre_offset", &tanh_name), "'centre_offset' = 'tanh'"));
 
   // A file of another kind: load_network names the file and the arch.
   const std::string path = test::temp_path("unknown_arch.cnt");

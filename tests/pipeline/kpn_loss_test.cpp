@@ -193,6 +193,100 @@ TEST(KpnLoss, PerfectPredictionHasOnlyTheConfidenceTerm) {
   EXPECT_NEAR(moved.keypoints, 1.0, 1e-6);
 }
 
+// Neighbour cells (cell_radius 1, free centre offset): the gradient check, with the centre
+// channels now linear.
+TEST(KpnLoss, NeighbourCellsGradientMatchesFiniteDifferences) {
+  const auto instances = make_instances(5);
+  KpnLossOptions o = options(2);
+  o.cell_radius = 1;
+  o.sigmoid_centre = false;
+  KpnLoss loss(o);
+  for (int64_t G : {2, 4, 8}) {
+    SCOPED_TRACE("grid " + std::to_string(G));
+    expect_gradient_matches(loss, random_output(G, static_cast<uint32_t>(G * 23)), instances);
+  }
+}
+
+// One object in cell (1, 2) of a 4x4 grid: with radius 1 the 3x3 block around it are object
+// cells, each with offsets from its own corner (the centre's too, so outside [0, 1) for
+// the neighbours); at the grid's edge the block is cut. The output reproducing cell (0, 1)'s
+// targets with the linear centre has no keypoint error there.
+TEST(KpnLoss, NeighbourCellsHaveTheirOwnOffsets) {
+  const int64_t G = 4, cell = kInput / G;
+  KpnInstance inst;
+  inst.keypoints.resize(2, kKeypoints);
+  inst.keypoints << 2.5 * cell, 3.0 * cell, 1.0 * cell, 1.25 * cell, 0.5 * cell, 2.0 * cell;
+  KpnLossOptions o = options(2);
+  o.cell_radius = 1;
+  o.sigmoid_centre = false;
+  nn::Tensor out({1, kC, G, G});
+  out.fill(0);
+  const KpnScaleTargets t = KpnLoss(o).build_targets(out, {{inst}}, kInput);
+  ASSERT_EQ(t.cells.size(), 9u);
+  const KpnScaleTargets::Cell* c01 = nullptr;
+  for (const auto& c : t.cells) {
+    EXPECT_LE(std::abs(c.i - 1), 1);
+    EXPECT_LE(std::abs(c.j - 2), 1);
+    EXPECT_NEAR(c.offsets[0], 2.5 - static_cast<double>(c.j), 1e-12);
+    EXPECT_NEAR(c.offsets[1], 1.25 - static_cast<double>(c.i), 1e-12);
+    EXPECT_NEAR(c.offsets[2], 3.0 - static_cast<double>(c.j), 1e-12);
+    if (c.i == 0 && c.j == 1) c01 = &c;
+  }
+  ASSERT_NE(c01, nullptr);
+  for (int64_t m = 0; m < 2 * kKeypoints; ++m)
+    out.at(0, m, 0, 1) = static_cast<float>(c01->offsets[m]);
+  const KpnScaleTargets t2 = KpnLoss(o).build_targets(out, {{inst}}, kInput);
+  for (const auto& c : t2.cells) {
+    if (c.i == 0 && c.j == 1) {
+      EXPECT_NEAR(c.confidence, 1.0, 1e-6);  // its keypoints are exact
+    }
+  }
+  // A grid of 2 cuts the block to the cells that exist.
+  nn::Tensor small({1, kC, 2, 2});
+  small.fill(0);
+  EXPECT_EQ(KpnLoss(o).build_targets(small, {{inst}}, kInput).cells.size(), 4u);
+  // Radius 0 keeps the paper's single responsible cell.
+  o.cell_radius = 0;
+  EXPECT_EQ(KpnLoss(o).build_targets(out, {{inst}}, kInput).cells.size(), 1u);
+}
+
+// Two objects one cell apart share neighbours: each shared cell goes to the nearer object,
+// and each responsible cell keeps its own object.
+TEST(KpnLoss, NeighbourCellOfTwoObjectsTakesTheNearer) {
+  const int64_t G = 8, cell = kInput / G;
+  auto object = [&](double x, double y, int cls) {
+    KpnInstance inst;
+    inst.keypoints.resize(2, kKeypoints);
+    for (int k = 0; k < kKeypoints; ++k)
+      inst.keypoints(0, k) = x * cell, inst.keypoints(1, k) = y * cell;
+    inst.class_id = cls;
+    return inst;
+  };
+  KpnLossOptions o = options(2);
+  o.cell_radius = 1;
+  o.sigmoid_centre = false;
+  nn::Tensor out({1, kC, G, G});
+  out.fill(0);
+  // A in cell (3, 3) near its right edge, B in cell (3, 4) near its right edge too.
+  const KpnScaleTargets t =
+      KpnLoss(o).build_targets(out, {{object(3.9, 3.5, 0), object(4.9, 3.5, 1)}}, kInput);
+  EXPECT_EQ(t.cells.size(), 12u);  // columns 2..5 of rows 2..4
+  for (const auto& c : t.cells) {
+    const int want = c.j <= 3 ? 0 : 1;  // cell (., 3) is A's own; (., 4) is B's own
+    EXPECT_EQ(c.class_id, want) << "cell " << c.i << ", " << c.j;
+  }
+}
+
+// Neighbour cells cannot be trained through the sigmoid centre: refused.
+TEST(KpnLoss, NeighbourCellsNeedTheFreeCentre) {
+  KpnLossOptions o = options(2);
+  o.cell_radius = 1;
+  EXPECT_THROW(KpnLoss{o}, std::invalid_argument);
+  o.cell_radius = -1;
+  o.sigmoid_centre = false;
+  EXPECT_THROW(KpnLoss{o}, std::invalid_argument);
+}
+
 TEST(KpnLoss, BadInputIsRejected) {
   KpnLoss loss(options(2));
   nn::Tensor o0 = random_output(2, 1), o1 = random_output(4, 2), o2 = random_output(8, 3);

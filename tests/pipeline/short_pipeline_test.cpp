@@ -57,8 +57,35 @@ TEST(ShortPipeline, TrainCullBiasEvalWriteTheReport) {
   eo.progress = false;
   const auto m = evaluate(eo);
   EXPECT_EQ(m["images"], 3);
-  // argmax, cullnet x 2 k, ransac x 2 k; each with and without bias correction.
-  ASSERT_EQ(m["results"].size(), 10u);
+  // argmax, cullnet x 2 k, ransac x 2 k, oracle x 2 k; each with and without bias
+  // correction.
+  ASSERT_EQ(m["results"].size(), 14u);
+  // The oracle picks, among the same top k, the proposal nearest the truth: at every 2D
+  // threshold it is at least as good as CullNet's pick and (k >= 1) the argmax.
+  auto row = [&](const std::string& method, int k, bool bias) {
+    for (const auto& r : m["results"])
+      if (r["method"] == method && r["k"] == k && r["bias_correction"] == bias) return r;
+    ADD_FAILURE() << "no row " << method << " k " << k;
+    return m["results"][0];
+  };
+  for (int k : {1, 3}) {
+    const auto oracle = row("oracle", k, false), cull = row("cullnet", k, false);
+    const auto argmax = row("kpn-argmax", 1, false);
+    for (size_t t = 0; t < 41; ++t) {
+      EXPECT_GE(oracle["curve_2d"]["accuracy"][t].get<double>(),
+                cull["curve_2d"]["accuracy"][t].get<double>())
+          << "k " << k << " " << t << " px";
+      EXPECT_GE(oracle["curve_2d"]["accuracy"][t].get<double>(),
+                argmax["curve_2d"]["accuracy"][t].get<double>())
+          << "k " << k << " " << t << " px";
+    }
+  }
+  EXPECT_EQ(row("oracle", 1, false)["median_2d_px"], row("kpn-argmax", 1, false)["median_2d_px"]);
+  // The argmax's cell against the responsible one: three groups that count every image.
+  ASSERT_EQ(m["argmax_cell"].size(), 3u);
+  int counted = 0;
+  for (const auto& g : m["argmax_cell"]) counted += g["images"].get<int>();
+  EXPECT_EQ(counted, 3);
   for (const auto& r : m["results"]) {
     for (const char* key :
          {"acc_2d_5px", "acc_2d_10px", "acc_2d_20px", "acc_add_10", "acc_add_30", "acc_5cm5deg"}) {

@@ -68,6 +68,31 @@ TEST_F(TrainKpn, KeypointLossFallsAndFilesAreWritten) {
   EXPECT_DOUBLE_EQ(log[0]["kp"].get<double>(), r.losses[0].keypoints);
 }
 
+// Neighbour cells (--cell-radius): the loss falls, every cell around the object is trained,
+// and the weights say the centre is decoded without the sigmoid (a paper-form run writes
+// no such key, as before it existed).
+TEST_F(TrainKpn, NeighbourCellsWriteTheFreeCentre) {
+  KpnTrainOptions o = base("neighbours");
+  o.batch_size = 4;
+  o.augment = false;
+  o.epochs_stage1 = 12;
+  o.epochs_stage2 = 0;
+  o.loss.cell_radius = 1;
+  const KpnTrainResult r = train_kpn(o);
+  EXPECT_LT(r.losses.back().keypoints, 0.7 * r.losses.front().keypoints);
+  const nn::TensorFile f = nn::load_tensor_file(r.weights_path);
+  EXPECT_EQ(f.metadata.at("centre_offset"), "linear");
+  // 1 instance per image, up to 9 object cells on each of the grids 2, 4 and 8.
+  EXPECT_GT(r.losses.back().responsible, 4 * 3);
+  EXPECT_EQ(KpnTrainOptions{}.loss.cell_radius, 1);  // the trainer's default
+  KpnTrainOptions paper = base("paper_cells");
+  paper.loss.cell_radius = 0;
+  paper.epochs_stage1 = 1;
+  paper.epochs_stage2 = 0;
+  EXPECT_EQ(nn::load_tensor_file(train_kpn(paper).weights_path).metadata.count("centre_offset"),
+            0u);
+}
+
 // A run interrupted after 5 steps and resumed from its last checkpoint produces the same
 // losses, bit for bit, as a run that was never interrupted.
 TEST_F(TrainKpn, ResumeIsExact) {

@@ -81,6 +81,15 @@ TEST(Proposals, DecodeCellFollowsTheContract) {
   EXPECT_NEAR(top[0].confidence, 0.9, 1e-6);
   EXPECT_EQ(top[0].class_id, 2);
   EXPECT_NEAR(top[0].class_score, std::exp(3.0) / (std::exp(3.0) + 2.0), 1e-6);
+  // The free centre offset (a network trained with neighbour cells) skips the sigmoid.
+  KpnLayout free = L;
+  free.sigmoid_centre = false;
+  set(out, H, W, 0, 2, 3, -0.5);
+  const Eigen::Matrix2Xd kf = decode_cell(s, free, 2, 3, iw, ih);
+  EXPECT_NEAR(kf(0, 0), (-0.5 + 3) / W * iw, 1e-9);
+  EXPECT_NEAR(kf(1, 0), (logit(0.75) + 2) / H * ih, 1e-4);
+  EXPECT_NEAR(kf(0, 1), kp(0, 1), 1e-9);
+  EXPECT_NEAR(top_k_proposals({s}, free, o)[0].keypoints(0, 0), kf(0, 0), 1e-9);
 }
 
 TEST(Proposals, FastTopKEqualsDecodeAllThenSelect) {
