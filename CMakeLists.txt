@@ -12,6 +12,11 @@ option(CULLNET_MPI "Data-parallel training over MPI when MPI is found" ON)
 # The two robustness builds of scripts/test.sh (docs/robustness.md), both with clang:
 option(CULLNET_FUZZ "Only the libraries the loaders need and the libFuzzer targets (tests/fuzz), with ASan + UBSan" OFF)
 option(CULLNET_TSAN "Build with ThreadSanitizer (with clang's libomp, whose libarcher annotates OpenMP)" OFF)
+# Precompiled headers (the standard library, Eigen and, for the tests, GoogleTest) in every
+# target: CI's sanitized and TSan builds use them (scripts/test.sh; docs/robustness.md, "CI
+# time"). Off by default, so that the Release build still checks that each file includes
+# what it uses.
+option(CULLNET_PCH "Precompiled headers in every library and test target" OFF)
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
@@ -126,6 +131,21 @@ endif()
 if(CULLNET_BUILD_BENCH)
   find_package(benchmark REQUIRED)
   add_subdirectory(bench)
+endif()
+
+if(CULLNET_PCH)
+  set(CULLNET_PCH_HEADERS <algorithm> <array> <cmath> <cstdint> <functional> <map> <memory>
+      <sstream> <stdexcept> <string> <vector> <Eigen/Core> <Eigen/Dense>)
+  foreach(t cullnet_nn cullnet_pose cullnet_render cullnet_data cullnet_pipeline cullnet)
+    if(TARGET ${t})
+      target_precompile_headers(${t} PRIVATE ${CULLNET_PCH_HEADERS})
+    endif()
+  endforeach()
+  foreach(suite nn models pose render data pipeline cli)  # tests/CMakeLists.txt
+    if(TARGET test_${suite})
+      target_precompile_headers(test_${suite} PRIVATE ${CULLNET_PCH_HEADERS} <gtest/gtest.h>)
+    endif()
+  endforeach()
 endif()
 
 # Installation and the find_package(cullnet) package config (cmake/install.cmake).

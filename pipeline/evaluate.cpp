@@ -256,6 +256,7 @@ struct Tally {
   // CullNet's (NaN without one); the paper's Figure 1.
   std::vector<double> true_conf, kpn_conf, cull_conf;
   std::vector<double> latency_ms;  // per image
+  EstimateTimings stage_ms;        // summed over the images, per stage of the estimate
   // Per image: how many cells the KPN argmax's cell is from the responsible one (the cell
   // of its scale holding the projected centre; Chebyshev distance), and its 2D error.
   std::vector<int> argmax_cell_distance;
@@ -416,6 +417,9 @@ void evaluate_image(const EvalSetup& e, const data::Sample& sample, bool overlay
                nearest >= 0 ? hyps[static_cast<size_t>(nearest)].pose : pose::Pose{});
   }
   if (overlay) save_overlay(e, sample, img, hyps, truth);
+  EstimateTimings& sum = tally.stage_ms;
+  sum.resize += tm.resize, sum.kpn += tm.kpn, sum.decode += tm.decode, sum.epnp += tm.epnp;
+  sum.masks += tm.masks, sum.patches += tm.patches, sum.cullnet += tm.cullnet;
   tally.latency_ms.push_back(tm.resize + tm.kpn + tm.decode + tm.epnp + tm.masks + tm.patches +
                              tm.cullnet);
   add_bop_estimate(e, sample, hyps, tally.latency_ms.back(), tally);
@@ -457,6 +461,12 @@ nlohmann::ordered_json run_json(const EvalSetup& e, size_t images, size_t withou
   out["symmetric"] = e.tg.info->symmetric;
   out["bias_z_offset_m"] = e.bias;
   out["mean_latency_ms"] = mean(tally.latency_ms);
+  const double n = std::max<double>(1, static_cast<double>(tally.latency_ms.size()));
+  const EstimateTimings& st = tally.stage_ms;
+  out["mean_stage_ms"] = {{"resize", st.resize / n},  {"kpn", st.kpn / n},
+                          {"decode", st.decode / n},  {"epnp", st.epnp / n},
+                          {"masks", st.masks / n},    {"patches", st.patches / n},
+                          {"cullnet", st.cullnet / n}};
   nlohmann::ordered_json cells = nlohmann::ordered_json::array();
   for (const CellGroup& c : argmax_cell_groups(tally))
     cells.push_back(
@@ -595,9 +605,15 @@ std::string argmax_cell_markdown(const Tally& t) {
 // metrics.md's closing notes: images and latency, the bias correction, the data.
 std::string notes_markdown(const EvalSetup& e, size_t images, size_t without_object,
                            const pose::BiasCorrection& b, const Tally& t) {
-  char corr[256];
-  std::snprintf(corr, sizeof corr, "\n%zu test images; mean latency %.1f ms per image.\n", images,
-                mean(t.latency_ms));
+  char corr[512];
+  const double n = std::max<double>(1, static_cast<double>(t.latency_ms.size()));
+  const EstimateTimings& st = t.stage_ms;
+  std::snprintf(corr, sizeof corr,
+                "\n%zu test images; mean latency %.1f ms per image (resize %.1f, KPN %.1f, "
+                "decode %.2f, EPnP %.2f, masks %.1f, patches %.1f, CullNet %.1f; reading the "
+                "image file and the metrics not included).\n",
+                images, mean(t.latency_ms), st.resize / n, st.kpn / n, st.decode / n, st.epnp / n,
+                st.masks / n, st.patches / n, st.cullnet / n);
   std::string md = corr;
   if (e.with_bias) {
     char line[400];

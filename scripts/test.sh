@@ -64,8 +64,9 @@ if [ $do_sanitize -eq 1 ]; then
   # than GCC with -g (docs/robustness.md, "CI time"). Portable code (no -march=native):
   # the one build of the other CPUs' kernel paths, which once hid a static_assert that held
   # only for AVX-512's panel width; a separate portable build of test_nn took 185 s of CI.
+  # Precompiled headers: 12 % less CPU for this build (docs/robustness.md).
   run_suite build/sanitize -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_BUILD_TYPE=RelWithDebInfo \
-    -DCULLNET_SANITIZE=ON -DCULLNET_NATIVE=OFF \
+    -DCULLNET_SANITIZE=ON -DCULLNET_NATIVE=OFF -DCULLNET_PCH=ON \
     -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -gline-tables-only"
   unset CULLNET_SANITIZED
 fi
@@ -103,6 +104,7 @@ if [ $do_tsan -eq 1 ]; then
   dir=build/tsan
   echo "== configure $dir (CULLNET_TSAN=ON)"
   cmake -S . -B "$dir" -DCMAKE_CXX_COMPILER=clang++ -DCULLNET_TSAN=ON -DCULLNET_BUILD_BENCH=OFF \
+    -DCULLNET_PCH=ON \
     -DCMAKE_BUILD_TYPE=RelWithDebInfo \
     -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -gline-tables-only" \
     > "$dir.configure.log" 2>&1 || { cat "$dir.configure.log"; exit 1; }

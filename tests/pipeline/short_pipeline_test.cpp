@@ -81,6 +81,13 @@ TEST(ShortPipeline, TrainCullBiasEvalWriteTheReport) {
     }
   }
   EXPECT_EQ(row("oracle", 1, false)["median_2d_px"], row("kpn-argmax", 1, false)["median_2d_px"]);
+  // The latency's stages add up to it.
+  double stages = 0;
+  for (const auto& [name, ms] : m["mean_stage_ms"].items()) stages += ms.get<double>();
+  EXPECT_EQ(m["mean_stage_ms"].size(), 7u);
+  EXPECT_NEAR(stages, m["mean_latency_ms"].get<double>(),
+              1e-9 * (1 + m["mean_latency_ms"].get<double>()));
+  EXPECT_GT(m["mean_stage_ms"]["kpn"].get<double>(), 0);
   // The argmax's cell against the responsible one: three groups that count every image.
   ASSERT_EQ(m["argmax_cell"].size(), 3u);
   int counted = 0;
