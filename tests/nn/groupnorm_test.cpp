@@ -171,8 +171,11 @@ TEST(GroupNorm, FusedMatchesSeparateLayers) {
       expect_close(e.residual ? fused.forward(x, r) : fused.forward(x), *y, 1e-6, name + " y");
       const Tensor& g = e.relu ? relu.backward(dy) : dy;  // == dL/dr
       expect_close(fused.backward(dy), plain.backward(add.backward(g)), 1e-6, name + " dx");
-      expect_close(fused.weight.grad, plain.weight.grad, 1e-6, name + " dgamma");
-      expect_close(fused.bias.grad, plain.bias.grad, 1e-6, name + " dbeta");
+      // dgamma and dbeta are float sums over N * H * W (1150 terms at 2x32x23x25) whose
+      // terms cancel, summed in another order by each path: the portable sanitized build
+      // (clang -O1, no AVX-512) differed by 1.06e-6 of the largest one, so 4e-6.
+      expect_close(fused.weight.grad, plain.weight.grad, 4e-6, name + " dgamma");
+      expect_close(fused.bias.grad, plain.bias.grad, 4e-6, name + " dbeta");
       if (e.residual) expect_close(fused.residual_grad(), g, 0.0, name + " dr");
     }
 }
