@@ -42,8 +42,8 @@ void KpnLoss::set_stage(int stage) {
 }
 
 Eigen::Matrix2Xd KpnLoss::decode(const nn::Tensor& output, int64_t n, int64_t i, int64_t j,
-                                 double cell) const {
-  const int64_t C = output.c(), G = output.h(), plane = G * G, K = options_.keypoints;
+                                 double cell, int64_t K) const {
+  const int64_t C = output.c(), G = output.h(), plane = G * G;
   const float* o = output.data() + n * C * plane + i * G + j;
   Eigen::Matrix2Xd predicted(2, K);
   for (int64_t k = 0; k < K; ++k) {
@@ -108,7 +108,7 @@ KpnScaleTargets KpnLoss::build_targets(const nn::Tensor& output,
           }
           // c^ = eq. 1 averaged over the keypoints, predicted vs ground truth, in
           // pixels.
-          c.confidence = pose::keypoint_confidence(decode(output, n, i, j, cell), inst.keypoints,
+          c.confidence = pose::keypoint_confidence(decode(output, n, i, j, cell, K), inst.keypoints,
                                                    {options_.alpha, options_.d_th});
           auto [it, fresh] = index.emplace(std::make_tuple(n, i, j), t.cells.size());
           if (fresh)
@@ -127,7 +127,7 @@ KpnScaleTargets KpnLoss::build_targets(const nn::Tensor& output,
     for (int64_t n = 0; n < N; ++n) {
       if (truth[static_cast<size_t>(n)].empty()) continue;
       for (int64_t p = 0; p < plane; ++p) {
-        const Eigen::Matrix2Xd predicted = decode(output, n, p / G, p % G, cell);
+        const Eigen::Matrix2Xd predicted = decode(output, n, p / G, p % G, cell, K);
         double c = 0;
         for (const Eigen::Matrix2Xd& g : truth[static_cast<size_t>(n)])
           if (g.cols() == K) c = std::max(c, pose::keypoint_confidence(predicted, g, params));

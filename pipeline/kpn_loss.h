@@ -141,9 +141,9 @@ class KpnLoss {
                                 int64_t input_size) const;
 
  private:
-  // (2, n) keypoints, pixels of the input, that cell (i, j) of image n predicts.
-  Eigen::Matrix2Xd decode(const nn::Tensor& output, int64_t n, int64_t i, int64_t j,
-                          double cell) const;
+  // (2, K) keypoints, pixels of the input, that cell (i, j) of image n predicts.
+  Eigen::Matrix2Xd decode(const nn::Tensor& output, int64_t n, int64_t i, int64_t j, double cell,
+                          int64_t K) const;
 
   KpnLossOptions options_;
   std::array<KpnScaleTargets, 3> targets_;
