@@ -1,8 +1,11 @@
 #include "pipeline/train_cull.h"
 
+#include <omp.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <exception>
 #include <map>
 #include <memory>
 
@@ -230,21 +233,63 @@ bool propose(const CullTrainOptions& o, PoseEstimator& estimator, const data::Sa
   return !ti.proposals.empty();
 }
 
-// The KPN's proposals of every training image of the object, once.
-std::vector<TrainImage> propose_all(const CullTrainOptions& o, const data::Dataset& ds, int obj,
+// The KPN's proposals of every training image of the object, once. The images are
+// independent, so each thread takes whole images with its own estimator and one thread in
+// its layers: a batch-1 KPN forward at the trained widths keeps two threads busy poorly
+// (docs/kernels.md, "train-cull's KPN pass"). Each image's result depends on it alone, so
+// the pass gives the same proposals with any number of threads.
+std::vector<TrainImage> propose_all(const CullTrainOptions& o, const data::Dataset& ds,
+                                    std::map<int, data::ObjectInfo>::const_iterator oit,
                                     PoseEstimator& estimator, int& fallback) {
-  std::vector<TrainImage> images;
+  std::vector<TrainImage> slots;
   for (size_t s = 0; s < ds.samples.size(); ++s) {
-    const data::Sample& sample = ds.samples[s];
     const data::Instance* inst = nullptr;
-    for (const auto& i : sample.instances)
-      if (i.obj_id == obj) inst = &i;
+    for (const auto& i : ds.samples[s].instances)
+      if (i.obj_id == oit->first) inst = &i;
     if (inst == nullptr) continue;
     TrainImage ti;
     ti.sample = static_cast<int>(s);
     ti.truth = inst->pose;
-    if (propose(o, estimator, sample, s, ti, fallback)) images.push_back(std::move(ti));
+    slots.push_back(std::move(ti));
   }
+  std::vector<char> kept(slots.size(), 0);
+  const int n = static_cast<int>(slots.size());
+  const int threads = std::max(1, std::min(omp_get_max_threads(), n));
+  std::exception_ptr error;
+  int fallbacks = 0;
+#pragma omp parallel num_threads(threads) reduction(+ : fallbacks)
+  {
+    omp_set_num_threads(1);  // the layers' own regions inside this thread
+    std::unique_ptr<PoseEstimator> own;
+    PoseEstimator* e = &estimator;
+    try {
+      if (omp_get_thread_num() > 0) {
+        own = std::make_unique<PoseEstimator>(make_estimator(o, ds, oit));
+        e = own.get();
+      }
+    } catch (...) {
+#pragma omp critical(cull_propose_error)
+      if (!error) error = std::current_exception();
+      e = nullptr;
+    }
+#pragma omp for schedule(dynamic, 4)
+    for (int i = 0; i < n; ++i) {
+      if (e == nullptr) continue;
+      try {
+        const size_t s = static_cast<size_t>(slots[static_cast<size_t>(i)].sample);
+        kept[static_cast<size_t>(i)] =
+            propose(o, *e, ds.samples[s], s, slots[static_cast<size_t>(i)], fallbacks) ? 1 : 0;
+      } catch (...) {
+#pragma omp critical(cull_propose_error)
+        if (!error) error = std::current_exception();
+      }
+    }
+  }
+  if (error) std::rethrow_exception(error);
+  fallback += fallbacks;
+  std::vector<TrainImage> images;
+  for (size_t i = 0; i < slots.size(); ++i)
+    if (kept[i]) images.push_back(std::move(slots[i]));
   if (images.empty())
     throw std::runtime_error("train-cull: the KPN gave no valid pose on any image of '" +
                              o.dataset + "/" + o.split + "'");
@@ -363,7 +408,7 @@ CullTraining::CullTraining(const CullTrainOptions& o, std::chrono::steady_clock:
       budgeted_(!stored_.empty() || o.max_seconds >= 0),
       sgd_(tensors_, optimiser_options(o, stored_, budgeted_)),
       counters_(checkpoint_.start(o.resume, tensors_, sgd_, at_.comm)),
-      images_(propose_all(o, ds_, oit_->first, estimator_, fallback_images_)),
+      images_(propose_all(o, ds_, oit_, estimator_, fallback_images_)),
       per_epoch_(steps_per_epoch(o, images_, at_.comm, plan_, per_epoch_patches_)),
       full_(epoch_plan(per_epoch_, o.epochs, -1, {o.lr_step})),
       schedule_(stored_.empty() ? full_ : stored_),

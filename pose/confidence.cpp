@@ -48,14 +48,21 @@ double calibrated_confidence(const Intrinsics& K, const Eigen::Matrix3Xd& vertic
                              const ConfidenceParams& params) {
   check(params);
   if (vertices.cols() == 0) throw std::invalid_argument("calibrated_confidence: no vertices");
-  const Eigen::Matrix3Xd Pp = (proposed.R * vertices).colwise() + proposed.t;
-  const Eigen::Matrix3Xd Pt = (truth.R * vertices).colwise() + truth.t;
+  // One pass over the vertices, nothing allocated: training calls this for every patch
+  // of every step, and two fresh (3, V) matrices per call went mostly to page faults
+  // (docs/kernels.md, "train-cull's KPN pass").
+  const Eigen::Matrix3d Rp = proposed.R, Rt = truth.R;
+  const Eigen::Vector3d tp = proposed.t, tt = truth.t;
+  const double inv_d = 1.0 / params.d_th, inv_norm = 1.0 / std::expm1(params.alpha);
   double sum = 0;
   for (Eigen::Index i = 0; i < vertices.cols(); ++i) {
-    if (!(Pp(2, i) > 0) || !(Pt(2, i) > 0)) continue;
-    const double du = K.fx * (Pp(0, i) / Pp(2, i) - Pt(0, i) / Pt(2, i));
-    const double dv = K.fy * (Pp(1, i) / Pp(2, i) - Pt(1, i) / Pt(2, i));
-    sum += c_of(std::hypot(du, dv), params);  // eq. 2-3
+    const Eigen::Vector3d v = vertices.col(i);
+    const Eigen::Vector3d p = Rp * v + tp, q = Rt * v + tt;
+    if (!(p.z() > 0) || !(q.z() > 0)) continue;
+    const double du = K.fx * (p.x() / p.z() - q.x() / q.z());
+    const double dv = K.fy * (p.y() / p.z() - q.y() / q.z());
+    const double D = std::sqrt(du * du + dv * dv);
+    if (D < params.d_th) sum += std::expm1(params.alpha * (1.0 - D * inv_d)) * inv_norm;  // eq. 1-3
   }
   return sum / static_cast<double>(vertices.cols());
 }

@@ -1,6 +1,7 @@
 #include "pipeline/train_cull.h"
 
 #include <gtest/gtest.h>
+#include <omp.h>
 
 #include <filesystem>
 #include <fstream>
@@ -126,6 +127,26 @@ TEST_F(TrainCull, TargetsSpanZeroToOne) {
   o.out_dir += "_proposals";
   const CullTrainResult p = train_cull(o);
   EXPECT_LT(p.target_max, 0.9);
+}
+
+// The KPN pass runs one image per thread: any thread count gives the same proposals, so
+// the same targets, to the last bit.
+TEST_F(TrainCull, KpnPassIsTheSameWithAnyThreadCount) {
+  CullTrainOptions o = base("threads1");
+  o.max_iterations = 0;
+  const int threads = omp_get_max_threads();
+  omp_set_num_threads(1);
+  const CullTrainResult one = train_cull(o);
+  omp_set_num_threads(std::max(2, threads));
+  o.out_dir = root_ + "/threads2";
+  const CullTrainResult two = train_cull(o);
+  omp_set_num_threads(threads);
+  EXPECT_EQ(one.images, two.images);
+  EXPECT_EQ(one.truth_fallback_images, two.truth_fallback_images);
+  EXPECT_EQ(one.target_histogram, two.target_histogram);
+  EXPECT_EQ(one.target_min, two.target_min);
+  EXPECT_EQ(one.target_max, two.target_max);
+  EXPECT_EQ(one.images, 4);
 }
 
 // Colour jitter and crop jitter change the patches, the same way for the same seed.

@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <Eigen/Geometry>
 #include <cmath>
 #include <random>
 #include <vector>
@@ -51,6 +52,35 @@ TEST(Confidence, CalibratedConfidenceOfAKnownPixelShift) {
   X.row(2).setZero();                              // so all vertices are at depth 1
   EXPECT_NEAR(calibrated_confidence(K, X, est, gt), confidence(15.0), 1e-12);
   EXPECT_DOUBLE_EQ(calibrated_confidence(K, X, gt, gt), 1.0);
+}
+
+// eq. 2-3 written out plainly (each vertex projected under both poses, eq. 1 on the
+// distance) against the single-pass version, on random poses of a random cloud, with
+// vertices behind the camera (they count 0) and distances on both sides of d_th.
+TEST(Confidence, CalibratedConfidenceMatchesThePlainSum) {
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> n01(0, 1);
+  const Intrinsics K{572, 573, 325, 242};
+  Eigen::Matrix3Xd X(3, 500);
+  for (Eigen::Index i = 0; i < X.cols(); ++i)
+    X.col(i) = 0.08 * Eigen::Vector3d(n01(rng), n01(rng), n01(rng));
+  for (int trial = 0; trial < 20; ++trial) {
+    Pose gt, est;
+    gt.R = Eigen::AngleAxisd(n01(rng), Eigen::Vector3d(n01(rng), n01(rng), n01(rng)).normalized())
+               .toRotationMatrix();
+    gt.t = Eigen::Vector3d(0.1 * n01(rng), 0.1 * n01(rng), trial == 0 ? 0.05 : 0.7);
+    est.R = Eigen::AngleAxisd(0.1 * n01(rng), Eigen::Vector3d::UnitY()).toRotationMatrix() * gt.R;
+    est.t = gt.t + Eigen::Vector3d(0.02 * n01(rng), 0.02 * n01(rng), 0.05 * n01(rng));
+    double sum = 0;
+    for (Eigen::Index i = 0; i < X.cols(); ++i) {
+      const Eigen::Vector3d p = est.R * X.col(i) + est.t, q = gt.R * X.col(i) + gt.t;
+      if (p.z() <= 0 || q.z() <= 0) continue;
+      const double du = K.fx * (p.x() / p.z() - q.x() / q.z());
+      const double dv = K.fy * (p.y() / p.z() - q.y() / q.z());
+      sum += confidence(std::hypot(du, dv));
+    }
+    EXPECT_NEAR(calibrated_confidence(K, X, est, gt), sum / X.cols(), 1e-12) << "trial " << trial;
+  }
 }
 
 TEST(Proposals, DecodeCellFollowsTheContract) {
