@@ -14,6 +14,7 @@
 #include "data/bop.h"
 #include "pipeline/bop_csv.h"
 #include "pipeline/correlation.h"
+#include "pipeline/detection.h"
 #include "pipeline/infer.h"
 #include "pipeline/pose_estimator.h"
 #include "pipeline/progress.h"
@@ -222,13 +223,16 @@ Errors& row_errors(std::vector<Row>& rows, const std::string& m, int k, bool b) 
 // splits (Occlusion LINEMOD) have images without it: not errors, only counted
 // (`without_object`) in the report.
 std::vector<int> images_of_object(const data::Dataset& ds, int obj, const EvalOptions& o,
-                                  size_t& without_object) {
+                                  size_t& without_object, std::vector<int>& absent) {
   std::vector<int> samples;
+  absent.clear();
   for (size_t s = 0; s < ds.samples.size(); ++s)
-    if (instance_of(ds.samples[s], obj)) samples.push_back(static_cast<int>(s));
-  without_object = ds.samples.size() - samples.size();
+    (instance_of(ds.samples[s], obj) ? samples : absent).push_back(static_cast<int>(s));
+  without_object = absent.size();
   if (o.max_images >= 0 && static_cast<int>(samples.size()) > o.max_images)
     samples.resize(static_cast<size_t>(o.max_images));
+  if (o.max_images >= 0 && static_cast<int>(absent.size()) > o.max_images)
+    absent.resize(static_cast<size_t>(o.max_images));
   if (samples.empty())
     throw std::invalid_argument("eval: no image of object " + std::to_string(obj) + " in '" +
                                 o.dataset + "/" + o.split + "'");
@@ -264,6 +268,9 @@ struct Tally {
   // results.csv: per image the pose a user of PoseEstimator gets (CullNet's pick over the
   // largest k, or the KPN's argmax without CullNet; bias applied when given).
   std::vector<BopEstimate> bop;
+  // Detection (pipeline/detection.h): per image with / without the object, the score of
+  // that same pose (NaN: none).
+  std::vector<double> present_score, absent_score;
 };
 
 // The pose each method picks on one image, recorded in its rows (with the bias
@@ -301,6 +308,24 @@ int cullnet_pick(const std::vector<PoseHypothesis>& hyps, size_t n) {
                                           hyps[static_cast<size_t>(best)].cullnet_confidence))
       best = static_cast<int>(i);
   return best;
+}
+
+// The score of the pose a PoseEstimator user gets (CullNet's pick over all proposals, or
+// the KPN's argmax without CullNet); NaN when there is no valid pose.
+double user_score(const EvalSetup& e, const std::vector<PoseHypothesis>& hyps) {
+  const int best =
+      e.with_cull ? cullnet_pick(hyps, hyps.size()) : (!hyps.empty() && hyps[0].valid ? 0 : -1);
+  if (best < 0) return std::nan("");
+  const PoseHypothesis& h = hyps[static_cast<size_t>(best)];
+  return e.with_cull ? h.cullnet_confidence : h.kpn_confidence;
+}
+
+// An image without the object: only the score that decides "not found".
+void evaluate_absent_image(const EvalSetup& e, const data::Sample& sample, Tally& tally) {
+  const render::Image img = render::load_image(sample.image_path);
+  std::vector<PoseHypothesis> hyps = e.est.propose(img, sample.K, e.kmax);
+  if (e.with_cull) e.est.score(img, sample.K, hyps);
+  tally.absent_score.push_back(user_score(e, hyps));
 }
 
 // The oracle: the valid one of the first n proposals nearest the truth in 2D error, which
@@ -423,6 +448,7 @@ void evaluate_image(const EvalSetup& e, const data::Sample& sample, bool overlay
   tally.latency_ms.push_back(tm.resize + tm.kpn + tm.decode + tm.epnp + tm.masks + tm.patches +
                              tm.cullnet);
   add_bop_estimate(e, sample, hyps, tally.latency_ms.back(), tally);
+  tally.present_score.push_back(user_score(e, hyps));
 }
 
 // The KPN argmax's cell against the responsible one, grouped by distance (0, 1, more),
@@ -627,7 +653,8 @@ std::string notes_markdown(const EvalSetup& e, size_t images, size_t without_obj
   }
   md += argmax_cell_markdown(t);
   return md + "\nData: " + std::to_string(without_object) + " images of the split without object " +
-         std::to_string(e.tg.obj) + " skipped. " + data::summary_line(e.ds) + "\n";
+         std::to_string(e.tg.obj) + " (used for detection only). " + data::summary_line(e.ds) +
+         "\n";
 }
 
 // curve_2d.svg, curve_add.svg (one series per row) and confidence_scatter.svg (Figure
@@ -729,19 +756,29 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   if (o.overlays > 0) fs::create_directories(fs::path(o.out_dir) / "overlays");
   fs::create_directories(o.out_dir);
   size_t without_object = 0;
-  const std::vector<int> samples = images_of_object(ds, tg.obj, o, without_object);
-  ProgressBar bar("eval", static_cast<int64_t>(samples.size()), 0, o.progress ? stderr : nullptr);
+  std::vector<int> absent;
+  const std::vector<int> samples = images_of_object(ds, tg.obj, o, without_object, absent);
+  ProgressBar bar("eval", static_cast<int64_t>(samples.size() + absent.size()), 0,
+                  o.progress ? stderr : nullptr);
   int done = 0;
   for (int s : samples) {
     evaluate_image(e, ds.samples[static_cast<size_t>(s)], done < o.overlays, tally);
     bar.update(++done, 1, {});
   }
+  for (int s : absent) {
+    evaluate_absent_image(e, ds.samples[static_cast<size_t>(s)], tally);
+    bar.update(++done, 1, {});
+  }
   bar.finish();
+  const DetectionSummary detection =
+      summarize_detection(tally.present_score, tally.absent_score, o.min_confidence);
 
   nlohmann::ordered_json out =
       run_json(e, samples.size(), without_object, diameter, bias_file, tally);
   std::string md = results(tally.rows, diameter, out);
   md += confidence_correlation(tally, e.with_cull, e.kmax, out);
+  out["detection"] = detection_json(detection);
+  md += detection_markdown(detection, with_cull ? "CullNet's confidence" : "the KPN's confidence");
   md += notes_markdown(e, samples.size(), without_object, bias_file, tally);
   std::vector<std::string> figures =
       write_plots(o.out_dir, tally.rows, tally, e.with_cull, diameter);

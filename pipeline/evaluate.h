@@ -11,7 +11,11 @@
 // confidence of every top-k proposal against its true calibrated confidence (eq. 2-3), with
 // Pearson and Spearman correlations.
 //
-// Images of the split without the object are skipped and counted. What the reader
+// Images of the split without the object count for detection only (pipeline/detection.h):
+// with --max-images, at most that many of them. "detection" in metrics.json and its
+// section in metrics.md give, at min_confidence, the share of images with the object
+// where it is reported and of those without it where it is not, and the threshold that
+// separates the two best on this split. What the reader
 // repaired and skipped (data::ReadSummary) goes to stderr as one line, to metrics.json's
 // "data" entry and to the end of metrics.md.
 //
@@ -42,13 +46,24 @@ struct EvalOptions {
   std::string out_dir;
   RansacOptions ransac;
   std::vector<std::string> learning_curves;  // JSONL logs of train-kpn / train-cull
-  int max_images = -1;                       // < 0: all
+  int max_images = -1;                       // < 0: all (with and without the object each)
+  double min_confidence = 0;                 // detection threshold (pipeline/detection.h)
   int overlays = 4;
   bool progress = true;
 };
 
 // Runs the evaluation, writes the files and returns metrics.json's content.
 nlohmann::ordered_json evaluate(const EvalOptions& options);
+
+// Several objects of one split (one KPN for all; `cullnets`: none, one for all, or one per
+// object, in the order of `object_ids`; empty object_ids: every object of the dataset):
+// evaluate() per object into out_dir/obj_<id>/, then out_dir/metrics.md and metrics.json
+// with one row per object and their mean (images, the KPN argmax's and CullNet's 2D < 5 px
+// and ADD(-S) < 10 % at the largest k, and the detection shares). Throws
+// std::invalid_argument for a cullnets count that fits neither.
+nlohmann::ordered_json evaluate_objects(const EvalOptions& options,
+                                        const std::vector<int>& object_ids,
+                                        const std::vector<std::string>& cullnets);
 
 struct BiasOptions {
   std::string dataset, split = "train", kpn, cullnet;  // cullnet empty: KPN argmax poses

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "pipeline/bop_csv.h"
+#include "pipeline/multi_object_estimator.h"
 #include "pipeline/svg_plot.h"
 #include "render/overlay.h"
 
@@ -112,18 +113,64 @@ render::Image draw_estimate(const render::Image& image, const pose::Intrinsics& 
   return out;
 }
 
+namespace {
+
+// The box colour of the i-th object of an overlay (the first is draw_estimate's green).
+render::Rgb object_colour(size_t i) {
+  static const render::Rgb colours[] = {{40, 230, 40},  {255, 120, 40}, {230, 40, 230},
+                                        {40, 230, 230}, {255, 230, 40}, {160, 90, 255}};
+  return colours[i % (sizeof colours / sizeof colours[0])];
+}
+
+// Several objects on one overlay: each found object's box and "<obj_id> <score>" in its
+// colour, one line per object from the top-left corner.
+render::Image draw_objects(const render::Image& image, const pose::Intrinsics& K,
+                           MultiObjectEstimator& est, const std::vector<ObjectEstimate>& all,
+                           bool use_cullnet) {
+  render::Image out = image;
+  int y = 4;
+  for (size_t i = 0; i < all.size(); ++i) {
+    const PoseEstimate& e = all[i].estimate;
+    char text[64];
+    if (e.found()) {
+      render::draw_box(out, pose::project(K, e.best().pose, est.object(i).model_keypoints()),
+                       object_colour(i), 2);
+      const double c = use_cullnet ? e.best().cullnet_confidence : e.best().kpn_confidence;
+      std::snprintf(text, sizeof text, "OBJ %d %.2f", all[i].obj_id, std::isfinite(c) ? c : 0.0);
+    } else {
+      std::snprintf(text, sizeof text, "OBJ %d NOT FOUND", all[i].obj_id);
+    }
+    render::draw_text(out, 4, y, text, object_colour(i), 2);
+    y += 18;
+  }
+  return out;
+}
+
+}  // namespace
+
 nlohmann::ordered_json run_infer(const InferOptions& o) {
   const pose::Intrinsics K = parse_intrinsics(o.camera);
   if (o.images.empty()) throw std::invalid_argument("infer: no images given");
+  if (o.objects.empty()) throw std::invalid_argument("infer: no object (--mesh) given");
   for (const auto& path : o.images)
     if (!fs::is_regular_file(path))
       throw std::invalid_argument("infer: image '" + path + "' not found");
-  PoseEstimatorOptions eo;
-  eo.k = o.k;
-  eo.use_cullnet = o.use_cullnet;
-  eo.bias_file = o.bias_file;
-  eo.mesh_scale = o.mesh_scale;
-  PoseEstimator estimator(o.kpn, o.cullnet, o.mesh, eo);
+  MultiObjectOptions mo;
+  mo.k = o.k;
+  mo.use_cullnet = o.use_cullnet;
+  mo.min_confidence = o.min_confidence;
+  std::vector<ObjectModel> models;
+  for (const InferObject& io : o.objects) {
+    ObjectModel m;
+    m.obj_id = io.obj_id;
+    m.mesh_path = io.mesh;
+    m.mesh_scale = io.mesh_scale;
+    m.cullnet_weights = io.cullnet;
+    m.bias_file = io.bias_file;
+    models.push_back(m);
+  }
+  MultiObjectEstimator estimator(o.kpn, models, mo);
+  const bool several = estimator.size() > 1;
   if (!o.overlay_dir.empty()) fs::create_directories(o.overlay_dir);
   if (!o.out_dir.empty()) fs::create_directories(o.out_dir);
   nlohmann::ordered_json all = nlohmann::ordered_json::array();
@@ -131,23 +178,45 @@ nlohmann::ordered_json run_infer(const InferOptions& o) {
   int index = 0;  // the image's position on the command line
   for (const auto& path : o.images) {
     const render::Image image = render::load_image(path);
-    const PoseEstimate e = estimator.estimate(image, K);
-    nlohmann::ordered_json j = estimate_to_json(path, e, o.use_cullnet);
+    const std::vector<ObjectEstimate> found = estimator.estimate(image, K);
+    double total_ms = 0;
+    for (const auto& oe : found) total_ms += oe.estimate.timings.total;
+    nlohmann::ordered_json j;
+    if (several) {
+      j["image"] = path;
+      j["objects"] = nlohmann::ordered_json::array();
+      for (const auto& oe : found) {
+        nlohmann::ordered_json one;
+        one["obj_id"] = oe.obj_id;
+        const nlohmann::ordered_json est = estimate_to_json(path, oe.estimate, o.use_cullnet);
+        for (auto it = est.begin(); it != est.end(); ++it)
+          if (it.key() != "image") one[it.key()] = it.value();
+        j["objects"].push_back(std::move(one));
+      }
+      j["total_ms"] = total_ms;
+    } else {
+      j = estimate_to_json(path, found[0].estimate, o.use_cullnet);
+      j["obj_id"] = found[0].obj_id;
+    }
     const std::string stem = fs::path(path).stem().string();
     if (!o.out_dir.empty())
       write_text_file((fs::path(o.out_dir) / (stem + ".json")).string(), j.dump(2) + "\n");
     if (!o.overlay_dir.empty())
       render::save_image((fs::path(o.overlay_dir) / (stem + ".png")).string(),
-                         draw_estimate(image, K, estimator.model_keypoints(), e, o.use_cullnet));
+                         several ? draw_objects(image, K, estimator, found, o.use_cullnet)
+                                 : draw_estimate(image, K, estimator.object(0).model_keypoints(),
+                                                 found[0].estimate, o.use_cullnet));
     all.push_back(std::move(j));
-    if (e.found()) {
+    for (const auto& oe : found) {
+      const PoseEstimate& e = oe.estimate;
+      if (!e.found()) continue;
       BopEstimate b;
       std::tie(b.scene_id, b.im_id) = bop_ids_of_path(path, index);
-      b.obj_id = o.obj_id;
+      b.obj_id = oe.obj_id;
       const double c = o.use_cullnet ? e.best().cullnet_confidence : e.best().kpn_confidence;
       b.score = std::isfinite(c) ? c : e.best().kpn_confidence;  // NaN: CullNet did not score it
       b.pose = e.best().pose;
-      b.time = e.timings.total / 1000.0;
+      b.time = total_ms / 1000.0;
       bop.push_back(b);
     }
     ++index;

@@ -9,23 +9,32 @@
 
 namespace cullnet::pipeline {
 
-struct InferOptions {
-  std::string kpn, cullnet, mesh;
+// One object to look for: its mesh, CullNet and BOP id (pipeline/multi_object_estimator.h).
+struct InferObject {
+  std::string mesh;
   double mesh_scale = 1.0;
-  std::string camera;  // "fx,fy,cx,cy"
+  std::string cullnet;    // empty with use_cullnet off
+  std::string bias_file;  // empty: no bias correction
+  int obj_id = 0;         // 0: the id the KPN file records for its class, else position + 1
+};
+
+struct InferOptions {
+  std::string kpn;
+  std::vector<InferObject> objects;  // one KPN forward per image serves all of them
+  std::string camera;                // "fx,fy,cx,cy"
   int k = 6;
   bool use_cullnet = true;
-  std::string bias_file;
-  std::string overlay_dir;  // empty: no overlays
-  std::string out_dir;      // empty: no per-image JSON files
-  std::string csv;          // empty: no BOP results file (pipeline/bop_csv.h)
-  int obj_id = 1;           // the object's BOP id in csv
+  double min_confidence = 0;  // "not found" below it (PoseEstimatorOptions::min_confidence)
+  std::string overlay_dir;    // empty: no overlays
+  std::string out_dir;        // empty: no per-image JSON files
+  std::string csv;            // empty: no BOP results file (pipeline/bop_csv.h)
   std::vector<std::string> images;
 };
 
 // The estimate of one image: the chosen pose (R row-major 3x3, t in metres), its
 // calibrated confidence (CullNet's score, or the KPN confidence with use_cullnet off),
-// every candidate with both confidences, and the latency breakdown in milliseconds.
+// whether it is reported ("found": a pose whose score reaches the threshold), every
+// candidate with both confidences, and the latency breakdown in milliseconds.
 nlohmann::ordered_json estimate_to_json(const std::string& image, const PoseEstimate& e,
                                         bool use_cullnet);
 
@@ -44,7 +53,10 @@ std::pair<int, int> bop_ids_of_path(const std::string& path, int index);
 // Runs the whole command: checks every image exists before loading networks; throws
 // std::invalid_argument naming a missing image or a bad camera string. Returns the JSON
 // array of all images (also written per image under out_dir as <stem>.json, and each found
-// pose as one line of `csv`, ids from bop_ids_of_path, time the estimate's total).
+// pose as one line of `csv`, ids from bop_ids_of_path, time the image's total). With one
+// object an image's entry is estimate_to_json's plus "obj_id"; with several it is
+// {"image", "objects": [estimate_to_json's without "image", plus "obj_id"], "total_ms"}.
+// The overlay draws each found object's box (a colour per object, named in the legend).
 nlohmann::ordered_json run_infer(const InferOptions& options);
 
 }  // namespace cullnet::pipeline

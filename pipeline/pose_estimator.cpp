@@ -6,14 +6,10 @@
 #include <sstream>
 #include <stdexcept>
 
-#include "data/augment.h"
-#include "data/resample.h"
 #include "nn/models/network_file.h"
 #include "pose/bias_correction.h"
-#include "pose/epnp.h"
 #include "pose/mesh.h"
 #include "pose/model_info.h"
-#include "pose/proposals.h"
 #include "render/patch.h"
 
 namespace cullnet::pipeline {
@@ -52,34 +48,27 @@ pose::Intrinsics parse_intrinsics(const std::string& text) {
 
 struct PoseEstimator::Impl {
   PoseEstimatorOptions options;
-  nn::models::LoadedNetwork kpn, cullnet;
-  pose::KpnLayout layout;
-  int64_t input_size = 0;
+  std::shared_ptr<KpnProposer> kpn;
+  nn::models::LoadedNetwork cullnet;
   pose::Mesh mesh;
   pose::ModelInfo info;
   double bias = 0;
   render::PatchExtractor patches;
   render::Mask mask;
-  nn::Tensor input, patch_batch;
-  render::Image resized;
+  nn::Tensor patch_batch;
 
-  Impl(const std::string& kpn_path, const std::string& cull_path, const std::string& mesh_path,
-       const PoseEstimatorOptions& o)
-      : options(o), patches(render::PatchOptions{o.patch_size}) {
+  Impl(std::shared_ptr<KpnProposer> shared_kpn, const std::string& cull_path,
+       const std::string& mesh_path, const PoseEstimatorOptions& o)
+      : options(o), kpn(std::move(shared_kpn)), patches(render::PatchOptions{o.patch_size}) {
     if (o.k < 1)
       throw std::invalid_argument("PoseEstimator: k must be >= 1, got " + std::to_string(o.k));
-    kpn = nn::models::load_network(kpn_path);
-    if (!kpn.kpn)
-      throw std::invalid_argument(kpn_path + ": holds a '" + kpn.arch() +
-                                  "' network, not the keypoint proposal network");
-    const auto& kc = kpn.kpn->config();
-    layout.num_keypoints = static_cast<int>(kc.keypoints);
-    layout.num_classes = static_cast<int>(kc.classes);
-    layout.sigmoid_centre = kc.sigmoid_centre;
-    input_size = kc.input_size;
-    if (kc.keypoints != 9)
-      throw std::invalid_argument(kpn_path + ": a KPN with " + std::to_string(kc.keypoints) +
-                                  " keypoints; the pipeline uses the 9 of pose/keypoints.h");
+    if (!kpn) throw std::invalid_argument("PoseEstimator: no KPN given");
+    if (o.class_id < 0 || o.class_id >= std::max(1, kpn->classes()))
+      throw std::invalid_argument("PoseEstimator: class " + std::to_string(o.class_id) +
+                                  " of a KPN with " + std::to_string(kpn->classes()) +
+                                  " classes (" + kpn->path() + ")");
+    if (!std::isfinite(o.min_confidence))
+      throw std::invalid_argument("PoseEstimator: min_confidence must be a number");
     if (o.use_cullnet) {
       if (cull_path.empty())
         throw std::invalid_argument("PoseEstimator: no CullNet weights given (use_cullnet)");
@@ -101,7 +90,11 @@ struct PoseEstimator::Impl {
 
 PoseEstimator::PoseEstimator(const std::string& kpn_weights, const std::string& cullnet_weights,
                              const std::string& mesh_path, const PoseEstimatorOptions& options)
-    : impl_(std::make_unique<Impl>(kpn_weights, cullnet_weights, mesh_path, options)) {}
+    : impl_(std::make_unique<Impl>(std::make_shared<KpnProposer>(kpn_weights), cullnet_weights,
+                                   mesh_path, options)) {}
+PoseEstimator::PoseEstimator(std::shared_ptr<KpnProposer> kpn, const std::string& cullnet_weights,
+                             const std::string& mesh_path, const PoseEstimatorOptions& options)
+    : impl_(std::make_unique<Impl>(std::move(kpn), cullnet_weights, mesh_path, options)) {}
 PoseEstimator::~PoseEstimator() = default;
 PoseEstimator::PoseEstimator(PoseEstimator&&) noexcept = default;
 PoseEstimator& PoseEstimator::operator=(PoseEstimator&&) noexcept = default;
@@ -119,7 +112,10 @@ const Eigen::Matrix3Xd& PoseEstimator::model_keypoints() const {
   return impl_->info.keypoints;
 }
 int64_t PoseEstimator::kpn_input_size() const {
-  return impl_->input_size;
+  return impl_->kpn->input_size();
+}
+KpnProposer& PoseEstimator::kpn() {
+  return *impl_->kpn;
 }
 const pose::Mesh& PoseEstimator::mesh() const {
   return impl_->mesh;
@@ -140,64 +136,11 @@ std::vector<PoseHypothesis> PoseEstimator::propose(const render::Image& image,
                                                    EstimateTimings* timings) {
   check_input(image, K);
   Impl& m = *impl_;
-  const int S = static_cast<int>(m.input_size);
   EstimateTimings local;
   EstimateTimings& t = timings ? *timings : local;
-
-  // 1. The image at the network input (pixel centres aligned), as (1, 3, S, S) in [0, 1].
-  auto t0 = Clock::now();
-  m.resized = data::resize_bilinear(image, S, S);
-  const data::ImageTransform T = data::resize_transform(image.width, image.height, S, S);
-  m.input.resize(nn::Shape{1, 3, S, S});
-  float* x = m.input.data();
-  const int64_t plane = static_cast<int64_t>(S) * S;
-  for (int64_t p = 0; p < plane; ++p)
-    for (int c = 0; c < 3; ++c)
-      x[c * plane + p] = m.resized.data[static_cast<size_t>(p * 3 + c)] / 255.f;
-  t.resize = ms_since(t0);
-
-  t0 = Clock::now();
-  const auto outs = m.kpn.kpn->forward(m.input);
-  t.kpn = ms_since(t0);
-
-  // 2. Top-k cells by confidence, keypoints mapped back to image pixels, EPnP.
-  t0 = Clock::now();
-  std::vector<pose::ScaleOutput> scales;
-  for (const nn::Tensor* o : outs)
-    scales.push_back({o->data(), static_cast<int>(o->h()), static_cast<int>(o->w())});
-  pose::DecodeOptions d;
-  d.image_width = d.image_height = S;
-  d.top_k = k;
-  d.per_class = m.layout.num_classes > 1;
-  std::vector<pose::Proposal> props = pose::top_k_proposals(scales, m.layout, d);
-  if (d.per_class) {
-    props.erase(
-        std::remove_if(props.begin(), props.end(),
-                       [&](const pose::Proposal& p) { return p.class_id != m.options.class_id; }),
-        props.end());
-  }
-  t.decode = ms_since(t0);
-
-  t0 = Clock::now();
-  pose::EPnPOptions eo;
-  eo.refine = m.options.refine;
-  std::vector<PoseHypothesis> hyps;
-  for (const pose::Proposal& p : props) {
-    PoseHypothesis h;
-    h.kpn_confidence = p.confidence;
-    h.scale = p.scale, h.row = p.cell_i, h.col = p.cell_j;
-    h.keypoints.resize(2, p.keypoints.cols());
-    for (Eigen::Index j = 0; j < p.keypoints.cols(); ++j) {
-      h.keypoints(0, j) = (p.keypoints(0, j) - T.bx) / T.sx;
-      h.keypoints(1, j) = (p.keypoints(1, j) - T.by) / T.sy;
-    }
-    const pose::PnPResult r = pose::solve_epnp(K, m.info.keypoints, h.keypoints, eo);
-    h.valid = r.ok;
-    if (r.ok) h.pose = r.pose;
-    hyps.push_back(std::move(h));
-  }
-  t.epnp = ms_since(t0);
-  return hyps;
+  m.kpn->run(image, &t);  // 1. the KPN forward
+  // 2. Top-k cells of this object's class, keypoints in image pixels, EPnP.
+  return m.kpn->hypotheses(K, k, m.options.class_id, m.info.keypoints, m.options.refine, &t);
 }
 
 const nn::Tensor& PoseEstimator::make_patches(const render::Image& image, const pose::Intrinsics& K,
@@ -252,13 +195,27 @@ void PoseEstimator::score(const render::Image& image, const pose::Intrinsics& K,
 }
 
 PoseEstimate PoseEstimator::estimate(const render::Image& image, const pose::Intrinsics& K) {
+  check_input(image, K);
+  const auto t0 = Clock::now();
+  EstimateTimings kpn_time;
+  impl_->kpn->run(image, &kpn_time);
+  PoseEstimate e = estimate_from_kpn(image, K);
+  e.timings.resize = kpn_time.resize, e.timings.kpn = kpn_time.kpn;
+  e.timings.total = ms_since(t0);
+  return e;
+}
+
+PoseEstimate PoseEstimator::estimate_from_kpn(const render::Image& image,
+                                              const pose::Intrinsics& K) {
+  check_input(image, K);
   Impl& m = *impl_;
   const auto t0 = Clock::now();
   PoseEstimate e;
-  e.hypotheses = propose(image, K, m.options.k, &e.timings);
+  e.hypotheses = m.kpn->hypotheses(K, m.options.k, m.options.class_id, m.info.keypoints,
+                                   m.options.refine, &e.timings);
   if (m.options.use_cullnet) score(image, K, e.hypotheses, &e.timings);
   // Ranking: CullNet's estimate of the calibrated confidence, or the KPN's confidence
-  // (the argmax baseline; propose() already returns that order). Failed poses go last.
+  // (the argmax baseline; the proposals already come in that order). Failed poses go last.
   auto key = [&](const PoseHypothesis& h) {
     return m.options.use_cullnet ? h.cullnet_confidence : h.kpn_confidence;
   };
@@ -269,7 +226,9 @@ PoseEstimate PoseEstimator::estimate(const render::Image& image, const pose::Int
                    });
   for (auto& h : e.hypotheses)
     if (h.valid) h.pose.t.z() += m.bias;  // Sec. 3.4 bias correction (0 without a file)
-  e.timings.total = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  // 6. "Not found": the best score below the threshold (a NaN score counts as below).
+  e.below_threshold = e.has_pose() && !(key(e.best()) >= m.options.min_confidence);
+  e.timings.total = ms_since(t0);
   return e;
 }
 

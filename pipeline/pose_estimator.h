@@ -7,7 +7,9 @@
 //      patch batch is cut from the image,
 //   4. CullNet scores every patch with its estimate of the calibrated confidence (eq. 2-3);
 //      hypotheses are ranked by it (or, without CullNet, by the KPN confidence),
-//   5. optionally the per-object bias correction of the z translation (Sec. 3.4) is added.
+//   5. optionally the per-object bias correction of the z translation (Sec. 3.4) is added,
+//   6. the best hypothesis's score below min_confidence reports the object as not found.
+// Several objects of one multi-class KPN share its forward: pipeline/multi_object_estimator.h.
 //
 // Thread safety: an instance keeps its networks' buffers, so one instance serves one
 // thread at a time; separate instances share nothing (no globals) and may run
@@ -21,6 +23,8 @@
 #include <vector>
 
 #include "nn/tensor.h"
+#include "pipeline/kpn_proposer.h"
+#include "pipeline/pose_hypothesis.h"
 #include "pose/camera.h"
 #include "pose/mesh.h"
 #include "render/image.h"
@@ -39,30 +43,10 @@ struct PoseEstimatorOptions {
   int class_id = 0;         // the KPN class of this object
   bool refine = false;      // Levenberg-Marquardt refinement after EPnP
   int patch_size = 112;     // without CullNet (train-cull); else CullNet's input size
-};
-
-struct PoseHypothesis {
-  pose::Pose pose;            // model -> camera, metres (bias correction applied if set)
-  bool valid = false;         // EPnP gave a pose
-  double kpn_confidence = 0;  // the KPN cell's sigmoid confidence
-  double cullnet_confidence = std::numeric_limits<double>::quiet_NaN();  // NaN: not scored
-  Eigen::Matrix2Xd keypoints;                                            // (2, 9) in image pixels
-  int scale = 0;            // KPN output 0 (S/32), 1 (S/16), 2 (S/8)
-  int row = 0, col = 0;     // the proposing cell
-  bool mask_empty = false;  // the pose's mask missed the image (patch is blank)
-};
-
-// Milliseconds per stage of the last estimate().
-struct EstimateTimings {
-  double resize = 0, kpn = 0, decode = 0, epnp = 0, masks = 0, patches = 0, cullnet = 0;
-  double total = 0;
-};
-
-struct PoseEstimate {
-  std::vector<PoseHypothesis> hypotheses;  // ranked, best first
-  EstimateTimings timings;
-  bool found() const { return !hypotheses.empty() && hypotheses.front().valid; }
-  const PoseHypothesis& best() const { return hypotheses.front(); }
+  // "Not found" below this score of the best hypothesis (CullNet's calibrated confidence,
+  // or the KPN's without CullNet); 0: always found when a pose exists. The measured choice
+  // for CullNet is docs/accuracy.md, "Not found".
+  double min_confidence = 0;
 };
 
 class PoseEstimator {
@@ -72,6 +56,10 @@ class PoseEstimator {
   // is missing or holds another network.
   PoseEstimator(const std::string& kpn_weights, const std::string& cullnet_weights,
                 const std::string& mesh_path, const PoseEstimatorOptions& options = {});
+  // The same on a KPN that other estimators share (one forward for several objects):
+  // estimate() runs it, estimate_from_kpn() uses its last run.
+  PoseEstimator(std::shared_ptr<KpnProposer> kpn, const std::string& cullnet_weights,
+                const std::string& mesh_path, const PoseEstimatorOptions& options = {});
   ~PoseEstimator();
   PoseEstimator(PoseEstimator&&) noexcept;
   PoseEstimator& operator=(PoseEstimator&&) noexcept;
@@ -79,6 +67,9 @@ class PoseEstimator {
   // image: RGB (H, W, 3). Throws std::invalid_argument for an empty or non-RGB image or
   // non-finite / non-positive intrinsics.
   PoseEstimate estimate(const render::Image& image, const pose::Intrinsics& K);
+  // estimate() without the KPN forward: steps 2-6 on the shared KPN's last run(), which
+  // must have been on `image`.
+  PoseEstimate estimate_from_kpn(const render::Image& image, const pose::Intrinsics& K);
 
   // The two halves of estimate(), for training CullNet and for evaluation:
   // steps 1-2 for the top `k` proposals (ranked by KPN confidence), no bias correction;
@@ -103,6 +94,7 @@ class PoseEstimator {
   const Eigen::Matrix3Xd& model_keypoints() const;  // (3, 9)
   int64_t kpn_input_size() const;                   // S: the KPN's grids are S/32, S/16, S/8
   const pose::Mesh& mesh() const;                   // metres
+  KpnProposer& kpn();                               // the (possibly shared) KPN
 
  private:
   struct Impl;

@@ -296,7 +296,11 @@ void KpnTraining::fit_budget(std::chrono::steady_clock::time_point now) {
 }
 
 KpnTrainResult KpnTraining::finish(bool finished) {
-  loop_.finish([&]() { nn::models::save_network(at_.weights, net_); });
+  // The BOP id of each class, so that inference maps an object id to its class
+  // (pipeline/kpn_proposer.h; weights_format.md, `object_ids`).
+  std::string ids;
+  for (int id : loader_.class_ids()) ids += (ids.empty() ? "" : ",") + std::to_string(id);
+  loop_.finish([&]() { nn::models::save_network(at_.weights, net_, {{"object_ids", ids}}); });
   result_.iterations = counters_.iteration;
   result_.weights_path = at_.weights;
   result_.finished = finished;

@@ -139,9 +139,11 @@ TEST(ParseIntrinsics, GoodAndBad) {
 TEST_F(Estimator, InferWritesJsonAndOverlaysAndNamesMissingImages) {
   InferOptions o;
   o.kpn = root_ + "/kpn.cnt";
-  o.cullnet = root_ + "/cull.cnt";
-  o.mesh = mesh();
-  o.mesh_scale = 0.001;
+  InferObject obj;
+  obj.mesh = mesh();
+  obj.mesh_scale = 0.001;
+  obj.cullnet = root_ + "/cull.cnt";
+  o.objects = {obj};
   o.camera = "96,96,39.5,31.5";
   o.images = {image(0), image(1)};
   o.overlay_dir = root_ + "/overlays";
@@ -160,7 +162,7 @@ TEST_F(Estimator, InferWritesJsonAndOverlaysAndNamesMissingImages) {
   }
   // --csv: one BOP results line per found pose, ids from the images' BOP paths.
   o.csv = root_ + "/results.csv";
-  o.obj_id = 7;
+  o.objects[0].obj_id = 7;
   const auto again = run_infer(o);
   const std::vector<BopEstimate> bop = read_bop_csv(o.csv);
   size_t found = 0;

@@ -81,6 +81,10 @@ TEST(ShortPipeline, TrainCullBiasEvalWriteTheReport) {
     }
   }
   EXPECT_EQ(row("oracle", 1, false)["median_2d_px"], row("kpn-argmax", 1, false)["median_2d_px"]);
+  // Detection: every image has the object, so only the found share is measured.
+  EXPECT_EQ(m["detection"]["images_with_object"], 3);
+  EXPECT_EQ(m["detection"]["images_without_object"], 0);
+  EXPECT_FALSE(m["detection"].contains("best_threshold"));
   // The latency's stages add up to it.
   double stages = 0;
   for (const auto& [name, ms] : m["mean_stage_ms"].items()) stages += ms.get<double>();

@@ -8,6 +8,7 @@
 
 #include "nn/io/tensor_file.h"
 #include "pipeline/checkpoint.h"
+#include "pipeline/kpn_proposer.h"
 #include "tiny_dataset.h"
 
 namespace cullnet::pipeline {
@@ -82,6 +83,9 @@ TEST_F(TrainKpn, NeighbourCellsWriteTheFreeCentre) {
   EXPECT_LT(r.losses.back().keypoints, 0.7 * r.losses.front().keypoints);
   const nn::TensorFile f = nn::load_tensor_file(r.weights_path);
   EXPECT_EQ(f.metadata.at("centre_offset"), "linear");
+  // The BOP id of each class, for inference to find an object's class (kpn_proposer.h).
+  EXPECT_EQ(f.metadata.at("object_ids"), "1");
+  EXPECT_EQ(KpnProposer(r.weights_path).class_of(1, -1), 0);
   // 1 instance per image, up to 9 object cells on each of the grids 2, 4 and 8.
   EXPECT_GT(r.losses.back().responsible, 4 * 3);
   EXPECT_EQ(KpnTrainOptions{}.loss.cell_radius, 1);  // the trainer's default

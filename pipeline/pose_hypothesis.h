@@ -1,0 +1,46 @@
+// The results of one estimate (pipeline/pose_estimator.h): pose hypotheses, the timings of
+// the pipeline's stages, and the ranked estimate with its "not found" decision.
+#pragma once
+
+#include <Eigen/Core>
+#include <limits>
+#include <vector>
+
+#include "pose/camera.h"
+
+namespace cullnet::pipeline {
+
+struct PoseHypothesis {
+  pose::Pose pose;            // model -> camera, metres (bias correction applied if set)
+  bool valid = false;         // EPnP gave a pose
+  double kpn_confidence = 0;  // the KPN cell's sigmoid confidence
+  double cullnet_confidence = std::numeric_limits<double>::quiet_NaN();  // NaN: not scored
+  Eigen::Matrix2Xd keypoints;                                            // (2, 9) in image pixels
+  int scale = 0;            // KPN output 0 (S/32), 1 (S/16), 2 (S/8)
+  int row = 0, col = 0;     // the proposing cell
+  bool mask_empty = false;  // the pose's mask missed the image (patch is blank)
+};
+
+// Milliseconds per stage of the last estimate(). With several objects in one image
+// (pipeline/multi_object_estimator.h) the shared stages (resize, kpn) are counted in the
+// first object's estimate only.
+struct EstimateTimings {
+  double resize = 0, kpn = 0, decode = 0, epnp = 0, masks = 0, patches = 0, cullnet = 0;
+  double total = 0;
+};
+
+struct PoseEstimate {
+  std::vector<PoseHypothesis> hypotheses;  // ranked, best first
+  EstimateTimings timings;
+  // The best hypothesis's score (CullNet's calibrated confidence, or the KPN's without
+  // CullNet) is below PoseEstimatorOptions::min_confidence: the object is taken to be
+  // absent. The hypotheses are still there, ranked.
+  bool below_threshold = false;
+  // The object is reported: a valid best pose whose score reaches the threshold.
+  bool found() const { return !hypotheses.empty() && hypotheses.front().valid && !below_threshold; }
+  // The best pose exists (valid), whether or not it reaches the threshold.
+  bool has_pose() const { return !hypotheses.empty() && hypotheses.front().valid; }
+  const PoseHypothesis& best() const { return hypotheses.front(); }
+};
+
+}  // namespace cullnet::pipeline
