@@ -1,5 +1,6 @@
 #include "pipeline/infer.h"
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <string>
@@ -176,11 +177,19 @@ nlohmann::ordered_json run_infer(const InferOptions& o) {
   nlohmann::ordered_json all = nlohmann::ordered_json::array();
   std::vector<BopEstimate> bop;
   int index = 0;  // the image's position on the command line
+  std::vector<double> object_ms(estimator.size(), 0.0);
+  double kpn_ms = 0;
+  size_t bop_found = 0;
   for (const auto& path : o.images) {
     const render::Image image = render::load_image(path);
     const std::vector<ObjectEstimate> found = estimator.estimate(image, K);
     double total_ms = 0;
-    for (const auto& oe : found) total_ms += oe.estimate.timings.total;
+    for (size_t i = 0; i < found.size(); ++i) {
+      total_ms += found[i].estimate.timings.total;
+      object_ms[i] += found[i].estimate.timings.total;
+      bop_found += found[i].estimate.found() ? 1 : 0;
+    }
+    kpn_ms += found[0].estimate.timings.resize + found[0].estimate.timings.kpn;
     nlohmann::ordered_json j;
     if (several) {
       j["image"] = path;
@@ -222,6 +231,18 @@ nlohmann::ordered_json run_infer(const InferOptions& o) {
     ++index;
   }
   if (!o.csv.empty()) write_bop_csv(o.csv, bop);
+  // What each object costs (the first one's share holds the KPN forward).
+  std::string costs;
+  for (size_t i = 0; i < estimator.size(); ++i) {
+    char buf[96];
+    std::snprintf(buf, sizeof buf, "%sobject %d %.1f ms", i ? ", " : "", estimator.obj_id(i),
+                  object_ms[i] / std::max(1, index));
+    costs += buf;
+  }
+  std::fprintf(stderr,
+               "infer: %d images, %d poses found; mean per image: %s (the first "
+               "object's share includes the KPN's %.1f ms)\n",
+               index, static_cast<int>(bop_found), costs.c_str(), kpn_ms / std::max(1, index));
   return all;
 }
 

@@ -113,6 +113,18 @@ bool is_ply(std::istream& in, const std::string& path) {
   return ext == ".ply" || starts_as_ply(head);
 }
 
+// The formats assimp reads for us. With one of these extensions assimp 5.2 uses only
+// that importer; with any other (or none) it probes every importer by signature, code the
+// fuzzer cannot see into (docs/robustness.md, "Open"), so such names are refused first.
+bool assimp_extension(const std::string& path, std::string& ext) {
+  const size_t dot = path.find_last_of('.');
+  const size_t slash = path.find_last_of("/\\");
+  ext = dot == std::string::npos || (slash != std::string::npos && dot < slash) ? ""
+                                                                                : path.substr(dot);
+  for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return ext == ".obj" || ext == ".off" || ext == ".stl" || ext == ".3ds";
+}
+
 }  // namespace
 
 Mesh load_mesh(const std::string& path, double scale) {
@@ -124,6 +136,11 @@ Mesh load_mesh(const std::string& path, double scale) {
     throw std::runtime_error("load_mesh: cannot open '" + path + "'");
   }
   if (is_ply(in, path)) return read_ply(path, scale);
+  std::string ext;
+  if (!assimp_extension(path, ext))
+    throw std::runtime_error("load_mesh: '" + path + "': unsupported mesh format" +
+                             (ext.empty() ? std::string(" (no extension)") : " '" + ext + "'") +
+                             "; expected .ply, .obj, .off, .stl or .3ds");
   Assimp::Importer importer;
   // ValidateDataStructure runs first and refuses a scene with faces of no index or
   // indices beyond their mesh: without it assimp's own later steps abort the process on

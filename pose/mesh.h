@@ -15,9 +15,10 @@ struct Mesh {
 
 // Loads a mesh; vertices multiplied by `scale`, polygons triangulated as fans.
 // PLY (a ".ply" name, or a file starting with "ply") is read by our own reader,
-// pose/ply_reader.h, which checks every declared size before allocating. Everything else
-// (OBJ, OFF, STL, 3DS, ...) goes through assimp: all sub-meshes merged, node transforms
-// applied. Throws std::runtime_error naming the file when it is missing, unreadable or
+// pose/ply_reader.h, which checks every declared size before allocating. OBJ, OFF, STL and
+// 3DS (by extension, any case) go through assimp: all sub-meshes merged, node transforms
+// applied; any other name is refused before assimp sees it (it would probe every importer).
+// Throws std::runtime_error naming the file when it is missing, unreadable or
 // empty, when a PLY file breaks a rule of read_ply, and when what assimp returns is
 // inconsistent (a face index beyond its mesh's vertices, a node naming a missing mesh,
 // nodes nested deeper than 256 levels, non-finite vertices).

@@ -72,6 +72,31 @@ TEST(Mesh, BadInputThrowsNamingTheFile) {
   EXPECT_THROW(load_mesh(junk, -1.0), std::invalid_argument);
 }
 
+// Only the formats assimp is asked for reach it: a valid OBJ under another name, or
+// without an extension, is refused naming the name; the same text as .OBJ loads.
+TEST(Mesh, UnclaimedExtensionsNeverReachAssimp) {
+  const std::string text = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
+  for (const std::string name : {"tri.xyz", "tri", "dir.obj/tri", "tri.objx"}) {
+    const std::string path = temp_path(name);
+    std::filesystem::create_directories(std::filesystem::path(path).parent_path());
+    std::ofstream(path) << text;
+    try {
+      load_mesh(path);
+      FAIL() << name << " was read";
+    } catch (const std::runtime_error& e) {
+      EXPECT_NE(std::string(e.what()).find("unsupported mesh format"), std::string::npos)
+          << e.what();
+      EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+    }
+    std::filesystem::remove(path);
+  }
+  std::filesystem::remove_all(temp_path("dir.obj"));
+  const std::string upper = temp_path("tri.OBJ");
+  std::ofstream(upper) << text;
+  EXPECT_EQ(load_mesh(upper).triangles.cols(), 1);
+  std::filesystem::remove(upper);
+}
+
 // fuzz_mesh's regression input (tests/fuzz/regressions/mesh/): a quad naming vertices
 // 6..8 of a file that has 5. Whatever assimp makes of it, load_mesh either refuses it
 // naming the file or returns only indices of vertices it has.
