@@ -820,7 +820,7 @@ pose::BiasCorrection compute_bias(const BiasOptions& o) {
   for (const data::Sample* sample : samples) {
     const data::Instance* inst = instance_of(*sample, tg.obj);
     const PoseEstimate e = est.estimate(render::load_image(sample->image_path), sample->K);
-    if (e.found()) {
+    if (e.has_pose()) {  // every pose, whatever its score: the fit needs them all
       ez.push_back(inst->pose.t.z() - e.best().pose.t.z());  // e_z = t_z gt - t_z est
       fitted.emplace_back(e.best().pose, inst->pose);
       fitted_K.push_back(sample->K);
