@@ -310,12 +310,19 @@ int cullnet_pick(const std::vector<PoseHypothesis>& hyps, size_t n) {
   return best;
 }
 
-// The score of the pose a PoseEstimator user gets (CullNet's pick over all proposals, or
-// the KPN's argmax without CullNet); NaN when there is no valid pose.
+// The detection score of PoseEstimator::estimate (pose_estimator.h, step 6) over the
+// largest k: the KPN's most confident valid proposal, or the confidence of the pose a user
+// gets (CullNet's pick, the KPN's argmax without CullNet); NaN when no pose is valid.
 double user_score(const EvalSetup& e, const std::vector<PoseHypothesis>& hyps) {
   const int best =
       e.with_cull ? cullnet_pick(hyps, hyps.size()) : (!hyps.empty() && hyps[0].valid ? 0 : -1);
   if (best < 0) return std::nan("");
+  if (e.o.detect_by == DetectionScore::kKpn) {
+    double top = -1;
+    for (const auto& h : hyps)
+      if (h.valid) top = std::max(top, h.kpn_confidence);
+    return top;
+  }
   const PoseHypothesis& h = hyps[static_cast<size_t>(best)];
   return e.with_cull ? h.cullnet_confidence : h.kpn_confidence;
 }
@@ -778,7 +785,11 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   std::string md = results(tally.rows, diameter, out);
   md += confidence_correlation(tally, e.with_cull, e.kmax, out);
   out["detection"] = detection_json(detection);
-  md += detection_markdown(detection, with_cull ? "CullNet's confidence" : "the KPN's confidence");
+  md += detection_markdown(detection, o.detect_by == DetectionScore::kCullNet && with_cull
+                                          ? "CullNet's confidence"
+                                          : "the KPN's confidence");
+  out["detection"]["score"] =
+      o.detect_by == DetectionScore::kCullNet && with_cull ? "cullnet" : "kpn";
   md += notes_markdown(e, samples.size(), without_object, bias_file, tally);
   std::vector<std::string> figures =
       write_plots(o.out_dir, tally.rows, tally, e.with_cull, diameter);

@@ -33,6 +33,7 @@
 #include <string>
 #include <vector>
 
+#include "pipeline/pose_hypothesis.h"
 #include "pipeline/ransac_pnp.h"
 #include "pose/bias_correction.h"
 
@@ -47,7 +48,9 @@ struct EvalOptions {
   RansacOptions ransac;
   std::vector<std::string> learning_curves;  // JSONL logs of train-kpn / train-cull
   int max_images = -1;                       // < 0: all (with and without the object each)
-  double min_confidence = 0;                 // detection threshold (pipeline/detection.h)
+  // Detection (pipeline/detection.h): the score and threshold of PoseEstimatorOptions.
+  DetectionScore detect_by = kDefaultDetectionScore;
+  double min_confidence = kDefaultMinConfidence;
   int overlays = 4;
   bool progress = true;
 };

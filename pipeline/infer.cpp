@@ -160,6 +160,7 @@ nlohmann::ordered_json run_infer(const InferOptions& o) {
   mo.k = o.k;
   mo.use_cullnet = o.use_cullnet;
   mo.min_confidence = o.min_confidence;
+  mo.detect_by = o.detect_by;
   std::vector<ObjectModel> models;
   for (const InferObject& io : o.objects) {
     ObjectModel m;

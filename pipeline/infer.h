@@ -24,10 +24,12 @@ struct InferOptions {
   std::string camera;                // "fx,fy,cx,cy"
   int k = 6;
   bool use_cullnet = true;
-  double min_confidence = 0;  // "not found" below it (PoseEstimatorOptions::min_confidence)
-  std::string overlay_dir;    // empty: no overlays
-  std::string out_dir;        // empty: no per-image JSON files
-  std::string csv;            // empty: no BOP results file (pipeline/bop_csv.h)
+  // "Not found" below it (PoseEstimatorOptions::detect_by, min_confidence).
+  DetectionScore detect_by = kDefaultDetectionScore;
+  double min_confidence = kDefaultMinConfidence;
+  std::string overlay_dir;  // empty: no overlays
+  std::string out_dir;      // empty: no per-image JSON files
+  std::string csv;          // empty: no BOP results file (pipeline/bop_csv.h)
   std::vector<std::string> images;
 };
 

@@ -29,10 +29,12 @@ struct ObjectModel {
 };
 
 struct MultiObjectOptions {
-  int k = 6;                  // proposals per object
-  bool use_cullnet = true;    // false: rank and threshold by the KPN confidence
-  bool refine = false;        // Levenberg-Marquardt after EPnP
-  double min_confidence = 0;  // "not found" below it (PoseEstimatorOptions::min_confidence)
+  int k = 6;                // proposals per object
+  bool use_cullnet = true;  // false: rank and threshold by the KPN confidence
+  bool refine = false;      // Levenberg-Marquardt after EPnP
+  // "Not found" below it (PoseEstimatorOptions::detect_by, min_confidence).
+  DetectionScore detect_by = kDefaultDetectionScore;
+  double min_confidence = kDefaultMinConfidence;
 };
 
 struct ObjectEstimate {

@@ -226,8 +226,15 @@ PoseEstimate PoseEstimator::estimate_from_kpn(const render::Image& image,
                    });
   for (auto& h : e.hypotheses)
     if (h.valid) h.pose.t.z() += m.bias;  // Sec. 3.4 bias correction (0 without a file)
-  // 6. "Not found": the best score below the threshold (a NaN score counts as below).
-  e.below_threshold = e.has_pose() && !(key(e.best()) >= m.options.min_confidence);
+  // 6. "Not found": the detection score below the threshold (NaN counts as below). The
+  // KPN's is its most confident valid cell's: the hypotheses came in that order.
+  if (e.has_pose()) {
+    double kpn_top = -1;
+    for (const auto& h : e.hypotheses)
+      if (h.valid) kpn_top = std::max(kpn_top, h.kpn_confidence);
+    e.detection_score = m.options.detect_by == DetectionScore::kKpn ? kpn_top : key(e.best());
+  }
+  e.below_threshold = e.has_pose() && !(e.detection_score >= m.options.min_confidence);
   e.timings.total = ms_since(t0);
   return e;
 }

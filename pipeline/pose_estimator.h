@@ -8,7 +8,8 @@
 //   4. CullNet scores every patch with its estimate of the calibrated confidence (eq. 2-3);
 //      hypotheses are ranked by it (or, without CullNet, by the KPN confidence),
 //   5. optionally the per-object bias correction of the z translation (Sec. 3.4) is added,
-//   6. the best hypothesis's score below min_confidence reports the object as not found.
+//   6. the detection score (the KPN's top confidence, or CullNet's of the chosen pose) below
+//      min_confidence reports the object as not found.
 // Several objects of one multi-class KPN share its forward: pipeline/multi_object_estimator.h.
 //
 // Thread safety: an instance keeps its networks' buffers, so one instance serves one
@@ -43,10 +44,10 @@ struct PoseEstimatorOptions {
   int class_id = 0;         // the KPN class of this object
   bool refine = false;      // Levenberg-Marquardt refinement after EPnP
   int patch_size = 112;     // without CullNet (train-cull); else CullNet's input size
-  // "Not found" below this score of the best hypothesis (CullNet's calibrated confidence,
-  // or the KPN's without CullNet); 0: always found when a pose exists. The measured choice
-  // for CullNet is docs/accuracy.md, "Not found".
-  double min_confidence = 0;
+  // "Not found" when the detection score (detect_by) is below min_confidence; 0: always
+  // found when a pose exists. The defaults are measured (docs/accuracy.md, "Not found").
+  DetectionScore detect_by = kDefaultDetectionScore;
+  double min_confidence = kDefaultMinConfidence;
 };
 
 class PoseEstimator {

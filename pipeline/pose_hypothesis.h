@@ -10,6 +10,18 @@
 
 namespace cullnet::pipeline {
 
+// Which score decides "not found" (pipeline/pose_estimator.h, step 6).
+enum class DetectionScore {
+  kKpn,      // the KPN's confidence of its most confident cell of the object's class
+  kCullNet,  // CullNet's calibrated confidence of the chosen pose (the KPN's without CullNet)
+};
+
+// The defaults, measured on held-out images of which half lack the object
+// (docs/accuracy.md, "Not found"): the KPN's confidence separated present from absent far
+// better than CullNet's, whose training never shows an image without the object.
+inline constexpr DetectionScore kDefaultDetectionScore = DetectionScore::kKpn;
+inline constexpr double kDefaultMinConfidence = 0.625;
+
 struct PoseHypothesis {
   pose::Pose pose;            // model -> camera, metres (bias correction applied if set)
   bool valid = false;         // EPnP gave a pose
@@ -32,9 +44,10 @@ struct EstimateTimings {
 struct PoseEstimate {
   std::vector<PoseHypothesis> hypotheses;  // ranked, best first
   EstimateTimings timings;
-  // The best hypothesis's score (CullNet's calibrated confidence, or the KPN's without
-  // CullNet) is below PoseEstimatorOptions::min_confidence: the object is taken to be
-  // absent. The hypotheses are still there, ranked.
+  // The score that decides "not found" (PoseEstimatorOptions::detect_by; NaN without a
+  // valid pose), and whether it is below PoseEstimatorOptions::min_confidence: then the
+  // object is taken to be absent. The hypotheses are still there, ranked.
+  double detection_score = std::numeric_limits<double>::quiet_NaN();
   bool below_threshold = false;
   // The object is reported: a valid best pose whose score reaches the threshold.
   bool found() const { return !hypotheses.empty() && hypotheses.front().valid && !below_threshold; }

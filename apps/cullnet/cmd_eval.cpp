@@ -1,6 +1,7 @@
 // `cullnet eval`: accuracy of KPN argmax, CullNet and RANSAC selection on a BOP split
 // (pipeline/evaluate.h).
 #include <cstdio>
+#include <map>
 #include <memory>
 
 #include "commands.h"
@@ -58,8 +59,18 @@ void add_eval_command(CLI::App& app) {
                   "BOP obj_id (default: the first object); repeat for a per-object report")
       ->check(CLI::Range(1, 999999));
   cmd->add_flag("--all-objects", a->all_objects, "Evaluate every object of the dataset");
+  cmd->add_option("--detect-by", o.detect_by,
+                  "The score that decides \"not found\": kpn (the KPN's top confidence for the "
+                  "object; measured best, docs/accuracy.md) or cullnet (CullNet's confidence of "
+                  "the chosen pose)")
+      ->transform(CLI::CheckedTransformer(
+          std::map<std::string, pipeline::DetectionScore>{
+              {"kpn", pipeline::DetectionScore::kKpn},
+              {"cullnet", pipeline::DetectionScore::kCullNet}},
+          CLI::ignore_case))
+      ->default_str("kpn");
   cmd->add_option("--min-confidence", o.min_confidence,
-                  "Detection threshold on the chosen pose's score (infer's --min-confidence)")
+                  "Detection threshold on the --detect-by score (infer's --min-confidence)")
       ->capture_default_str()
       ->check(CLI::Range(0.0, 1.0));
   cmd->add_option("--bias", o.bias_file, "Bias-correction file (adds corrected rows)");

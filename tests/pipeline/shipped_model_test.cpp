@@ -1,8 +1,9 @@
 // The trained model shipped in models/cat/ (models/README.md): a regression guard, not an
 // accuracy claim. The networks, the bias file and the example images (renders of the
-// benchmark's test split at known poses, in the BOP layout) must load, and the pose
-// estimated in the examples must stay within a loose bound of the truth; a broken loader,
-// a changed network layout or a pipeline that no longer estimates poses fails it.
+// benchmark's test split at known poses, and 4 images without the cat, in the BOP layout)
+// must load, the pose estimated in the examples must stay within a loose bound of the
+// truth, and the images without the cat must give "not found"; a broken loader, a changed
+// network layout or a pipeline that no longer estimates poses fails it.
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -33,18 +34,32 @@ TEST(ShippedModel, EstimatesTheExamplePoses) {
   PoseEstimator estimator((dir / "kpn.cnt").string(), (dir / "cullnet.cnt").string(),
                           object.model_path, eo);
   std::vector<double> errors;
+  int found = 0, absent = 0, absent_not_found = 0;
   for (const data::Sample& s : ds.samples) {
-    ASSERT_EQ(s.instances.size(), 1u) << s.image_path;
     const PoseEstimate e = estimator.estimate(render::load_image(s.image_path), s.K);
-    ASSERT_TRUE(e.found()) << s.image_path;
+    if (s.instances.empty()) {  // an example without the cat: "not found" expected
+      ++absent;
+      absent_not_found += e.found() ? 0 : 1;
+      continue;
+    }
+    ASSERT_EQ(s.instances.size(), 1u) << s.image_path;
+    ASSERT_TRUE(e.has_pose()) << s.image_path;
+    found += e.found() ? 1 : 0;
     errors.push_back(pose::reprojection_error_2d(s.K, estimator.mesh().vertices, e.best().pose,
                                                  s.instances[0].pose));
   }
+  ASSERT_EQ(errors.size(), 8u);
   std::sort(errors.begin(), errors.end());
   const double median = errors[errors.size() / 2];
-  // Loose: on these 8 images this model's median is 6.9 px, on the 500 test images 9.9 px
+  // Loose: on these 8 images this model's median is 6.3 px, on the 500 test images 4.6 px
   // (docs/accuracy.md); an untrained or broken pipeline is off by 100 px and more.
   EXPECT_LT(median, 20.0) << "median 2D error over " << errors.size() << " examples";
+  // With the default threshold all 8 are found and the 4 images without the cat are not
+  // (docs/accuracy.md, "Not found": 96 % balanced accuracy on 400 test images); one miss
+  // each way is allowed.
+  EXPECT_GE(found, 7);
+  ASSERT_EQ(absent, 4);
+  EXPECT_GE(absent_not_found, 3);
 }
 
 }  // namespace
