@@ -748,6 +748,7 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   eo.use_cullnet = with_cull;
   eo.mesh_scale = tg.info->model_scale;
   eo.class_id = tg.class_index;
+  eo.obj_id = tg.obj;
   PoseEstimator est(o.kpn, o.cullnet, tg.info->model_path, eo);
   const pose::AdiMetric adi(est.mesh().vertices);
   const double diameter = tg.info->diameter > 0 ? tg.info->diameter : est.object_diameter();
@@ -814,6 +815,7 @@ pose::BiasCorrection compute_bias(const BiasOptions& o) {
   eo.use_cullnet = !o.cullnet.empty();
   eo.mesh_scale = tg.info->model_scale;
   eo.class_id = tg.class_index;
+  eo.obj_id = tg.obj;
   PoseEstimator est(o.kpn, o.cullnet, tg.info->model_path, eo);
   std::vector<double> ez;
   std::vector<std::pair<pose::Pose, pose::Pose>> fitted;  // (estimate, truth) per e_z

@@ -98,6 +98,9 @@ const std::string& KpnProposer::path() const {
 
 int KpnProposer::class_of(int obj_id, int fallback) const {
   const Impl& m = *impl_;
+  // A one-class KPN knows one object, whatever id it was rendered under: a KPN trained on
+  // `cullnet synth`'s object 1 serves a real dataset's object 5.
+  if (m.layout.num_classes <= 1) return 0;
   if (!m.object_ids.empty()) {
     auto it = std::find(m.object_ids.begin(), m.object_ids.end(), obj_id);
     if (it == m.object_ids.end()) {

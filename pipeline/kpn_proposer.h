@@ -42,9 +42,10 @@ class KpnProposer {
   // The BOP object id of each class, from the file (metadata `object_ids`, written by
   // train-kpn); empty for files without it.
   const std::vector<int>& object_ids() const;
-  // The class of BOP object `obj_id`: its position in object_ids(); without recorded ids,
-  // `fallback` (checked against classes()). Throws std::invalid_argument naming the ids the
-  // file knows when obj_id is not among them.
+  // The class of BOP object `obj_id`: 0 for a one-class KPN (whatever its recorded id);
+  // else its position in object_ids(), or without recorded ids `fallback` (checked against
+  // classes()). Throws std::invalid_argument naming the ids the file knows when obj_id is
+  // not among them.
   int class_of(int obj_id, int fallback) const;
   const std::string& path() const;
 

@@ -63,8 +63,12 @@ struct PoseEstimator::Impl {
     if (o.k < 1)
       throw std::invalid_argument("PoseEstimator: k must be >= 1, got " + std::to_string(o.k));
     if (!kpn) throw std::invalid_argument("PoseEstimator: no KPN given");
-    if (o.class_id < 0 || o.class_id >= std::max(1, kpn->classes()))
-      throw std::invalid_argument("PoseEstimator: class " + std::to_string(o.class_id) +
+    if (o.obj_id > 0)
+      options.class_id = kpn->class_of(o.obj_id, o.class_id);
+    else if (kpn->classes() <= 1)
+      options.class_id = 0;  // one object; a dataset's class index of it does not matter
+    if (options.class_id < 0 || options.class_id >= std::max(1, kpn->classes()))
+      throw std::invalid_argument("PoseEstimator: class " + std::to_string(options.class_id) +
                                   " of a KPN with " + std::to_string(kpn->classes()) +
                                   " classes (" + kpn->path() + ")");
     if (!std::isfinite(o.min_confidence))

@@ -41,9 +41,12 @@ struct PoseEstimatorOptions {
   bool use_cullnet = true;  // false: rank by the KPN confidence (the argmax baseline)
   std::string bias_file;    // z offsets written by `cullnet bias`; empty: none
   double mesh_scale = 1.0;  // factor to metres for load_mesh (BOP .ply: 0.001)
-  int class_id = 0;         // the KPN class of this object
-  bool refine = false;      // Levenberg-Marquardt refinement after EPnP
-  int patch_size = 112;     // without CullNet (train-cull); else CullNet's input size
+  int class_id = 0;         // the KPN class of this object (a one-class KPN: always 0)
+  // > 0: the object's BOP id; the class is then the one the KPN file records for it
+  // (KpnProposer::class_of, with class_id as the fallback for files without ids).
+  int obj_id = 0;
+  bool refine = false;   // Levenberg-Marquardt refinement after EPnP
+  int patch_size = 112;  // without CullNet (train-cull); else CullNet's input size
   // "Not found" when the detection score (detect_by) is below min_confidence; 0: always
   // found when a pose exists. The defaults are measured (docs/accuracy.md, "Not found").
   DetectionScore detect_by = kDefaultDetectionScore;

@@ -163,6 +163,7 @@ PoseEstimator make_estimator(const CullTrainOptions& o, const data::Dataset& ds,
   eo.mesh_scale = oit->second.model_scale;
   eo.patch_size = static_cast<int>(o.patch_size);
   eo.class_id = data::class_index(ds, oit->first);
+  eo.obj_id = oit->first;
   return PoseEstimator(o.kpn_weights, "", oit->second.model_path, eo);
 }
 

@@ -31,6 +31,10 @@ class MultiObject : public ::testing::Test {
     nn::models::save_network(root_ + "/kpn_no_ids.cnt", kpn);
     nn::models::save_network(root_ + "/kpn_bad_ids.cnt", kpn, {{"object_ids", "3,3"}});
     nn::models::save_network(root_ + "/kpn_short_ids.cnt", kpn, {{"object_ids", "3"}});
+    kc.classes = 1;
+    nn::models::KeypointProposalNet one(kc);
+    one.init(4);
+    nn::models::save_network(root_ + "/kpn_one.cnt", one, {{"object_ids", "1"}});
     nn::models::CullNetConfig cc;
     cc.input_size = 32, cc.width = 1.0 / 32;
     nn::models::CullNetResNet cull(cc);
@@ -118,6 +122,25 @@ TEST_F(MultiObject, ObjectIdsPickTheClassOrComeFromTheFile) {
   // Three objects for a two-class KPN without ids: the third has no class.
   EXPECT_THROW(MultiObjectEstimator(root_ + "/kpn_no_ids.cnt", {model(1), model(2), model(4)}),
                std::invalid_argument);
+}
+
+// The class of an object as the evaluation and training commands ask for it: by BOP id
+// through the file's ids; a one-class KPN serves any id and any dataset class index (a
+// KPN trained on a render of object 1 evaluated on a real dataset's object 5).
+TEST_F(MultiObject, PoseEstimatorFindsItsClassById) {
+  PoseEstimatorOptions eo;
+  eo.mesh_scale = 0.001;
+  eo.use_cullnet = false;
+  eo.obj_id = 8;
+  EXPECT_EQ(PoseEstimator(root_ + "/kpn.cnt", "", mesh(), eo).options().class_id, 1);
+  eo.obj_id = 5;
+  EXPECT_THROW(PoseEstimator(root_ + "/kpn.cnt", "", mesh(), eo), std::invalid_argument);
+  eo.class_id = 3;  // the object's index among a real dataset's 8 objects
+  const PoseEstimator one(root_ + "/kpn_one.cnt", "", mesh(), eo);
+  EXPECT_EQ(one.options().class_id, 0);
+  eo.obj_id = 0;
+  EXPECT_EQ(PoseEstimator(root_ + "/kpn_one.cnt", "", mesh(), eo).options().class_id, 0);
+  EXPECT_THROW(PoseEstimator(root_ + "/kpn_no_ids.cnt", "", mesh(), eo), std::invalid_argument);
 }
 
 // "Not found": the best score below the threshold; the hypotheses stay.
