@@ -56,11 +56,12 @@ nlohmann::ordered_json estimate_to_json(const std::string& image, const PoseEsti
   nlohmann::ordered_json j;
   j["image"] = image;
   j["found"] = e.found();
-  if (e.found()) {
+  if (e.has_pose()) {  // also below the threshold: "found" says whether it is reported
     const PoseHypothesis& b = e.best();
     j["pose"] = pose_json(b.pose);
     j["confidence"] = number_or_null(use_cullnet ? b.cullnet_confidence : b.kpn_confidence);
     j["selected_by"] = use_cullnet ? "cullnet" : "kpn";
+    j["detection_score"] = number_or_null(e.detection_score);
   }
   nlohmann::ordered_json cands = nlohmann::ordered_json::array();
   for (const PoseHypothesis& h : e.hypotheses) {
@@ -219,7 +220,7 @@ nlohmann::ordered_json run_infer(const InferOptions& o) {
     all.push_back(std::move(j));
     for (const auto& oe : found) {
       const PoseEstimate& e = oe.estimate;
-      if (!e.found()) continue;
+      if (!e.has_pose()) continue;  // not-found ones too: the BOP toolkit ranks by score
       BopEstimate b;
       std::tie(b.scene_id, b.im_id) = bop_ids_of_path(path, index);
       b.obj_id = oe.obj_id;

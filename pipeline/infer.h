@@ -34,9 +34,10 @@ struct InferOptions {
 };
 
 // The estimate of one image: the chosen pose (R row-major 3x3, t in metres), its
-// calibrated confidence (CullNet's score, or the KPN confidence with use_cullnet off),
-// whether it is reported ("found": a pose whose score reaches the threshold), every
-// candidate with both confidences, and the latency breakdown in milliseconds.
+// calibrated confidence (CullNet's score, or the KPN confidence with use_cullnet off) and
+// its detection score, whether it is reported ("found": the detection score reaches the
+// threshold; "pose" is there whenever one was made), every candidate with both
+// confidences, and the latency breakdown in milliseconds.
 nlohmann::ordered_json estimate_to_json(const std::string& image, const PoseEstimate& e,
                                         bool use_cullnet);
 
@@ -54,8 +55,9 @@ std::pair<int, int> bop_ids_of_path(const std::string& path, int index);
 
 // Runs the whole command: checks every image exists before loading networks; throws
 // std::invalid_argument naming a missing image or a bad camera string. Returns the JSON
-// array of all images (also written per image under out_dir as <stem>.json, and each found
-// pose as one line of `csv`, ids from bop_ids_of_path, time the image's total). With one
+// array of all images (also written per image under out_dir as <stem>.json, and each pose
+// made, found or not, as one line of `csv` with its score, which the BOP toolkit ranks by;
+// ids from bop_ids_of_path, time the image's total). With one
 // object an image's entry is estimate_to_json's plus "obj_id"; with several it is
 // {"image", "objects": [estimate_to_json's without "image", plus "obj_id"], "total_ms"}.
 // The overlay draws each found object's box (a colour per object, named in the legend).

@@ -97,7 +97,8 @@ void add_infer_command(CLI::App& app) {
   cmd->add_option("--overlay", o.overlay_dir, "Write overlay images into this folder");
   cmd->add_option("--out", o.out_dir, "Write <image stem>.json per image into this folder");
   cmd->add_option("--csv", o.csv,
-                  "Write the found poses into this file in the BOP challenge's results format "
+                  "Write every pose made (found or not, with its score) into this file in the BOP "
+                  "challenge's results format "
                   "(ids from <scene>/rgb/<image>.png, else scene 0 and the image's index)");
   cmd->add_option("images", o.images, "Images")->required();
   cmd->callback([a]() { run(*a); });

@@ -203,7 +203,7 @@ TEST_F(MultiObject, InferReportsEveryObject) {
     EXPECT_EQ(j["objects"][1]["obj_id"], 8);
     EXPECT_FALSE(j["objects"][0].contains("image"));
     EXPECT_GT(j["total_ms"].get<double>(), 0);
-    for (const auto& obj : j["objects"]) found += obj["found"].get<bool>() ? 1 : 0;
+    for (const auto& obj : j["objects"]) found += obj.contains("pose") ? 1 : 0;
   }
   EXPECT_TRUE(fs::exists(root_ + "/overlays/000000.png"));
   const std::vector<BopEstimate> bop = read_bop_csv(o.csv);

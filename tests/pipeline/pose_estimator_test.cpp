@@ -160,13 +160,13 @@ TEST_F(Estimator, InferWritesJsonAndOverlaysAndNamesMissingImages) {
     EXPECT_EQ(j["pose"]["R"].size(), 3u);
     EXPECT_EQ(j["pose"]["t"].size(), 3u);
   }
-  // --csv: one BOP results line per found pose, ids from the images' BOP paths.
+  // --csv: one BOP results line per pose made (found or not), ids from the images' BOP paths.
   o.csv = root_ + "/results.csv";
   o.objects[0].obj_id = 7;
   const auto again = run_infer(o);
   const std::vector<BopEstimate> bop = read_bop_csv(o.csv);
   size_t found = 0;
-  for (const auto& j : again) found += j["found"].get<bool>() ? 1 : 0;
+  for (const auto& j : again) found += j.contains("pose") ? 1 : 0;
   ASSERT_EQ(bop.size(), found);
   for (const BopEstimate& b : bop) {
     EXPECT_EQ(b.obj_id, 7);
