@@ -1,10 +1,10 @@
 // `cullnet eval`: accuracy of KPN argmax, CullNet and RANSAC selection on a BOP split
 // (pipeline/evaluate.h).
 #include <cstdio>
-#include <map>
 #include <memory>
 
 #include "commands.h"
+#include "detection_args.h"
 #include "pipeline/evaluate.h"
 
 namespace cullnet::app {
@@ -59,20 +59,8 @@ void add_eval_command(CLI::App& app) {
                   "BOP obj_id (default: the first object); repeat for a per-object report")
       ->check(CLI::Range(1, 999999));
   cmd->add_flag("--all-objects", a->all_objects, "Evaluate every object of the dataset");
-  cmd->add_option("--detect-by", o.detect_by,
-                  "The score that decides \"not found\": kpn (the KPN's top confidence for the "
-                  "object; measured best, docs/accuracy.md) or cullnet (CullNet's confidence of "
-                  "the chosen pose)")
-      ->transform(CLI::CheckedTransformer(
-          std::map<std::string, pipeline::DetectionScore>{
-              {"kpn", pipeline::DetectionScore::kKpn},
-              {"cullnet", pipeline::DetectionScore::kCullNet}},
-          CLI::ignore_case))
-      ->default_str("kpn");
-  cmd->add_option("--min-confidence", o.min_confidence,
-                  "Detection threshold on the --detect-by score (infer's --min-confidence)")
-      ->capture_default_str()
-      ->check(CLI::Range(0.0, 1.0));
+  add_detection_options(cmd, o.detect_by, o.min_confidence,
+                        "Detection threshold on the --detect-by score (infer's --min-confidence)");
   cmd->add_option("--bias", o.bias_file, "Bias-correction file (adds corrected rows)");
   cmd->add_option("--k", o.ks, "Values of k (a,b,..)")->delimiter(',')->capture_default_str();
   cmd->add_option("--out", o.out_dir, "Report folder")->required();

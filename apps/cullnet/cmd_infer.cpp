@@ -1,9 +1,9 @@
 // `cullnet infer`: pose of one or several objects in images, as JSON (pipeline/infer.h).
 #include <cstdio>
-#include <map>
 #include <memory>
 
 #include "commands.h"
+#include "detection_args.h"
 #include "pipeline/infer.h"
 
 namespace cullnet::app {
@@ -78,21 +78,10 @@ void add_infer_command(CLI::App& app) {
   cmd->add_option("--camera", o.camera, "Intrinsics fx,fy,cx,cy (pixels)")->required();
   cmd->add_option("--k", o.k, "Proposals scored per object")->capture_default_str();
   cmd->add_flag("!--no-cull", o.use_cullnet, "Pick the KPN's most confident proposal");
-  cmd->add_option("--detect-by", o.detect_by,
-                  "The score that decides \"not found\": kpn (the KPN's top confidence for the "
-                  "object; measured best, docs/accuracy.md) or cullnet (CullNet's confidence of "
-                  "the chosen pose)")
-      ->transform(CLI::CheckedTransformer(
-          std::map<std::string, pipeline::DetectionScore>{
-              {"kpn", pipeline::DetectionScore::kKpn},
-              {"cullnet", pipeline::DetectionScore::kCullNet}},
-          CLI::ignore_case))
-      ->default_str("kpn");
-  cmd->add_option("--min-confidence", o.min_confidence,
-                  "Report an object as not found when its --detect-by score is below this "
-                  "(0: always report a pose; default measured, docs/accuracy.md, \"Not found\")")
-      ->capture_default_str()
-      ->check(CLI::Range(0.0, 1.0));
+  add_detection_options(
+      cmd, o.detect_by, o.min_confidence,
+      "Report an object as not found when its --detect-by score is below this "
+      "(0: always report a pose; default measured, docs/accuracy.md, \"Not found\")");
   cmd->add_option("--bias", a->biases, "Bias-correction file (cullnet bias); once per --mesh");
   cmd->add_option("--overlay", o.overlay_dir, "Write overlay images into this folder");
   cmd->add_option("--out", o.out_dir, "Write <image stem>.json per image into this folder");
