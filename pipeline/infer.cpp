@@ -162,17 +162,7 @@ nlohmann::ordered_json run_infer(const InferOptions& o) {
   mo.use_cullnet = o.use_cullnet;
   mo.min_confidence = o.min_confidence;
   mo.detect_by = o.detect_by;
-  std::vector<ObjectModel> models;
-  for (const InferObject& io : o.objects) {
-    ObjectModel m;
-    m.obj_id = io.obj_id;
-    m.mesh_path = io.mesh;
-    m.mesh_scale = io.mesh_scale;
-    m.cullnet_weights = io.cullnet;
-    m.bias_file = io.bias_file;
-    models.push_back(m);
-  }
-  MultiObjectEstimator estimator(o.kpn, models, mo);
+  MultiObjectEstimator estimator(o.kpn, o.objects, mo);
   const bool several = estimator.size() > 1;
   if (!o.overlay_dir.empty()) fs::create_directories(o.overlay_dir);
   if (!o.out_dir.empty()) fs::create_directories(o.out_dir);

@@ -5,22 +5,13 @@
 #include <string>
 #include <vector>
 
-#include "pipeline/pose_estimator.h"
+#include "pipeline/multi_object_estimator.h"
 
 namespace cullnet::pipeline {
 
-// One object to look for: its mesh, CullNet and BOP id (pipeline/multi_object_estimator.h).
-struct InferObject {
-  std::string mesh;
-  double mesh_scale = 1.0;
-  std::string cullnet;    // empty with use_cullnet off
-  std::string bias_file;  // empty: no bias correction
-  int obj_id = 0;         // 0: the id the KPN file records for its class, else position + 1
-};
-
 struct InferOptions {
   std::string kpn;
-  std::vector<InferObject> objects;  // one KPN forward per image serves all of them
+  std::vector<ObjectModel> objects;  // one KPN forward per image serves all of them
   std::string camera;                // "fx,fy,cx,cy"
   int k = 6;
   bool use_cullnet = true;

@@ -40,10 +40,10 @@ void run(InferArgs& a) {
     throw std::invalid_argument("infer: --cull WEIGHTS is required unless --no-cull is given");
   a.o.objects.clear();
   for (size_t i = 0; i < n; ++i) {
-    pipeline::InferObject io;
-    io.mesh = a.meshes[i];
+    pipeline::ObjectModel io;
+    io.mesh_path = a.meshes[i];
     io.mesh_scale = per_object(a.mesh_scales, i, 1.0);
-    if (a.o.use_cullnet) io.cullnet = per_object(a.culls, i, std::string());
+    if (a.o.use_cullnet) io.cullnet_weights = per_object(a.culls, i, std::string());
     io.bias_file = a.biases.empty() ? std::string() : a.biases[a.biases.size() == 1 ? 0 : i];
     io.obj_id = a.obj_ids.empty() ? 0 : a.obj_ids[i];
     a.o.objects.push_back(io);

@@ -183,10 +183,10 @@ TEST_F(MultiObject, InferReportsEveryObject) {
   InferOptions o;
   o.kpn = root_ + "/kpn.cnt";
   for (int id : {3, 8}) {
-    InferObject io;
-    io.mesh = mesh();
+    ObjectModel io;
+    io.mesh_path = mesh();
     io.mesh_scale = 0.001;
-    io.cullnet = root_ + "/cull.cnt";
+    io.cullnet_weights = root_ + "/cull.cnt";
     io.obj_id = id;
     o.objects.push_back(io);
   }

@@ -103,10 +103,10 @@ TEST(MultiObjectPipeline, TwoObjectsTrainEvaluateAndInfer) {
   InferOptions io;
   io.kpn = kr.weights_path;
   for (size_t i = 0; i < 2; ++i) {
-    InferObject obj;
-    obj.mesh = data::bop_model_path(root + "/data", i == 0 ? 1 : 5);
+    ObjectModel obj;
+    obj.mesh_path = data::bop_model_path(root + "/data", i == 0 ? 1 : 5);
     obj.mesh_scale = 0.001;
-    obj.cullnet = culls[i];
+    obj.cullnet_weights = culls[i];
     io.objects.push_back(obj);  // ids from the KPN file: 1 and 5
   }
   io.camera = "60,60,31.5,31.5";

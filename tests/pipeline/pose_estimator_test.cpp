@@ -139,10 +139,10 @@ TEST(ParseIntrinsics, GoodAndBad) {
 TEST_F(Estimator, InferWritesJsonAndOverlaysAndNamesMissingImages) {
   InferOptions o;
   o.kpn = root_ + "/kpn.cnt";
-  InferObject obj;
-  obj.mesh = mesh();
+  ObjectModel obj;
+  obj.mesh_path = mesh();
   obj.mesh_scale = 0.001;
-  obj.cullnet = root_ + "/cull.cnt";
+  obj.cullnet_weights = root_ + "/cull.cnt";
   o.objects = {obj};
   o.camera = "96,96,39.5,31.5";
   o.images = {image(0), image(1)};
