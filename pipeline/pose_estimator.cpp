@@ -46,6 +46,17 @@ pose::Intrinsics parse_intrinsics(const std::string& text) {
   return {v[0], v[1], v[2], v[3]};
 }
 
+// CullNet's patches: size x size, the mask's box grown by `padding` on each side.
+static render::PatchOptions patch_options(int size, double padding) {
+  if (!(padding >= 0 && padding <= 1))
+    throw std::invalid_argument("PoseEstimator: patch padding must be in [0, 1], got " +
+                                std::to_string(padding));
+  render::PatchOptions po;
+  po.size = size;
+  po.padding = padding;
+  return po;
+}
+
 struct PoseEstimator::Impl {
   PoseEstimatorOptions options;
   std::shared_ptr<KpnProposer> kpn;
@@ -59,7 +70,9 @@ struct PoseEstimator::Impl {
 
   Impl(std::shared_ptr<KpnProposer> shared_kpn, const std::string& cull_path,
        const std::string& mesh_path, const PoseEstimatorOptions& o)
-      : options(o), kpn(std::move(shared_kpn)), patches(render::PatchOptions{o.patch_size}) {
+      : options(o),
+        kpn(std::move(shared_kpn)),
+        patches(patch_options(o.patch_size, o.patch_padding)) {
     if (o.k < 1)
       throw std::invalid_argument("PoseEstimator: k must be >= 1, got " + std::to_string(o.k));
     if (!kpn) throw std::invalid_argument("PoseEstimator: no KPN given");
@@ -82,9 +95,9 @@ struct PoseEstimator::Impl {
                                     "' network, not CullNet");
       if (cullnet.cullnet->config().in_channels != 4)
         throw std::invalid_argument(cull_path + ": CullNet must take 4 input channels");
-      render::PatchOptions po;
-      po.size = static_cast<int>(cullnet.cullnet->config().input_size);
-      patches = render::PatchExtractor(po);
+      options.patch_padding = nn::models::patch_padding_from_metadata(cullnet.metadata, cull_path);
+      patches = render::PatchExtractor(patch_options(
+          static_cast<int>(cullnet.cullnet->config().input_size), options.patch_padding));
     }
     mesh = pose::load_mesh(mesh_path, o.mesh_scale);
     info = pose::compute_model_info(mesh);

@@ -47,6 +47,10 @@ struct PoseEstimatorOptions {
   int obj_id = 0;
   bool refine = false;   // Levenberg-Marquardt refinement after EPnP
   int patch_size = 112;  // without CullNet (train-cull); else CullNet's input size
+  // The crop around each pose's mask grows by this fraction of the box on each side
+  // (render::PatchOptions::padding). Without CullNet (train-cull) this value; with it the
+  // one its file records (metadata `patch_padding`, absent: 0, the paper's tight crop).
+  double patch_padding = 0.0;
   // "Not found" when the detection score (detect_by) is below min_confidence; 0: always
   // found when a pose exists. The defaults are measured (docs/accuracy.md, "Not found").
   DetectionScore detect_by = kDefaultDetectionScore;

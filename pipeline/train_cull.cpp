@@ -125,6 +125,9 @@ void check_options(const CullTrainOptions& o) {
     throw std::invalid_argument(
         "train-cull: augmentation needs hue >= 0, saturation and exposure >= 1, crop jitter in "
         "[0, 1)");
+  if (!(o.patch_padding >= 0 && o.patch_padding <= 1))
+    throw std::invalid_argument("train-cull: patch padding must be in [0, 1], got " +
+                                std::to_string(o.patch_padding));
 }
 
 // A micro-batch at least the rank's batch is no accumulation (the default 32 with a
@@ -162,6 +165,7 @@ PoseEstimator make_estimator(const CullTrainOptions& o, const data::Dataset& ds,
   eo.use_cullnet = false;
   eo.mesh_scale = oit->second.model_scale;
   eo.patch_size = static_cast<int>(o.patch_size);
+  eo.patch_padding = o.patch_padding;
   eo.class_id = data::class_index(ds, oit->first);
   eo.obj_id = oit->first;
   return PoseEstimator(o.kpn_weights, "", oit->second.model_path, eo);
@@ -173,6 +177,20 @@ nn::models::CullNetConfig network_config(const CullTrainOptions& o) {
   cfg.width = o.width;
   cfg.validate();
   return cfg;
+}
+
+// The weights file's extra metadata: the crop padding, written only when it is not the
+// paper's 0, so that a tight-crop network's file is the same as before the key existed.
+nn::models::Metadata padding_metadata(const CullTrainOptions& o) {
+  if (o.patch_padding == 0) return {};
+  return {{nn::models::kPatchPaddingKey, nn::models::format_double(o.patch_padding)}};
+}
+
+// What a checkpoint must match to be resumed: the network's metadata and the padding.
+nn::models::Metadata run_metadata(const CullTrainOptions& o, nn::models::CullNetResNet& net) {
+  nn::models::Metadata m = net.metadata();
+  for (const auto& [k, v] : padding_metadata(o)) m[k] = v;
+  return m;
 }
 
 nn::models::CullNetResNet& prepare_network(const CullTrainOptions& o,
@@ -404,7 +422,7 @@ CullTraining::CullTraining(const CullTrainOptions& o, std::chrono::steady_clock:
       net_(network_config(o)),
       tensors_(prepare_network(o, net_).collect()),
       checkpoint_(at_.checkpoint, at_.root ? at_.log : std::string(),
-                  {"cullnet", o.seed, plan_.global, net_.metadata()}, at_.root),
+                  {"cullnet", o.seed, plan_.global, run_metadata(o, net_)}, at_.root),
       stored_(checkpoint_.peek(o.resume).plan),
       budgeted_(!stored_.empty() || o.max_seconds >= 0),
       sgd_(tensors_, optimiser_options(o, stored_, budgeted_)),
@@ -617,7 +635,7 @@ CullTrainResult CullTraining::run() {
     }
     loop_.end_epoch();
   }
-  loop_.finish([&]() { nn::models::save_network(at_.weights, net_); });
+  loop_.finish([&]() { nn::models::save_network(at_.weights, net_, padding_metadata(o_)); });
   result_.iterations = counters_.iteration;
   result_.weights_path = at_.weights;
   result_.finished = !budget_cut_;

@@ -43,6 +43,10 @@ struct CullTrainOptions {
   int object_id = 0;    // BOP obj_id; 0: the dataset's first object
   double width = 0.25;  // CullNet width multiplier (1.0 = ResNet-50)
   int64_t patch_size = 112;
+  // The crop around each pose's mask grows by this fraction of the box on each side
+  // (render::PatchOptions::padding); 0 is the paper's tight crop. Stored in the weights
+  // file (metadata `patch_padding`), so inference crops the same way.
+  double patch_padding = 0.0;
   int k = 16;  // KPN proposals per image (authors' code: 16 in training; 6 at test time)
   // Poses around the ground truth (authors' code): each Euler angle changed by
   // U(-truth_rotation_deg, +truth_rotation_deg), x and y by U(-1, 1) truth_shift_xy d,

@@ -21,6 +21,10 @@ void add_train_cull_command(CLI::App& app) {
   cmd->add_option("--width", o->width, "CullNet width multiplier (1.0 = ResNet-50)")
       ->capture_default_str();
   cmd->add_option("--patch-size", o->patch_size, "Patch side in pixels")->capture_default_str();
+  cmd->add_option("--patch-padding", o->patch_padding,
+                  "The crop around each pose's mask grows by this fraction of its box on each "
+                  "side (0: the paper's tight crop); stored in the weights file")
+      ->capture_default_str();
   cmd->add_option("--k", o->k, "KPN proposals per image")->capture_default_str();
   cmd->add_option("--truth-perturbations", o->truth_perturbations,
                   "Poses around the ground truth per image and epoch (besides the truth)")

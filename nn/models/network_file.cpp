@@ -162,6 +162,15 @@ CullNetConfig cullnet_config_from_metadata(const Metadata& m, const std::string&
   return validated(c, source);
 }
 
+double patch_padding_from_metadata(const Metadata& m, const std::string& source) {
+  if (!m.count(kPatchPaddingKey)) return 0.0;
+  const double padding = parse_double(m, kPatchPaddingKey, source);
+  if (!(padding >= 0 && padding <= 1))
+    throw FormatError(source + ": metadata '" + kPatchPaddingKey + "' = " + format_double(padding) +
+                      ", expected a fraction in [0, 1]");
+  return padding;
+}
+
 void LoadedNetwork::set_training(bool training) {
   if (kpn) kpn->set_training(training);
   if (cullnet) cullnet->set_training(training);

@@ -38,6 +38,12 @@ Metadata cullnet_metadata(const CullNetConfig& config);
 KpnConfig kpn_config_from_metadata(const Metadata& m, const std::string& source);
 CullNetConfig cullnet_config_from_metadata(const Metadata& m, const std::string& source);
 
+// The crop padding a CullNet was trained with (metadata `patch_padding`, written by
+// train-cull; weights_format.md): 0 when absent (the paper's tight crop). Throws
+// nn::FormatError, naming the file and the value, for a value outside [0, 1].
+constexpr const char* kPatchPaddingKey = "patch_padding";
+double patch_padding_from_metadata(const Metadata& m, const std::string& source);
+
 // One of the two networks, rebuilt from a weights file.
 struct LoadedNetwork {
   Metadata metadata;

@@ -191,6 +191,64 @@ TEST_F(TrainCull, CropJitterMovesTheWindow) {
   EXPECT_THROW(est.make_patches(img, d.K, hyps, nullptr, &crops), std::invalid_argument);
 }
 
+// --patch-padding: the weights file records it, a PoseEstimator on that file crops with it
+// (the patch differs from the tight crop's and equals the padded one train-cull's own
+// estimator makes), a checkpoint of another padding is not resumed, and a file without
+// the key is the tight crop.
+TEST_F(TrainCull, PatchPaddingTravelsWithTheWeights) {
+  CullTrainOptions o = base("padding");
+  o.epochs = 1;
+  o.patch_padding = 0.25;
+  const CullTrainResult r = train_cull(o);
+  ASSERT_TRUE(r.finished);
+  const auto net = nn::models::load_network(r.weights_path);
+  EXPECT_DOUBLE_EQ(nn::models::patch_padding_from_metadata(net.metadata, r.weights_path), 0.25);
+
+  const data::Dataset ds = data::read_bop(root_ + "/data", "train");
+  const auto& obj = ds.objects.begin()->second;
+  PoseEstimatorOptions eo;
+  eo.mesh_scale = obj.model_scale;
+  PoseEstimator padded(root_ + "/kpn.cnt", r.weights_path, obj.model_path, eo);
+  EXPECT_DOUBLE_EQ(padded.options().patch_padding, 0.25);
+  eo.use_cullnet = false;
+  eo.patch_size = 32;
+  PoseEstimator tight(root_ + "/kpn.cnt", "", obj.model_path, eo);
+  eo.patch_padding = 0.25;
+  PoseEstimator trainer_like(root_ + "/kpn.cnt", "", obj.model_path, eo);
+
+  const render::Image img = render::load_image(ds.samples[0].image_path);
+  std::vector<PoseHypothesis> hyps(1);
+  hyps[0].valid = true;
+  hyps[0].pose = ds.samples[0].instances[0].pose;
+  const nn::Tensor a = padded.make_patches(img, ds.samples[0].K, hyps);
+  const nn::Tensor b = trainer_like.make_patches(img, ds.samples[0].K, hyps);
+  const nn::Tensor c = tight.make_patches(img, ds.samples[0].K, hyps);
+  ASSERT_EQ(a.numel(), c.numel());
+  EXPECT_TRUE(std::equal(a.data(), a.data() + a.numel(), b.data()));
+  EXPECT_FALSE(std::equal(a.data(), a.data() + a.numel(), c.data()));
+
+  CullTrainOptions other = o;
+  other.patch_padding = 0.1;
+  other.epochs = 2;
+  other.resume = true;
+  try {
+    train_cull(other);
+    ADD_FAILURE() << "a checkpoint of padding 0.25 was resumed with 0.1";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("patch_padding"), std::string::npos) << e.what();
+  }
+  other.patch_padding = 1.5;
+  other.resume = false;
+  EXPECT_THROW(train_cull(other), std::invalid_argument);
+
+  nn::models::Metadata m;
+  EXPECT_EQ(nn::models::patch_padding_from_metadata(m, "f.cnt"), 0.0);
+  m[nn::models::kPatchPaddingKey] = "-0.1";
+  EXPECT_THROW(nn::models::patch_padding_from_metadata(m, "f.cnt"), nn::FormatError);
+  m[nn::models::kPatchPaddingKey] = "wide";
+  EXPECT_THROW(nn::models::patch_padding_from_metadata(m, "f.cnt"), nn::FormatError);
+}
+
 // lr of each logged iteration.
 std::vector<double> logged_lr(const std::string& path) {
   std::vector<double> lr;
