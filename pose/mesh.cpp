@@ -7,10 +7,13 @@
 #include <assimp/Importer.hpp>
 #include <cctype>
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <fstream>
 #include <stdexcept>
 #include <vector>
 
+#include "pose/child_process.h"
 #include "pose/ply_reader.h"
 
 namespace cullnet::pose {
@@ -125,22 +128,9 @@ bool assimp_extension(const std::string& path, std::string& ext) {
   return ext == ".obj" || ext == ".off" || ext == ".stl" || ext == ".3ds";
 }
 
-}  // namespace
-
-Mesh load_mesh(const std::string& path, double scale) {
-  if (!std::isfinite(scale) || scale <= 0) {
-    throw std::invalid_argument("load_mesh(" + path + "): scale must be positive and finite");
-  }
-  std::ifstream in(path, std::ios::binary);
-  if (!in.good()) {
-    throw std::runtime_error("load_mesh: cannot open '" + path + "'");
-  }
-  if (is_ply(in, path)) return read_ply(path, scale);
-  std::string ext;
-  if (!assimp_extension(path, ext))
-    throw std::runtime_error("load_mesh: '" + path + "': unsupported mesh format" +
-                             (ext.empty() ? std::string(" (no extension)") : " '" + ext + "'") +
-                             "; expected .ply, .obj, .off, .stl or .3ds");
+// assimp's part of load_mesh: the scene's vertices, colours and triangles, with every
+// check of gather, and none of them empty.
+Gather read_with_assimp(const std::string& path) {
   Assimp::Importer importer;
   // ValidateDataStructure runs first and refuses a scene with faces of no index or
   // indices beyond their mesh: without it assimp's own later steps abort the process on
@@ -155,6 +145,79 @@ Mesh load_mesh(const std::string& path, double scale) {
   if (g.vertices.empty() || g.triangles.empty()) {
     throw std::runtime_error("load_mesh: '" + path + "' has no triangles");
   }
+  return g;
+}
+
+// Gather as bytes, from the child to the parent: V, T and all_colored, then the vertices
+// (3 V doubles), the colours (3 V floats, only when all_colored) and the triangles (3 T ints).
+std::string to_bytes(const Gather& g) {
+  const uint64_t header[3] = {g.vertices.size(), g.triangles.size(), g.all_colored ? 1u : 0u};
+  std::string out(reinterpret_cast<const char*>(header), sizeof header);
+  const auto append = [&](const auto& v) {
+    out.append(reinterpret_cast<const char*>(v.data()), v.size() * sizeof(v[0]));
+  };
+  append(g.vertices);
+  if (g.all_colored) append(g.colors);
+  append(g.triangles);
+  return out;
+}
+
+// The inverse of to_bytes; every count is checked against the bytes there are before
+// anything is allocated for it.
+Gather from_bytes(const std::string& bytes, const std::string& path) {
+  const auto fail = [&]() {
+    return std::runtime_error("load_mesh: '" + path + "': the parser returned a malformed mesh");
+  };
+  uint64_t header[3];
+  if (bytes.size() < sizeof header) throw fail();
+  std::memcpy(header, bytes.data(), sizeof header);
+  const uint64_t V = header[0], T = header[1];
+  const bool colored = header[2] == 1;
+  if (V > kMaxVertices || T > (bytes.size() / (3 * sizeof(int))) || header[2] > 1) throw fail();
+  const uint64_t expect = sizeof header + V * sizeof(Eigen::Vector3d) +
+                          (colored ? V * sizeof(Eigen::Vector3f) : 0) + T * sizeof(Eigen::Vector3i);
+  if (bytes.size() != expect) throw fail();
+  Gather g;
+  g.all_colored = colored;
+  size_t at = sizeof header;
+  const auto take = [&](auto& v, uint64_t n) {
+    v.resize(n);
+    std::memcpy(static_cast<void*>(v.data()), bytes.data() + at, n * sizeof(v[0]));
+    at += n * sizeof(v[0]);
+  };
+  take(g.vertices, V);
+  if (colored) take(g.colors, V);
+  take(g.triangles, T);
+  for (const Eigen::Vector3i& t : g.triangles)
+    if (t.minCoeff() < 0 || static_cast<uint64_t>(t.maxCoeff()) >= V) throw fail();
+  return g;
+}
+
+}  // namespace
+
+Mesh load_mesh(const std::string& path, double scale) {
+  return load_mesh(path, scale, MeshLoadOptions{});
+}
+
+Mesh load_mesh(const std::string& path, double scale, const MeshLoadOptions& options) {
+  if (!std::isfinite(scale) || scale <= 0) {
+    throw std::invalid_argument("load_mesh(" + path + "): scale must be positive and finite");
+  }
+  std::ifstream in(path, std::ios::binary);
+  if (!in.good()) {
+    throw std::runtime_error("load_mesh: cannot open '" + path + "'");
+  }
+  if (is_ply(in, path)) return read_ply(path, scale);
+  std::string ext;
+  if (!assimp_extension(path, ext))
+    throw std::runtime_error("load_mesh: '" + path + "': unsupported mesh format" +
+                             (ext.empty() ? std::string(" (no extension)") : " '" + ext + "'") +
+                             "; expected .ply, .obj, .off, .stl or .3ds");
+  const Gather g = options.assimp_in_child
+                       ? from_bytes(run_in_child([&]() { return to_bytes(read_with_assimp(path)); },
+                                                 "load_mesh: '" + path + "'"),
+                                    path)
+                       : read_with_assimp(path);
   Mesh mesh;
   const auto V = static_cast<Eigen::Index>(g.vertices.size());
   mesh.vertices.resize(3, V);

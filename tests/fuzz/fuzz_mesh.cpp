@@ -20,7 +20,8 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const std::string path = fuzz::scratch() + "/mesh" + kExtensions[data[0] % 4];
   fuzz::write_file(path, data + 1, size - 1);
   try {
-    const pose::Mesh m = pose::load_mesh(path, 0.001);
+    // In process: the fuzzer sees our checks of what assimp returns (pose/mesh.h).
+    const pose::Mesh m = pose::load_mesh(path, 0.001, pose::MeshLoadOptions{false});
     if (m.vertices.cols() < 1 || m.triangles.cols() < 1 || !m.vertices.allFinite() ||
         m.triangles.minCoeff() < 0 || m.triangles.maxCoeff() >= m.vertices.cols())
       std::abort();

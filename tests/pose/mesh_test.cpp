@@ -133,6 +133,28 @@ TEST(Mesh, PlyWithoutEndHeaderIsRefused) {
   std::filesystem::remove(path);
 }
 
+// An OBJ read by assimp in its child process: the same mesh as in this process, and
+// assimp's own error (an empty file) comes back naming the file.
+TEST(Mesh, AssimpInAChildProcessGivesTheSameMesh) {
+  const std::string path = temp_path("child.obj");
+  std::ofstream(path) << "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 2\nf 1 2 3 4\nf 1 3 4\n";
+  const Mesh child = load_mesh(path, 0.5);
+  const Mesh here = load_mesh(path, 0.5, MeshLoadOptions{false});
+  ASSERT_EQ(child.vertices.cols(), 4);
+  ASSERT_EQ(child.triangles.cols(), 3);  // the quad as a fan of two, and the triangle
+  EXPECT_EQ(child.vertices, here.vertices);
+  EXPECT_EQ(child.triangles, here.triangles);
+  EXPECT_DOUBLE_EQ(child.vertices(2, 3), 1.0);
+  std::ofstream(path, std::ios::trunc) << "";
+  try {
+    load_mesh(path);
+    FAIL() << "an empty OBJ was read";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+  }
+  std::filesystem::remove(path);
+}
+
 TEST(Mesh, Glmark2ModelsWhenInstalled) {
   const std::string dir = "/usr/share/glmark2/models/";
   int loaded = 0;
@@ -144,6 +166,12 @@ TEST(Mesh, Glmark2ModelsWhenInstalled) {
     EXPECT_TRUE(m.vertices.allFinite()) << name;
     EXPECT_LT(m.triangles.maxCoeff(), m.vertices.cols()) << name;
     EXPECT_GT(compute_model_info(m).diameter, 0) << name;
+    // assimp ran in a child process; in this one it gives the same mesh, bit for bit.
+    const Mesh here = load_mesh(dir + name, 1.0, MeshLoadOptions{false});
+    EXPECT_EQ(here.vertices, m.vertices) << name;
+    EXPECT_EQ(here.triangles, m.triangles) << name;
+    ASSERT_EQ(here.colors.cols(), m.colors.cols()) << name;
+    EXPECT_EQ(here.colors, m.colors) << name;
     ++loaded;
   }
   if (loaded == 0) GTEST_SKIP() << "glmark2-data not installed";
