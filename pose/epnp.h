@@ -13,10 +13,12 @@
 //   then, optionally, Levenberg-Marquardt on the full pose (pose/refine.h).
 // clang-format on
 //
-// Two implementations of steps 1-7 give the same candidates (up to rounding) and share the
-// rest: the reference, the functions of namespace epnp below on dynamic-size matrices, plain
-// enough to check against the paper, and the default fast path (pose/epnp_fast.cpp), the
-// same steps on fixed-size matrices without a heap allocation per call.
+// Two implementations of steps 1-7 share the rest: the reference, the functions of namespace
+// epnp below on dynamic-size matrices, plain enough to check against the paper, and the
+// default fast path (pose/epnp_fast.cpp), the same steps on fixed-size matrices without a
+// heap allocation per call. The fast path scores fewer candidates (not the un-refined betas
+// of N < N_max): it returns the reference's pose to rounding on exact data and mostly under
+// noise, otherwise a pose whose reprojection error is close to the reference's.
 // EPnPOptions::reference selects the reference; the tests compare the two.
 //
 // FAILURE CONTRACT: input that cannot give a pose returns PnPResult{ok = false, reason = "..."}

@@ -36,9 +36,10 @@ void evaluate(const Intrinsics& K, const Eigen::Matrix3Xd& Xw, const Eigen::Matr
               Candidate* c);
 
 // The candidates of one solve, in the order they were made (the first of equal errors wins).
-// A branch with m control points makes 4 (2 m - 1) of them (m starting betas and m - 1
-// single-vector ones, each before and after Gauss-Newton, each with both signs): 28 for
-// m = 4 and 20 for m = 3, so both branches fit without allocating.
+// A reference branch with m control points makes 4 (2 m - 1) of them (m starting betas and
+// m - 1 single-vector ones, each before and after Gauss-Newton, each with both signs): 28
+// for m = 4 and 20 for m = 3, so both branches fit without allocating; the fast path makes
+// 16 and 12.
 class Candidates {
  public:
   static constexpr int kCapacity = 48;
@@ -55,9 +56,16 @@ class Candidates {
 };
 
 // Steps 1-7 for m = 4 (or 3 when `planar`) control points on fixed-size matrices, with no
-// allocation; appends the same candidates as the reference steps, in the same order. Returns
-// false when M is degenerate.
+// allocation; appends the reference's candidates, in the same order, less the un-refined
+// betas of N < N_max (pose/epnp_fast.cpp). Returns false when M is degenerate.
 bool solve_with_m_fast(const Intrinsics& K, const Eigen::Matrix3Xd& Xw, const Eigen::Matrix2Xd& u,
                        const PrincipalAxes& axes, bool planar, int gn_iterations, Candidates* out);
+
+// The fast path's absolute orientation from the cross-covariance H (3, 3) of the centred
+// camera-frame and model points: the rotation maximising tr(R^T H), and the one for -H, by
+// Horn's unit quaternions. False where the quaternion is not well determined (the fast path
+// then takes the reference's SVD); R_plus and R_minus are then meaningless.
+bool quaternion_rotations(const Eigen::Matrix3d& H, Eigen::Matrix3d* R_plus,
+                          Eigen::Matrix3d* R_minus);
 
 }  // namespace cullnet::pose::epnp::detail

@@ -3,13 +3,17 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Dense>
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <initializer_list>
 #include <limits>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
+#include "pose/epnp_detail.h"
+#include "pose/epnp_eigen.h"
 #include "pose/rotation.h"
 #include "synthetic.h"
 
@@ -281,56 +285,121 @@ TEST(EPnPSteps, AbsoluteOrientationIsExactOnRigidCopies) {
   EXPECT_NEAR(p.R.determinant(), 1.0, 1e-12);
 }
 
-// The fast path (the default) against the reference steps (EPnPOptions::reference): the same
-// pose to rounding on well-conditioned problems, general and planar, exact and noisy. Not
-// n = 4 or 5: there M (2n, 12) has an exact null space of dimension 4 or 2 even with noise,
-// any basis of it is an answer of the eigen solver, and the N = 1 and single-vector starts
-// (so the local minimum Gauss-Newton reaches) depend on that basis: measured, the two paths
-// then differed by up to 0.18 in |R_a - R_b| at n = 5 and 2 px, and not at all from n = 6.
-TEST(EPnPFastPath, AgreesWithTheReference) {
+// The fast path (the default) against the reference steps (EPnPOptions::reference). The fast
+// path scores fewer candidates (not the un-refined betas of N < N_max), so under noise it may
+// return another pose where one of those would have won; what stays true is checked here, on
+// well-conditioned problems, general and planar. Not n = 4 or 5: there M (2n, 12) has an exact
+// null space of dimension 4 or 2 even with noise, any basis of it is an answer of an eigen
+// solver, and the N = 1 and single-vector starts (so the local minimum Gauss-Newton reaches)
+// depend on that basis: measured, the two paths then differed by up to 0.18 in |R_a - R_b| at
+// n = 5 and 2 px, and not at all from n = 6.
+struct FastPathCase {
+  bool planar;
+  int n;
+  double noise;
+};
+
+std::vector<FastPathCase> fast_path_cases(std::initializer_list<double> noises) {
+  std::vector<FastPathCase> cases;
+  for (bool planar : {false, true}) {
+    for (int n : {6, 9, 20, 100}) {
+      for (double noise : noises) cases.push_back({planar, n, noise});
+    }
+  }
+  return cases;
+}
+
+std::string describe(const FastPathCase& c, int trial) {
+  return "planar=" + std::to_string(c.planar) + " n=" + std::to_string(c.n) +
+         " noise=" + std::to_string(c.noise) + " trial " + std::to_string(trial);
+}
+
+// Exact correspondences: every candidate path ends at the true pose, so both return it.
+TEST(EPnPFastPath, SamePoseAsTheReferenceOnExactData) {
   std::mt19937_64 rng(15);
   EPnPOptions ref;
   ref.reference = true;
-  for (bool planar : {false, true}) {
-    for (int n : {6, 9, 20, 100}) {
-      for (double noise : {0.0, 1.0, 2.0}) {
-        for (int trial = 0; trial < 10; ++trial) {
-          const Scene s = make_scene(rng, n, noise, planar);
-          const PnPResult a = solve_epnp(linemod_camera(), s.Xw, s.u);
-          const PnPResult b = solve_epnp(linemod_camera(), s.Xw, s.u, ref);
-          const std::string what = "planar=" + std::to_string(planar) + " n=" + std::to_string(n) +
-                                   " noise=" + std::to_string(noise) + " trial " +
-                                   std::to_string(trial);
-          // Both fail alike where they fail (a noisy n = 6 set seen behind the camera).
-          ASSERT_EQ(a.ok, b.ok) << what << ": " << a.reason << " / " << b.reason;
-          ASSERT_EQ(a.reason, b.reason) << what;
-          if (!a.ok) continue;
-          EXPECT_EQ(a.planar, b.planar) << what;
-          EXPECT_LT((a.pose.R - b.pose.R).norm(), 1e-7) << what;
-          EXPECT_LT((a.pose.t - b.pose.t).norm(), 1e-8) << what;
-          EXPECT_NEAR(a.reprojection_error, b.reprojection_error, 1e-8) << what;
-        }
-      }
+  for (const FastPathCase& c : fast_path_cases({0.0})) {
+    for (int trial = 0; trial < 20; ++trial) {
+      const Scene s = make_scene(rng, c.n, c.noise, c.planar);
+      const PnPResult a = solve_epnp(linemod_camera(), s.Xw, s.u);
+      const PnPResult b = solve_epnp(linemod_camera(), s.Xw, s.u, ref);
+      const std::string what = describe(c, trial);
+      ASSERT_TRUE(a.ok && b.ok) << what << ": " << a.reason << " / " << b.reason;
+      EXPECT_EQ(a.planar, b.planar) << what;
+      EXPECT_LT((a.pose.R - b.pose.R).norm(), 1e-9) << what;
+      EXPECT_LT((a.pose.t - b.pose.t).norm(), 1e-9) << what;
+      EXPECT_LT(a.reprojection_error, 1e-6) << what;
     }
   }
 }
 
-TEST(EPnPFastPath, SameMedianRotationErrorAsTheReference) {
+// 1 and 2 px: both succeed or fail alike; mostly the same pose (where the same candidate
+// wins), otherwise one whose reprojection error is close to the reference's. Measured on
+// these scenes: the same pose in 159 of 160 (the other's error 0.2 % above the
+// reference's); scoring no un-refined betas at all would give the same pose in 132.
+TEST(EPnPFastPath, MostlyTheReferencesPoseUnderNoise) {
+  std::mt19937_64 rng(15);
   EPnPOptions ref;
   ref.reference = true;
+  int same = 0, solved = 0;
+  double worst_ratio = 0, best_ratio = 2;
+  for (const FastPathCase& c : fast_path_cases({1.0, 2.0})) {
+    for (int trial = 0; trial < 10; ++trial) {
+      const Scene s = make_scene(rng, c.n, c.noise, c.planar);
+      const PnPResult a = solve_epnp(linemod_camera(), s.Xw, s.u);
+      const PnPResult b = solve_epnp(linemod_camera(), s.Xw, s.u, ref);
+      const std::string what = describe(c, trial);
+      // Both fail alike where they fail (a noisy n = 6 set seen behind the camera).
+      ASSERT_EQ(a.ok, b.ok) << what << ": " << a.reason << " / " << b.reason;
+      ASSERT_EQ(a.reason, b.reason) << what;
+      if (!a.ok) continue;
+      ++solved;
+      EXPECT_EQ(a.planar, b.planar) << what;
+      // The fast path's candidates are the reference's less some (up to rounding, and the
+      // Gauss-Newton stop): it does no better, and here never much worse.
+      const double ratio = a.reprojection_error / b.reprojection_error;
+      EXPECT_GT(ratio, 1 - 1e-6) << what;
+      EXPECT_LT(ratio, 1.5) << what;
+      worst_ratio = std::max(worst_ratio, ratio);
+      best_ratio = std::min(best_ratio, ratio);
+      same += (a.pose.R - b.pose.R).norm() < 1e-7 && (a.pose.t - b.pose.t).norm() < 1e-7;
+    }
+  }
+  std::printf("same pose as the reference in %d of %d noisy scenes, error ratio %.9f..%.4f\n", same,
+              solved, best_ratio, worst_ratio);
+  EXPECT_GE(same, solved * 95 / 100);
+}
+
+// The accuracy the fast path trades nothing for: median rotation and translation errors
+// within 1 % of the reference's at 1 and 2 px (9 box-like points, 200 scenes).
+TEST(EPnPFastPath, SameMedianErrorsAsTheReference) {
+  EPnPOptions ref;
+  ref.reference = true;
+  auto median = [](std::vector<double> v) {
+    std::nth_element(v.begin(), v.begin() + static_cast<long>(v.size() / 2), v.end());
+    return v[v.size() / 2];
+  };
   for (double noise : {1.0, 2.0}) {
     std::mt19937_64 rng(16);
-    std::vector<double> fast, plain;
+    std::vector<double> rot_fast, rot_ref, trans_fast, trans_ref;
     for (int trial = 0; trial < 200; ++trial) {
       const Scene s = make_scene(rng, 9, noise);
-      fast.push_back(rot_err_deg(solve_epnp(linemod_camera(), s.Xw, s.u).pose, s.pose));
-      plain.push_back(rot_err_deg(solve_epnp(linemod_camera(), s.Xw, s.u, ref).pose, s.pose));
+      const PnPResult a = solve_epnp(linemod_camera(), s.Xw, s.u);
+      const PnPResult b = solve_epnp(linemod_camera(), s.Xw, s.u, ref);
+      ASSERT_TRUE(a.ok && b.ok) << a.reason << " / " << b.reason;
+      rot_fast.push_back(rot_err_deg(a.pose, s.pose));
+      rot_ref.push_back(rot_err_deg(b.pose, s.pose));
+      trans_fast.push_back((a.pose.t - s.pose.t).norm());
+      trans_ref.push_back((b.pose.t - s.pose.t).norm());
     }
-    std::nth_element(fast.begin(), fast.begin() + 100, fast.end());
-    std::nth_element(plain.begin(), plain.begin() + 100, plain.end());
-    std::printf("noise %.0f px: median rotation error %.6f deg (fast), %.6f (reference)\n", noise,
-                fast[100], plain[100]);
-    EXPECT_NEAR(fast[100], plain[100], 1e-6);
+    std::printf(
+        "noise %.0f px: median rotation error %.6f deg (fast), %.6f (reference); "
+        "translation %.3f mm, %.3f\n",
+        noise, median(rot_fast), median(rot_ref), 1000 * median(trans_fast),
+        1000 * median(trans_ref));
+    EXPECT_LE(median(rot_fast), 1.01 * median(rot_ref));
+    EXPECT_LE(median(trans_fast), 1.01 * median(trans_ref));
   }
 }
 
@@ -375,6 +444,100 @@ TEST(EPnPFastPath, SameFailuresAsTheReference) {
   K.fx = 0;
   EXPECT_EQ(solve_epnp(K, cases[4].Xw, cases[4].u).reason,
             solve_epnp(K, cases[4].Xw, cases[4].u, ref).reason);
+}
+
+// The fixed-size eigen solver of the fast path (pose/epnp_eigen.h) against Eigen's on a table:
+// M^T M of general and planar scenes (with 4, 2, 1 and 1 zero eigenvalues for n = 4, 5, 6, 9),
+// a random positive definite matrix, a diagonal one (already tridiagonal), one with a
+// repeated eigenvalue, and zero.
+template <int n>
+void expect_same_eigen(const Eigen::Matrix<double, n, n>& A, const std::string& what) {
+  Eigen::Matrix<double, n, 1> lambda;
+  Eigen::Matrix<double, n, n> V;
+  ASSERT_TRUE(epnp::detail::symmetric_eigen<n>(A, &lambda, &V)) << what;
+  // Checked on dynamic-size copies, as the reference's null_space solves it.
+  const Eigen::MatrixXd Ad = A, Vd = V;
+  const Eigen::VectorXd ld = lambda;
+  const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig(Ad);
+  const double scale = std::max(Ad.norm(), 1e-300);
+  EXPECT_LT((ld - eig.eigenvalues()).norm(), 1e-13 * scale) << what;
+  for (int i = 0; i + 1 < n; ++i) EXPECT_LE(ld(i), ld(i + 1)) << what;
+  EXPECT_LT((Ad * Vd - Vd * ld.asDiagonal()).norm(), 1e-13 * scale) << what;
+  EXPECT_LT((Vd.transpose() * Vd - Eigen::MatrixXd::Identity(n, n)).norm(), 1e-13) << what;
+}
+
+TEST(EPnPFastPath, NullSpaceEigenSolverMatchesEigens) {
+  std::mt19937_64 rng(18);
+  for (bool planar : {false, true}) {
+    for (int n : {4, 5, 6, 9, 100}) {
+      for (double noise : {0.0, 2.0}) {
+        const Scene s = make_scene(rng, n, noise, planar);
+        const Eigen::Matrix3Xd cw = epnp::choose_control_points(s.Xw, planar);
+        const Eigen::MatrixXd M =
+            epnp::fill_M(linemod_camera(), epnp::barycentric_coordinates(s.Xw, cw), s.u);
+        const Eigen::MatrixXd MtM = M.transpose() * M;
+        const std::string what = "planar=" + std::to_string(planar) + " n=" + std::to_string(n) +
+                                 " noise=" + std::to_string(noise);
+        if (planar) {
+          expect_same_eigen<9>(MtM, what);
+        } else {
+          expect_same_eigen<12>(MtM, what);
+        }
+      }
+    }
+  }
+  const Eigen::MatrixXd G = Eigen::MatrixXd::Random(12, 12);
+  expect_same_eigen<12>(G * G.transpose(), "random positive definite");
+  Eigen::VectorXd d(12);
+  for (int i = 0; i < 12; ++i) d(i) = (i * 7) % 12 - 3.5;
+  expect_same_eigen<12>(d.asDiagonal().toDenseMatrix(), "diagonal");
+  const Eigen::MatrixXd Q = Eigen::HouseholderQR<Eigen::MatrixXd>(G).householderQ();
+  d << 0, 0, 0, 1, 1, 1, 1, 2, 3, 3, 5, 8;
+  expect_same_eigen<12>(Q * d.asDiagonal() * Q.transpose(), "repeated eigenvalues");
+  expect_same_eigen<12>(Eigen::Matrix<double, 12, 12>::Zero(), "zero");
+  Eigen::Matrix<double, 12, 1> lambda;
+  Eigen::Matrix<double, 12, 12> V;
+  Eigen::Matrix<double, 12, 12> bad = G;
+  bad(3, 5) = bad(5, 3) = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_FALSE(epnp::detail::symmetric_eigen<12>(bad, &lambda, &V));
+}
+
+// The fast path's rotations (Horn's quaternions) against the reference's SVD on cross-
+// covariances of rigid, noisy, reflected and planar point sets; where the rotation is not
+// well determined (H of rank 1, zero, not finite) it must decline, and the SVD decides.
+TEST(EPnPFastPath, QuaternionRotationsMatchTheSVD) {
+  std::mt19937_64 rng(19);
+  std::normal_distribution<double> noise(0.0, 0.01);
+  for (int kind = 0; kind < 4; ++kind) {
+    for (int trial = 0; trial < 50; ++trial) {
+      const Scene s = make_scene(rng, 9, 0.0, /*planar=*/kind == 3);
+      Eigen::Matrix3Xd Xc = (s.pose.R * s.Xw).colwise() + s.pose.t;
+      if (kind == 1) Xc = Xc.unaryExpr([&](double x) { return x + noise(rng); });
+      if (kind == 2) Xc.row(0) *= -1;  // a reflection: det(H) < 0
+      const Eigen::Matrix3d H = (Xc.colwise() - Xc.rowwise().mean()) *
+                                (s.Xw.colwise() - s.Xw.rowwise().mean()).transpose();
+      Eigen::Matrix3d R_plus, R_minus;
+      const std::string what = "kind " + std::to_string(kind) + " trial " + std::to_string(trial);
+      ASSERT_TRUE(epnp::detail::quaternion_rotations(H, &R_plus, &R_minus)) << what;
+      // The reference: absolute orientation of the points, and of the flipped points.
+      const Pose plus = epnp::absolute_orientation(s.Xw, Xc);
+      const Pose minus = epnp::absolute_orientation(s.Xw, -Xc);
+      EXPECT_LT((R_plus - plus.R).norm(), 1e-10) << what;
+      EXPECT_LT((R_minus - minus.R).norm(), 1e-10) << what;
+      EXPECT_NEAR(R_plus.determinant(), 1.0, 1e-12) << what;
+      EXPECT_LT((R_minus.transpose() * R_minus - Eigen::Matrix3d::Identity()).norm(), 1e-12);
+      if (kind == 0) {
+        EXPECT_LT((R_plus - s.pose.R).norm(), 1e-10) << what;
+      }
+    }
+  }
+  Eigen::Matrix3d R_plus, R_minus;
+  const Eigen::Vector3d a(0.1, -0.2, 0.3), b(0.5, 0.1, -0.1);
+  EXPECT_FALSE(epnp::detail::quaternion_rotations(a * b.transpose(), &R_plus, &R_minus));
+  EXPECT_FALSE(epnp::detail::quaternion_rotations(Eigen::Matrix3d::Zero(), &R_plus, &R_minus));
+  Eigen::Matrix3d nan = Eigen::Matrix3d::Identity();
+  nan(1, 2) = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_FALSE(epnp::detail::quaternion_rotations(nan, &R_plus, &R_minus));
 }
 
 }  // namespace
