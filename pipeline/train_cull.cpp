@@ -6,6 +6,7 @@
 #include <chrono>
 #include <cmath>
 #include <exception>
+#include <filesystem>
 #include <map>
 #include <memory>
 
@@ -18,6 +19,7 @@
 #include "nn/models/network_file.h"
 #include "nn/optim/sgd.h"
 #include "pipeline/checkpoint.h"
+#include "pipeline/kpn_proposer.h"
 #include "pipeline/pose_estimator.h"
 #include "pipeline/progress.h"
 #include "pipeline/train_kpn.h"
@@ -30,8 +32,15 @@ namespace cullnet::pipeline {
 
 namespace {
 
+// One object in one image: a source of patches.
 struct TrainImage {
   int sample = 0;
+  int object = 0;  // position in the trained objects (CullTraining::estimators_)
+  // The key of this pair's random draws (truth perturbations, augmentation, fallback
+  // poses): the sample index for one object, as before there were several; with
+  // all_objects the object's id in the upper bits too, so two objects of one image draw
+  // independently.
+  uint64_t stream = 0;
   pose::Pose truth;
   std::vector<pose::Pose> proposals;  // valid EPnP poses of the top-k
 };
@@ -76,8 +85,7 @@ int64_t pose_count(const TrainImage& ti, const CullTrainOptions& o) {
 // (seed, epoch, image) alone so that a resumed run draws the same.
 std::vector<pose::Pose> epoch_poses(const TrainImage& ti, const CullTrainOptions& o,
                                     double diameter, int64_t epoch) {
-  data::Rng rng(
-      data::mix_seed(o.seed, static_cast<uint64_t>(epoch), static_cast<uint64_t>(ti.sample) + 1));
+  data::Rng rng(data::mix_seed(o.seed, static_cast<uint64_t>(epoch), ti.stream + 1));
   std::vector<pose::Pose> poses = ti.proposals;
   if (o.perturb_proposals) {
     for (const auto& p : ti.proposals)
@@ -94,10 +102,9 @@ std::vector<pose::Pose> epoch_poses(const TrainImage& ti, const CullTrainOptions
 
 // Sec. 4.1 augmentation of one image's patches in one epoch: a colour jitter of the
 // image (as the KPN's, data/augment.h) and a random scale and shift of every crop window.
-void augment_patches(const CullTrainOptions& o, int64_t epoch, int sample, render::Image& image,
-                     size_t poses, std::vector<render::CropJitter>& crops) {
-  data::Rng rng(data::mix_seed(o.seed ^ 0xa1167e47ULL, static_cast<uint64_t>(epoch),
-                               static_cast<uint64_t>(sample) + 1));
+void augment_patches(const CullTrainOptions& o, int64_t epoch, uint64_t stream,
+                     render::Image& image, size_t poses, std::vector<render::CropJitter>& crops) {
+  data::Rng rng(data::mix_seed(o.seed ^ 0xa1167e47ULL, static_cast<uint64_t>(epoch), stream + 1));
   const double dhue = rng.uniform(-o.hue, o.hue);
   const double sat = rng.scale_factor(o.saturation);
   const double exposure = rng.scale_factor(o.exposure);
@@ -128,6 +135,10 @@ void check_options(const CullTrainOptions& o) {
   if (!(o.patch_padding >= 0 && o.patch_padding <= 1))
     throw std::invalid_argument("train-cull: patch padding must be in [0, 1], got " +
                                 std::to_string(o.patch_padding));
+  if (o.all_objects && o.object_id != 0)
+    throw std::invalid_argument(
+        "train-cull: --all-objects trains one CullNet on every object, --object " +
+        std::to_string(o.object_id) + " one on one object: give one of them");
 }
 
 // A micro-batch at least the rank's batch is no accumulation (the default 32 with a
@@ -146,29 +157,46 @@ data::Dataset read_dataset(const CullTrainOptions& o, const Communicator& comm) 
   return ds;
 }
 
-// The object trained on (the first one by default), which must have a mesh.
-std::map<int, data::ObjectInfo>::const_iterator find_object(const CullTrainOptions& o,
-                                                            const data::Dataset& ds) {
-  const int obj = o.object_id > 0 ? o.object_id : ds.objects.begin()->first;
-  auto oit = ds.objects.find(obj);
-  if (oit == ds.objects.end() || oit->second.model_path.empty())
-    throw std::invalid_argument("train-cull: object " + std::to_string(obj) + " has no mesh in '" +
-                                o.dataset + "'");
-  return oit;
+// The objects trained on, in id order: the one asked for (the first one by default), or
+// with all_objects every object of the dataset; each must have a mesh.
+std::vector<int> trained_objects(const CullTrainOptions& o, const data::Dataset& ds) {
+  std::vector<int> ids;
+  if (o.all_objects)
+    ids = data::class_ids(ds);
+  else
+    ids = {o.object_id > 0 ? o.object_id : ds.objects.begin()->first};
+  for (int obj : ids) {
+    auto oit = ds.objects.find(obj);
+    if (oit == ds.objects.end() || oit->second.model_path.empty())
+      throw std::invalid_argument("train-cull: object " + std::to_string(obj) +
+                                  " has no mesh in '" + o.dataset + "'");
+  }
+  return ids;
 }
 
-// The KPN that proposes the poses (CullNet off: it is what is being trained).
-PoseEstimator make_estimator(const CullTrainOptions& o, const data::Dataset& ds,
-                             std::map<int, data::ObjectInfo>::const_iterator oit) {
-  PoseEstimatorOptions eo;
-  eo.k = o.k;
-  eo.use_cullnet = false;
-  eo.mesh_scale = oit->second.model_scale;
-  eo.patch_size = static_cast<int>(o.patch_size);
-  eo.patch_padding = o.patch_padding;
-  eo.class_id = data::class_index(ds, oit->first);
-  eo.obj_id = oit->first;
-  return PoseEstimator(o.kpn_weights, "", oit->second.model_path, eo);
+// One estimator per trained object on one KPN (CullNet off: it is what is being trained):
+// the KPN proposes, each object's mesh gives its poses' masks and patches.
+std::vector<PoseEstimator> make_estimators(const CullTrainOptions& o, const data::Dataset& ds,
+                                           const std::vector<int>& ids) {
+  auto kpn = std::make_shared<KpnProposer>(o.kpn_weights);
+  if (ids.size() > 1 && kpn->classes() <= 1)
+    throw std::invalid_argument("train-cull --all-objects: the KPN '" + o.kpn_weights +
+                                "' has one class, so it proposes one object, not " +
+                                std::to_string(ids.size()));
+  std::vector<PoseEstimator> estimators;
+  for (int obj : ids) {
+    const data::ObjectInfo& info = ds.objects.at(obj);
+    PoseEstimatorOptions eo;
+    eo.k = o.k;
+    eo.use_cullnet = false;
+    eo.mesh_scale = info.model_scale;
+    eo.patch_size = static_cast<int>(o.patch_size);
+    eo.patch_padding = o.patch_padding;
+    eo.class_id = data::class_index(ds, obj);
+    eo.obj_id = obj;
+    estimators.emplace_back(kpn, "", info.model_path, eo);
+  }
+  return estimators;
 }
 
 nn::models::CullNetConfig network_config(const CullTrainOptions& o) {
@@ -186,11 +214,38 @@ nn::models::Metadata padding_metadata(const CullTrainOptions& o) {
   return {{nn::models::kPatchPaddingKey, nn::models::format_double(o.patch_padding)}};
 }
 
-// What a checkpoint must match to be resumed: the network's metadata and the padding.
-nn::models::Metadata run_metadata(const CullTrainOptions& o, nn::models::CullNetResNet& net) {
+// The checkpoint's key of an all_objects run: the ids trained on ("1,2").
+constexpr const char* kObjectsKey = "train/objects";
+
+std::string id_list(const std::vector<int>& ids) {
+  std::string s;
+  for (int id : ids) s += (s.empty() ? "" : ",") + std::to_string(id);
+  return s;
+}
+
+// What a checkpoint must match to be resumed: the network's metadata, the padding and,
+// with all_objects, the objects (a one-object checkpoint lacks the key, so it is refused).
+nn::models::Metadata run_metadata(const CullTrainOptions& o, nn::models::CullNetResNet& net,
+                                  const std::vector<int>& ids) {
   nn::models::Metadata m = net.metadata();
   for (const auto& [k, v] : padding_metadata(o)) m[k] = v;
+  if (o.all_objects) m[kObjectsKey] = id_list(ids);
   return m;
+}
+
+// The checkpoint's plan (Checkpointer::peek), after refusing the other direction of
+// run_metadata's check: a one-object run does not resume an all_objects checkpoint.
+SchedulePlan stored_plan(const CullTrainOptions& o, const Checkpointer& checkpoint) {
+  const std::string& path = checkpoint.path();
+  if (o.resume && !o.all_objects && std::filesystem::exists(path)) {
+    const nn::TensorFile file = nn::load_tensor_file(path);
+    auto it = file.metadata.find(kObjectsKey);
+    if (it != file.metadata.end())
+      throw std::invalid_argument(path +
+                                  ": checkpoint of a train-cull --all-objects run (objects " +
+                                  it->second + "); resume it with --all-objects");
+  }
+  return checkpoint.peek(o.resume).plan;
 }
 
 nn::models::CullNetResNet& prepare_network(const CullTrainOptions& o,
@@ -228,13 +283,12 @@ nn::SgdOptions optimiser_options(const CullTrainOptions& o, const SchedulePlan& 
   return so;
 }
 
-// The KPN's proposals of one image; with none valid and truth_fallback, poses around the
-// truth instead (or, for truth-based training, the truth alone). `fallback`: counts it.
-// Returns false for an image that gives no patch.
-bool propose(const CullTrainOptions& o, PoseEstimator& estimator, const data::Sample& sample,
-             size_t s, TrainImage& ti, int& fallback) {
-  const render::Image img = render::load_image(sample.image_path);
-  for (const auto& h : estimator.propose(img, sample.K, o.k))
+// The valid poses of one object's proposals in one image; with none valid and
+// truth_fallback, poses around the truth instead (or, for truth-based training, the truth
+// alone). `fallback`: counts it. Returns false for an image that gives no patch.
+bool keep_proposals(const CullTrainOptions& o, const std::vector<PoseHypothesis>& hyps,
+                    TrainImage& ti, int& fallback) {
+  for (const auto& h : hyps)
     if (h.valid) ti.proposals.push_back(h.pose);
   if (ti.proposals.empty() && o.truth_fallback && !o.perturb_proposals) {
     ++fallback;  // the truth and its perturbations still make patches
@@ -243,7 +297,7 @@ bool propose(const CullTrainOptions& o, PoseEstimator& estimator, const data::Sa
   if (ti.proposals.empty() && o.truth_fallback) {
     // No usable proposal (an early, poor KPN): k poses around the ground truth instead,
     // with the noise doubled, so CullNet still sees good and bad poses of this image.
-    data::Rng rng(data::mix_seed(o.seed, 0xfa11bacULL, static_cast<uint64_t>(s)));
+    data::Rng rng(data::mix_seed(o.seed, 0xfa11bacULL, ti.stream));
     for (int i = 0; i < o.k; ++i)
       ti.proposals.push_back(
           perturb(ti.truth, 2 * o.rotation_noise_deg * M_PI / 180, 2 * o.translation_noise, rng));
@@ -252,39 +306,71 @@ bool propose(const CullTrainOptions& o, PoseEstimator& estimator, const data::Sa
   return !ti.proposals.empty();
 }
 
-// The KPN's proposals of every training image of the object, once. The images are
-// independent, so each thread takes whole images with its own estimator and one thread in
-// its layers: a batch-1 KPN forward at the trained widths keeps two threads busy poorly
-// (docs/kernels.md, "train-cull's KPN pass"). Each image's result depends on it alone, so
-// the pass gives the same proposals with any number of threads.
-std::vector<TrainImage> propose_all(const CullTrainOptions& o, const data::Dataset& ds,
-                                    std::map<int, data::ObjectInfo>::const_iterator oit,
-                                    PoseEstimator& estimator, int& fallback) {
-  std::vector<TrainImage> slots;
-  for (size_t s = 0; s < ds.samples.size(); ++s) {
-    const data::Instance* inst = nullptr;
-    for (const auto& i : ds.samples[s].instances)
-      if (i.obj_id == oit->first) inst = &i;
-    if (inst == nullptr) continue;
-    TrainImage ti;
-    ti.sample = static_cast<int>(s);
-    ti.truth = inst->pose;
-    slots.push_back(std::move(ti));
+// The proposals of the `count` objects of one image (`slots`, one per object): one KPN
+// forward, run by the first object's propose(), then each other object's top-k of its
+// class on that forward (propose()'s step 2; the estimators share the KPN).
+void propose_image(const CullTrainOptions& o, std::vector<PoseEstimator>& estimators,
+                   const data::Sample& sample, TrainImage* slots, char* kept, size_t count,
+                   int& fallback) {
+  const render::Image img = render::load_image(sample.image_path);
+  for (size_t j = 0; j < count; ++j) {
+    PoseEstimator& e = estimators[static_cast<size_t>(slots[j].object)];
+    const std::vector<PoseHypothesis> hyps =
+        j == 0 ? e.propose(img, sample.K, o.k)
+               : e.kpn().hypotheses(sample.K, o.k, e.options().class_id, e.model_keypoints(),
+                                    e.options().refine);
+    kept[j] = keep_proposals(o, hyps, slots[j], fallback) ? 1 : 0;
   }
+}
+
+// The KPN's proposals of every training image of the objects, once: per image, one
+// TrainImage per trained object it shows (its last instance). The images are
+// independent, so each thread takes whole images with its own estimators and one thread
+// in its layers: a batch-1 KPN forward at the trained widths keeps two threads busy
+// poorly (docs/kernels.md, "train-cull's KPN pass"). Each image's result depends on it
+// alone, so the pass gives the same proposals with any number of threads.
+std::vector<TrainImage> propose_all(const CullTrainOptions& o, const data::Dataset& ds,
+                                    const std::vector<int>& ids,
+                                    std::vector<PoseEstimator>& estimators, int& fallback) {
+  std::vector<TrainImage> slots;
+  std::vector<size_t> image_start;  // per image with a trained object: its first slot
+  for (size_t s = 0; s < ds.samples.size(); ++s) {
+    const size_t before = slots.size();
+    for (size_t j = 0; j < ids.size(); ++j) {
+      const data::Instance* inst = nullptr;
+      for (const auto& i : ds.samples[s].instances)
+        if (i.obj_id == ids[j]) inst = &i;
+      if (inst == nullptr) continue;
+      TrainImage ti;
+      ti.sample = static_cast<int>(s);
+      ti.object = static_cast<int>(j);
+      ti.stream = o.all_objects ? (static_cast<uint64_t>(ids[j]) << 32) | s : s;
+      ti.truth = inst->pose;
+      slots.push_back(std::move(ti));
+    }
+    if (slots.size() > before) image_start.push_back(before);
+  }
+  image_start.push_back(slots.size());
+  if (o.all_objects)
+    for (size_t j = 0; j < ids.size(); ++j)
+      if (std::none_of(slots.begin(), slots.end(),
+                       [&](const TrainImage& ti) { return ti.object == static_cast<int>(j); }))
+        throw std::invalid_argument("train-cull --all-objects: object " + std::to_string(ids[j]) +
+                                    " is in no image of '" + o.dataset + "/" + o.split + "'");
   std::vector<char> kept(slots.size(), 0);
-  const int n = static_cast<int>(slots.size());
+  const int n = static_cast<int>(image_start.size()) - 1;
   const int threads = std::max(1, std::min(omp_get_max_threads(), n));
   std::exception_ptr error;
   int fallbacks = 0;
 #pragma omp parallel num_threads(threads) reduction(+ : fallbacks)
   {
     omp_set_num_threads(1);  // the layers' own regions inside this thread
-    std::unique_ptr<PoseEstimator> own;
-    PoseEstimator* e = &estimator;
+    std::vector<PoseEstimator> own;
+    std::vector<PoseEstimator>* e = &estimators;
     try {
       if (omp_get_thread_num() > 0) {
-        own = std::make_unique<PoseEstimator>(make_estimator(o, ds, oit));
-        e = own.get();
+        own = make_estimators(o, ds, ids);
+        e = &own;
       }
     } catch (...) {
 #pragma omp critical(cull_propose_error)
@@ -295,9 +381,10 @@ std::vector<TrainImage> propose_all(const CullTrainOptions& o, const data::Datas
     for (int i = 0; i < n; ++i) {
       if (e == nullptr) continue;
       try {
-        const size_t s = static_cast<size_t>(slots[static_cast<size_t>(i)].sample);
-        kept[static_cast<size_t>(i)] =
-            propose(o, *e, ds.samples[s], s, slots[static_cast<size_t>(i)], fallbacks) ? 1 : 0;
+        const size_t first = image_start[static_cast<size_t>(i)];
+        const size_t count = image_start[static_cast<size_t>(i) + 1] - first;
+        propose_image(o, *e, ds.samples[static_cast<size_t>(slots[first].sample)], &slots[first],
+                      &kept[first], count, fallbacks);
       } catch (...) {
 #pragma omp critical(cull_propose_error)
         if (!error) error = std::current_exception();
@@ -307,11 +394,17 @@ std::vector<TrainImage> propose_all(const CullTrainOptions& o, const data::Datas
   if (error) std::rethrow_exception(error);
   fallback += fallbacks;
   std::vector<TrainImage> images;
+  std::vector<int> per_object(ids.size(), 0);
   for (size_t i = 0; i < slots.size(); ++i)
-    if (kept[i]) images.push_back(std::move(slots[i]));
-  if (images.empty())
-    throw std::runtime_error("train-cull: the KPN gave no valid pose on any image of '" +
-                             o.dataset + "/" + o.split + "'");
+    if (kept[i]) {
+      ++per_object[static_cast<size_t>(slots[i].object)];
+      images.push_back(std::move(slots[i]));
+    }
+  for (size_t j = 0; j < ids.size(); ++j)
+    if (per_object[j] == 0)
+      throw std::runtime_error("train-cull: the KPN gave no valid pose on any image of '" +
+                               o.dataset + "/" + o.split + "'" +
+                               (o.all_objects ? " of object " + std::to_string(ids[j]) : ""));
   return images;
 }
 
@@ -364,6 +457,13 @@ class CullTraining {
   double gradient(int64_t n, int64_t& micro_count);
   // The patches of one image's poses this epoch (hyps_), augmented when asked.
   const nn::Tensor& image_patches(const TrainImage& ti);
+  // The mesh vertices and diameter of a TrainImage's object (its targets, eq. 2-3).
+  const Eigen::Matrix3Xd& vertices(const TrainImage& ti) const {
+    return estimators_[static_cast<size_t>(ti.object)].mesh().vertices;
+  }
+  double diameter(const TrainImage& ti) const {
+    return estimators_[static_cast<size_t>(ti.object)].object_diameter();
+  }
   // After a step with a budget: a new plan (stored in the checkpoint at once on the first
   // fit), and the stop at the plan's end or when the budget is spent. False: stop now.
   bool after_budget_step();
@@ -372,10 +472,10 @@ class CullTraining {
   const TrainerPlace at_;
   const BatchPlan plan_;
   const data::Dataset ds_;
-  const std::map<int, data::ObjectInfo>::const_iterator oit_;
-  PoseEstimator estimator_;
-  const Eigen::Matrix3Xd& vertices_;
-  const double diameter_;  // metres, as the poses
+  const std::vector<int> ids_;  // the objects trained on
+  // One per object, on one KPN: TrainImage::object picks the mesh of a patch's mask and
+  // the vertices and diameter (metres, as the poses) of its target.
+  std::vector<PoseEstimator> estimators_;
   nn::models::CullNetResNet net_;
   std::vector<nn::NamedTensor> tensors_;
   // A budget's plan, once made, is in the checkpoint (TrainCounters::plan): a resumed run
@@ -415,19 +515,17 @@ CullTraining::CullTraining(const CullTrainOptions& o, std::chrono::steady_clock:
       at_(o.comm, o.out_dir, "cullnet"),
       plan_(batch_plan(o, at_.comm)),
       ds_(read_dataset(o, at_.comm)),
-      oit_(find_object(o, ds_)),
-      estimator_(make_estimator(o, ds_, oit_)),
-      vertices_(estimator_.mesh().vertices),
-      diameter_(estimator_.object_diameter()),
+      ids_(trained_objects(o, ds_)),
+      estimators_(make_estimators(o, ds_, ids_)),
       net_(network_config(o)),
       tensors_(prepare_network(o, net_).collect()),
       checkpoint_(at_.checkpoint, at_.root ? at_.log : std::string(),
-                  {"cullnet", o.seed, plan_.global, run_metadata(o, net_)}, at_.root),
-      stored_(checkpoint_.peek(o.resume).plan),
+                  {"cullnet", o.seed, plan_.global, run_metadata(o, net_, ids_)}, at_.root),
+      stored_(stored_plan(o, checkpoint_)),
       budgeted_(!stored_.empty() || o.max_seconds >= 0),
       sgd_(tensors_, optimiser_options(o, stored_, budgeted_)),
       counters_(checkpoint_.start(o.resume, tensors_, sgd_, at_.comm)),
-      images_(propose_all(o, ds_, oit_, estimator_, fallback_images_)),
+      images_(propose_all(o, ds_, ids_, estimators_, fallback_images_)),
       per_epoch_(steps_per_epoch(o, images_, at_.comm, plan_, per_epoch_patches_)),
       full_(epoch_plan(per_epoch_, o.epochs, -1, {o.lr_step})),
       schedule_(stored_.empty() ? full_ : stored_),
@@ -445,6 +543,21 @@ CullTraining::CullTraining(const CullTrainOptions& o, std::chrono::steady_clock:
                  at_.comm.description().c_str());
   result_.images = static_cast<int>(images_.size());
   result_.truth_fallback_images = fallback_images_;
+  result_.patches = per_epoch_patches_;
+  for (const auto& ti : images_) {
+    const int id = ids_[static_cast<size_t>(ti.object)];
+    ++result_.object_images[id];
+    result_.object_patches[id] += pose_count(ti, o);
+  }
+  if (o.all_objects && o.progress && at_.root) {
+    std::string each;
+    for (const auto& [id, n] : result_.object_images)
+      each += (each.empty() ? "" : "; ") + std::string("object ") + std::to_string(id) + ": " +
+              std::to_string(n) + " images, " + std::to_string(result_.object_patches[id]) +
+              " patches";
+    std::fprintf(stderr, "train-cull: one CullNet for %zu objects (%s per epoch)\n", ids_.size(),
+                 each.c_str());
+  }
   if (!stored_.empty()) result_.plan = stored_;
   if (fallback_images_ > 0 && o.progress && at_.root)
     std::fprintf(stderr,
@@ -462,8 +575,8 @@ void CullTraining::target_histogram() {
   result_.target_min = 1, result_.target_max = 0;
   for (const auto& ti : images_) {
     const data::Sample& sample = ds_.samples[static_cast<size_t>(ti.sample)];
-    for (const auto& p : epoch_poses(ti, o_, diameter_, counters_.epoch)) {
-      const double c = pose::calibrated_confidence(sample.K, vertices_, p, ti.truth);
+    for (const auto& p : epoch_poses(ti, o_, diameter(ti), counters_.epoch)) {
+      const double c = pose::calibrated_confidence(sample.K, vertices(ti), p, ti.truth);
       ++result_.target_histogram[static_cast<size_t>(std::clamp(static_cast<int>(c * 10), 0, 9))];
       result_.target_min = std::min(result_.target_min, c);
       result_.target_max = std::max(result_.target_max, c);
@@ -579,15 +692,16 @@ bool CullTraining::run_batch(int64_t n) {
 const nn::Tensor& CullTraining::image_patches(const TrainImage& ti) {
   const data::Sample& sample = ds_.samples[static_cast<size_t>(ti.sample)];
   hyps_.clear();
-  for (const auto& p : epoch_poses(ti, o_, diameter_, counters_.epoch)) {
+  for (const auto& p : epoch_poses(ti, o_, diameter(ti), counters_.epoch)) {
     PoseHypothesis h;
     h.valid = true;
     h.pose = p;
     hyps_.push_back(h);
   }
   render::Image img = render::load_image(sample.image_path);
-  if (o_.augment) augment_patches(o_, counters_.epoch, ti.sample, img, hyps_.size(), crops_);
-  return estimator_.make_patches(img, sample.K, hyps_, nullptr, o_.augment ? &crops_ : nullptr);
+  if (o_.augment) augment_patches(o_, counters_.epoch, ti.stream, img, hyps_.size(), crops_);
+  return estimators_[static_cast<size_t>(ti.object)].make_patches(img, sample.K, hyps_, nullptr,
+                                                                  o_.augment ? &crops_ : nullptr);
 }
 
 bool CullTraining::run_epoch() {
@@ -612,7 +726,7 @@ bool CullTraining::run_epoch() {
                 batch_.data() + fill * patch_floats_);
       // Eq. 2-3: the target is the calibrated confidence of the pose.
       target_[fill] = static_cast<float>(pose::calibrated_confidence(
-          sample.K, vertices_, hyps_[static_cast<size_t>(i)].pose, ti.truth));
+          sample.K, vertices(ti), hyps_[static_cast<size_t>(i)].pose, ti.truth));
       if (++fill == o_.batch_size) {
         fill = 0;
         if (!run_batch(o_.batch_size)) return false;

@@ -22,12 +22,21 @@
 // with its checkpoint and weights (finished = false). The plan is stored in the
 // checkpoint, so a resumed run finishes the same schedule.
 //
+// One object, or all of them (all_objects): one CullNet on the patches of every object of
+// the dataset, the union of what the per-object runs train on. Per image and object shown
+// in it: that object's top-k proposals of its KPN class, its truth and its perturbations;
+// the mask channel is rendered from that object's own mesh (which is how the network
+// tells the objects apart) and the target uses its own vertices and diameter (eq. 2-3).
+// The epoch's shuffle mixes the objects' patches in one order.
+//
 // Files in out_dir: cullnet_checkpoint.cnt, cullnet.cnt, cullnet_log.jsonl, with the
-// checkpoint / resume / divergence behaviour of train-kpn (pipeline/train_kpn.h).
+// checkpoint / resume / divergence behaviour of train-kpn (pipeline/train_kpn.h). A
+// checkpoint of one mode is not resumed in the other.
 #pragma once
 
 #include <cstdint>
 #include <functional>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -40,7 +49,10 @@ namespace cullnet::pipeline {
 
 struct CullTrainOptions {
   std::string dataset, split = "train", kpn_weights, out_dir;
-  int object_id = 0;    // BOP obj_id; 0: the dataset's first object
+  int object_id = 0;  // BOP obj_id; 0: the dataset's first object
+  // One CullNet for every object of the dataset (above); object_id must then be 0. Every
+  // object needs a mesh, an image in the split and a class of the (multi-class) KPN.
+  bool all_objects = false;
   double width = 0.25;  // CullNet width multiplier (1.0 = ResNet-50)
   int64_t patch_size = 112;
   // The crop around each pose's mask grows by this fraction of the box on each side
@@ -111,8 +123,12 @@ struct CullTrainResult {
   std::vector<double> losses;  // per step of this call
   std::string weights_path;
   bool finished = false;
-  int images = 0;                 // training images used
+  int images = 0;                 // training images used; with all_objects per object shown
   int truth_fallback_images = 0;  // of which without a valid KPN pose
+  int64_t patches = 0;            // per epoch
+  // Per object trained on (BOP obj_id): its training images and patches per epoch.
+  std::map<int, int> object_images;
+  std::map<int, int64_t> object_patches;
   // The targets (eq. 2-3) of the first epoch this call ran: 10 bins over [0, 1], extremes.
   std::vector<int64_t> target_histogram;
   double target_min = 0, target_max = 0;

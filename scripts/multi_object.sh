@@ -7,7 +7,8 @@
 #   <out>/data/test   300 images (seed 2001), never trained on; about 45 % of them lack
 #                     a given object
 #   <out>/kpn/        one KPN for both objects (width 0.125, input 160)
-#   <out>/cull_<id>/  one CullNet per object (width 0.125)
+#   <out>/cull_<id>/  one CullNet per object (width 0.125); with --shared-cull instead
+#   <out>/cull_all/   one CullNet for both (train-cull --all-objects)
 #   <out>/val_report/, <out>/report/  cullnet eval --all-objects (per object, the mean,
 #                     detection); <out>/infer.txt: the mean cost of each object in one
 #                     image (cullnet infer over both)
@@ -18,6 +19,9 @@
 #   --train N          training images, default 2000
 #   --kpn-minutes M    the KPN's budget, default 8
 #   --cull-minutes M   each CullNet's budget, default 3
+#   --shared-cull      one CullNet for both objects (budget 2 x --cull-minutes) instead of
+#                      one per object, its reports in <out>/val_report_shared/,
+#                      report_shared/ and infer_shared.txt (the data and KPN are shared)
 #   --seed N           training seed, default 1
 #   --cullnet BIN      use this cullnet program (default: build build/release)
 #   -h, --help
@@ -25,16 +29,17 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 out=out/multi
-n_train=2000 kpn_minutes=8 cull_minutes=3 seed=1 cullnet=""
+n_train=2000 kpn_minutes=8 cull_minutes=3 seed=1 cullnet="" shared_cull=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --out) out=$2; shift 2 ;;
     --train) n_train=$2; shift 2 ;;
     --kpn-minutes) kpn_minutes=$2; shift 2 ;;
     --cull-minutes) cull_minutes=$2; shift 2 ;;
+    --shared-cull) shared_cull=1; shift ;;
     --seed) seed=$2; shift 2 ;;
     --cullnet) cullnet=$2; shift 2 ;;
-    -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,26p' "$0"; exit 0 ;;
     *) echo "multi_object.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -83,28 +88,39 @@ if [ ! -f "$out/kpn/kpn.cnt" ]; then
     --max-seconds $(( kpn_minutes * 60 )) "${bg[@]}" "${resume[@]}"
 fi
 culls=()
-for id in 1 2; do
-  if [ ! -f "$out/cull_$id/cullnet.cnt" ]; then
-    step "train CullNet for object $id (budget $cull_minutes min)"
-    resume=()
-    [ -f "$out/cull_$id/cullnet_checkpoint.cnt" ] && resume=(--resume)
-    "$cullnet" train-cull --data "$out/data/train" --kpn "$out/kpn/kpn.cnt" --object "$id" \
-      --out "$out/cull_$id" --width 0.125 --seed "$seed" --max-seconds $(( cull_minutes * 60 )) \
-      "${resume[@]}"
-  fi
-  culls+=(--cull "$out/cull_$id/cullnet.cnt")
-done
+train_cull_once() {  # DIR MINUTES WHAT OPTION...: train-cull into DIR unless it is done
+  local dir=$1 minutes=$2
+  [ -f "$dir/cullnet.cnt" ] && return
+  step "train $3 (budget $minutes min)"
+  shift 3
+  local resume=()
+  [ -f "$dir/cullnet_checkpoint.cnt" ] && resume=(--resume)
+  "$cullnet" train-cull --data "$out/data/train" --kpn "$out/kpn/kpn.cnt" "$@" --out "$dir" \
+    --width 0.125 --seed "$seed" --max-seconds $(( minutes * 60 )) "${resume[@]}"
+}
+reports=""
+if [ "$shared_cull" = 1 ]; then
+  train_cull_once "$out/cull_all" $(( 2 * cull_minutes )) "one CullNet for both objects" \
+    --all-objects
+  culls=(--cull "$out/cull_all/cullnet.cnt")
+  reports=_shared
+else
+  for id in 1 2; do
+    train_cull_once "$out/cull_$id" "$cull_minutes" "CullNet for object $id" --object "$id"
+    culls+=(--cull "$out/cull_$id/cullnet.cnt")
+  done
+fi
 
 step "evaluate on the validation images (the threshold is chosen here)"
 "$cullnet" eval --data "$out/data/val" --split test --kpn "$out/kpn/kpn.cnt" "${culls[@]}" \
-  --all-objects --k 1,6 --overlays 0 --no-progress --out "$out/val_report"
+  --all-objects --k 1,6 --overlays 0 --no-progress --out "$out/val_report$reports"
 # The mean over the objects of each one's best balanced threshold on the validation images.
-threshold=$(sed -n 's/.*"best_threshold": \([0-9.e+-]*\).*/\1/p' "$out"/val_report/obj_*/metrics.json |
+threshold=$(sed -n 's/.*"best_threshold": \([0-9.e+-]*\).*/\1/p' "$out"/val_report$reports/obj_*/metrics.json |
   awk '{ s += $1; n++ } END { if (n) printf "%.3f", s / n; else print 0 }')
 step "evaluate on the test images at --min-confidence $threshold"
 "$cullnet" eval --data "$out/data/test" --split test --kpn "$out/kpn/kpn.cnt" "${culls[@]}" \
   --all-objects --k 1,6 --min-confidence "$threshold" --overlays 4 --no-progress \
-  --out "$out/report"
+  --out "$out/report$reports"
 step "infer both objects on 100 test images (the cost of each)"
 mapfile -t images < <(ls "$out"/data/test/test/000001/rgb/* | head -100)
 key() { sed -n "s/.*\"$1\": *\([0-9.e+-]*\).*/\1/p" "$out/data/test/camera.json"; }
@@ -112,7 +128,7 @@ camera="$(key fx),$(key fy),$(key cx),$(key cy)"
 "$cullnet" infer --kpn "$out/kpn/kpn.cnt" --mesh "$out/data/test/models/obj_000001.ply" \
   --mesh "$out/data/test/models/obj_000002.ply" --mesh-scale 0.001 --obj-id 1 --obj-id 2 "${culls[@]}" \
   --min-confidence "$threshold" --camera "$camera" \
-  "${images[@]}" > /dev/null 2> "$out/infer.txt"
-cat "$out/infer.txt"
+  "${images[@]}" > /dev/null 2> "$out/infer$reports.txt"
+cat "$out/infer$reports.txt"
 step "done in $(( $(date +%s) - start )) s (commit $(git rev-parse --short HEAD 2>/dev/null || echo unknown))"
-cat "$out/report/metrics.md"
+cat "$out/report$reports/metrics.md"

@@ -1,6 +1,7 @@
 // `cullnet train-cull`: trains CullNet on the KPN's proposals (pipeline/train_cull.h).
 #include <cstdio>
 #include <memory>
+#include <string>
 
 #include "commands.h"
 #include "mpi_args.h"
@@ -17,7 +18,13 @@ void add_train_cull_command(CLI::App& app) {
   cmd->add_option("--split", o->split, "Split to train on")->capture_default_str();
   cmd->add_option("--kpn", o->kpn_weights, "Trained KPN weights (train-kpn's kpn.cnt)")->required();
   cmd->add_option("--out", o->out_dir, "Output folder (checkpoint, weights, log)")->required();
-  cmd->add_option("--object", o->object_id, "BOP obj_id (0: the first object)");
+  CLI::Option* object =
+      cmd->add_option("--object", o->object_id, "BOP obj_id (0: the first object)");
+  cmd->add_flag("--all-objects", o->all_objects,
+                "One CullNet for every object of the dataset: each object's proposals, truth "
+                "and perturbations, masks from its own mesh (eval --all-objects and infer take "
+                "the file once for all)")
+      ->excludes(object);
   cmd->add_option("--width", o->width, "CullNet width multiplier (1.0 = ResNet-50)")
       ->capture_default_str();
   cmd->add_option("--patch-size", o->patch_size, "Patch side in pixels")->capture_default_str();
@@ -91,8 +98,12 @@ void add_train_cull_command(CLI::App& app) {
     const auto r = pipeline::train_cull(*o);
     o->comm = nullptr;
     if (!comm.is_root()) return;
-    std::printf("train-cull: %lld iterations on %d images%s; weights %s\n",
-                static_cast<long long>(r.iterations), r.images, r.finished ? " (finished)" : "",
+    const std::string objects = r.object_images.size() > 1
+                                    ? " of " + std::to_string(r.object_images.size()) + " objects"
+                                    : "";
+    std::printf("train-cull: %lld iterations on %d images%s%s; weights %s\n",
+                static_cast<long long>(r.iterations), r.images, objects.c_str(),
+                r.finished ? " (finished)" : "",
                 r.weights_path.empty() ? "(not written)" : r.weights_path.c_str());
   });
 }

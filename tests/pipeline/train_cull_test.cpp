@@ -7,6 +7,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
+#include "cull_resume_check.h"
 #include "nn/io/tensor_file.h"
 #include "nn/models/network_file.h"
 #include "pipeline/checkpoint.h"
@@ -67,22 +68,8 @@ TEST_F(TrainCull, LossFallsAndWeightsLoad) {
 }
 
 TEST_F(TrainCull, ResumeIsExact) {
-  const CullTrainResult full = train_cull(base("full"));
-  ASSERT_TRUE(full.finished);
-  const size_t per_epoch = full.losses.size() / 2;
-  CullTrainOptions o = base("resumed");
-  o.max_iterations = static_cast<int64_t>(per_epoch) + 1;  // "killed" one step into epoch 1
-  train_cull(o);
-  EXPECT_EQ(
-      read_counters(nn::load_tensor_file(o.out_dir + "/cullnet_checkpoint.cnt"), "ck", "cullnet")
-          .iteration,
-      static_cast<int64_t>(per_epoch));
-  o.max_iterations = -1;
-  o.resume = true;
-  const CullTrainResult rest = train_cull(o);
-  ASSERT_EQ(rest.losses.size(), full.losses.size() - per_epoch);
-  for (size_t i = 0; i < rest.losses.size(); ++i)
-    EXPECT_EQ(rest.losses[i], full.losses[per_epoch + i]) << "step " << per_epoch + i + 1;
+  test::expect_cull_resume_is_exact(train_cull(base("full")), base("full"),
+                                    base("resumed").out_dir);
 }
 
 // A random KPN proposes degenerate keypoints that EPnP rejects: training then falls back
