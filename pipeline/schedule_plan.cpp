@@ -125,8 +125,14 @@ double BudgetFitter::elapsed_s(Clock::time_point now) const {
   return std::chrono::duration<double>(now - start_).count();
 }
 
-bool BudgetFitter::spent(Clock::time_point now) const {
-  return active() && planned_ && elapsed_s(now) >= budget_s_;
+bool BudgetFitter::spent(Clock::time_point now, int64_t steps_left) const {
+  if (!active() || !planned_) return false;
+  const double elapsed = elapsed_s(now);
+  if (elapsed < budget_s_) return false;
+  const double limit = budget_s_ * (1 + kFinishGrace);
+  if (steps_left < 0 || !(rate_ > 0) || elapsed >= limit) return true;
+  // The plan's last steps, if they end within the grace (schedule_plan.h).
+  return elapsed + static_cast<double>(steps_left) / rate_ > limit;
 }
 
 BudgetFitter::Fit BudgetFitter::after_step(

@@ -71,7 +71,11 @@ struct WarmupWindow {
 //   - spent(): the budget is over, once a plan exists (a budget shorter than the warm-up
 //     runs the warm-up and the one step its plan then allows). Plans keep a 5 % margin, so
 //     only a machine that slowed down after the warm-up gets there with its schedule
-//     unfinished.
+//     unfinished. Given the plan's steps left, spent() lets a run finish them when the
+//     latest rate says they end within kFinishGrace of the budget past it: a plan refitted
+//     on the average rate can miss by the few steps that a slower last refit interval cost
+//     (the demo's runs stopped 1, 7 and 32 steps short; docs/accuracy.md), and the
+//     schedule then finishes for at most 2 % more time.
 class BudgetFitter {
  public:
   using Clock = std::chrono::steady_clock;
@@ -101,8 +105,13 @@ class BudgetFitter {
   std::string stop_message(const std::string& trainer, int64_t iteration,
                            const SchedulePlan& plan) const;
 
+  // The share of the budget that a run may go past it to finish its plan (spent()).
+  static constexpr double kFinishGrace = 0.02;
+
   bool active() const { return budget_s_ >= 0; }
-  bool spent(Clock::time_point now) const;
+  // `steps_left`: the plan's steps not yet taken (< 0: unknown, no grace). With a rate,
+  // false while those steps would end within budget x (1 + kFinishGrace).
+  bool spent(Clock::time_point now, int64_t steps_left = -1) const;
   double rate() const { return rate_; }  // steps/s behind the latest fit (0: none yet)
   double refit_interval_s() const;       // max(30 s, 2 % of the budget)
   double elapsed_s(Clock::time_point now) const;

@@ -1,5 +1,6 @@
 #include "pipeline/train_loop.h"
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 
@@ -60,7 +61,8 @@ BudgetFitter::Fit TrainLoop::fit_budget(
 
 bool TrainLoop::budget_spent(Clock::time_point now) const {
   // Without a budget spent() is false on every rank: no collective is needed to agree.
-  if (!p_.budget.active() || !any_rank(p_.comm, p_.budget.spent(now))) return false;
+  const int64_t steps_left = std::max<int64_t>(0, p_.schedule.iterations - p_.counters.iteration);
+  if (!p_.budget.active() || !any_rank(p_.comm, p_.budget.spent(now, steps_left))) return false;
   if (p_.comm.is_root())
     std::fprintf(stderr, "\n%s\n",
                  p_.budget.stop_message(p_.trainer, p_.counters.iteration, p_.schedule).c_str());

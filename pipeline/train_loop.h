@@ -78,7 +78,8 @@ class TrainLoop {
   BudgetFitter::Fit fit_budget(Clock::time_point now,
                                const std::function<std::string(const SchedulePlan&)>& describe);
   // The budget is over on some rank (so every rank stops at this step); the root says so
-  // on stderr. Always false without a budget.
+  // on stderr. Always false without a budget. The plan's last steps may finish within
+  // BudgetFitter::kFinishGrace past the budget (pipeline/schedule_plan.h).
   bool budget_spent(Clock::time_point now) const;
 
   // The run ends after the step just taken: the progress bar's last line, the checkpoint,

@@ -119,6 +119,38 @@ TEST(BudgetFitter, WarmupFitsThenRefitsWithTheRateSinceTheWarmup) {
   EXPECT_TRUE(b.spent(at(1000)));
 }
 
+// Past the budget, the plan's last steps still run when the rate says they end within
+// kFinishGrace (2 %) of it; more steps, no rate, or the grace spent: the run stops.
+TEST(BudgetFitter, FinishesThePlansLastStepsWithinTheGrace) {
+  using Clock = BudgetFitter::Clock;
+  const Clock::time_point t0{};
+  auto at = [&](double s) {
+    return t0 + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(s));
+  };
+  auto one_rank = [](std::vector<double>&) {};
+  const SchedulePlan full = epoch_plan(100, 100, -1, {50});
+  SchedulePlan plan = full;
+  BudgetFitter b(1000, t0, SchedulePlan{}, 0, WarmupWindow{0, 10});
+  b.start_steps(at(0));
+  for (int it = 1; it < 10; ++it) b.after_step(it, at(it * 0.2), full, plan, one_rank);
+  ASSERT_EQ(b.after_step(10, at(2), full, plan, one_rank), BudgetFitter::Fit::kFirst);
+  ASSERT_DOUBLE_EQ(b.rate(), 5.0);  // 10 steps in 2 s
+  EXPECT_FALSE(b.spent(at(999), 1000));
+  EXPECT_TRUE(b.spent(at(1000)));        // steps left unknown
+  EXPECT_FALSE(b.spent(at(1000), 0));    // the plan is done
+  EXPECT_FALSE(b.spent(at(1000), 100));  // 20 s: ends at 1020 s, the limit
+  EXPECT_TRUE(b.spent(at(1000), 101));   // 20.2 s: past 1020 s
+  EXPECT_FALSE(b.spent(at(1015), 25));   // 5 s more: ends at 1020 s
+  EXPECT_TRUE(b.spent(at(1015), 26));
+  EXPECT_TRUE(b.spent(at(1020), 1));  // the grace is spent
+  SchedulePlan zplan = full;          // a budget of 0 s has no grace
+  BudgetFitter zero(0, t0, SchedulePlan{}, 0, WarmupWindow{0, 10});
+  zero.start_steps(at(0));
+  for (int it = 1; it < 10; ++it) zero.after_step(it, at(it * 0.2), full, zplan, one_rank);
+  ASSERT_EQ(zero.after_step(10, at(2), full, zplan, one_rank), BudgetFitter::Fit::kFirst);
+  EXPECT_TRUE(zero.spent(at(2), 1));
+}
+
 // A plan read from a checkpoint that was not shortened is final; no budget, no fits.
 TEST(BudgetFitter, StoredFullPlanAndNoBudgetAreLeftAlone) {
   using Clock = BudgetFitter::Clock;
