@@ -35,7 +35,7 @@ void run(InferArgs& a) {
   check_count(a.mesh_scales, n, "--mesh-scale", true);
   check_count(a.culls, n, "--cull", true);
   check_count(a.biases, n, "--bias", n == 1);
-  check_count(a.obj_ids, n, "--obj-id", false);
+  check_count(a.obj_ids, n, "--obj-id/--object", false);
   if (a.o.use_cullnet && a.culls.empty())
     throw std::invalid_argument("infer: --cull WEIGHTS is required unless --no-cull is given");
   a.o.objects.clear();
@@ -70,10 +70,10 @@ void add_infer_command(CLI::App& app) {
   cmd->add_option("--mesh-scale", a->mesh_scales,
                   "Factor from mesh units to metres (BOP: 0.001; default 1); once or per --mesh")
       ->check(CLI::PositiveNumber);
-  cmd->add_option("--obj-id", a->obj_ids,
+  cmd->add_option("--obj-id,--object", a->obj_ids,
                   "Each mesh's BOP object id, once per --mesh (default: the ids the KPN file "
                   "records for its classes in order, else 1, 2, ...); picks the KPN class and "
-                  "labels --csv")
+                  "labels --csv. --object is the same option (eval's name for it)")
       ->check(CLI::Range(1, 999999));
   cmd->add_option("--camera", o.camera, "Intrinsics fx,fy,cx,cy (pixels)")->required();
   cmd->add_option("--k", o.k, "Proposals scored per object")->capture_default_str();

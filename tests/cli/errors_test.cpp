@@ -94,6 +94,30 @@ TEST_F(CliErrors, InferRunsOnGoodInput) {
   EXPECT_EQ(j[0]["image"], image_);
 }
 
+// Two objects through `--object` (infer's --obj-id under eval's name): one entry per
+// object and image, each with its id; an id count that does not match the meshes is
+// refused, naming both spellings.
+TEST_F(CliErrors, InferTakesSeveralObjectsById) {
+  const std::string out = root_ + "/infer_objects";
+  std::vector<std::string> args = infer_args(kpn_, kCamera, image_, out);
+  args.pop_back();  // the image goes last again below
+  for (const char* a : {"--mesh", mesh_.c_str(), "--object", "4", "--object", "9"})
+    args.push_back(a);
+  args.push_back(image_);
+  const Outcome o = run_cullnet(args, root_, "objects");
+  ASSERT_EQ(o.exit_code, 0) << describe(args, o);
+  const auto j = nlohmann::json::parse(o.out);
+  ASSERT_EQ(j.size(), 1u);
+  ASSERT_EQ(j[0]["objects"].size(), 2u);
+  EXPECT_EQ(j[0]["objects"][0]["obj_id"], 4);
+  EXPECT_EQ(j[0]["objects"][1]["obj_id"], 9);
+  std::vector<std::string> one = infer_args(kpn_, kCamera, image_, root_ + "/infer_one_id");
+  one.pop_back();
+  for (const char* a : {"--mesh", mesh_.c_str(), "--object", "4"}) one.push_back(a);
+  one.push_back(image_);
+  expect_failure(one, {"--obj-id/--object given 1 times for 2 --mesh"});
+}
+
 TEST_F(CliErrors, InferMissingImage) {
   const std::string out = root_ + "/infer_missing";
   const std::string missing = root_ + "/no-such-image.png";
