@@ -43,6 +43,25 @@ ImageTransform jitter_transform(int width, int height, const AugmentParams& p) {
   return {p.scale, p.scale, cx - p.scale * cx + p.shift_x, cy - p.scale * cy + p.shift_y};
 }
 
+bool zoom_view(int width, int height, const Eigen::Vector2d& box_lo, const Eigen::Vector2d& box_hi,
+               const AugmentOptions& opt, Rng& rng, AugmentParams& p) {
+  const double W = width, H = height;
+  const double share = std::max((box_hi.x() - box_lo.x()) / W, (box_hi.y() - box_lo.y()) / H);
+  const double f = rng.uniform(opt.zoom_fill_min, opt.zoom_fill_max);
+  const double side = share / f;  // the window's side over the image's
+  if (!(side < 1) || !(share > 0)) return false;
+  const double s = 1 / std::max(side, 1 / opt.zoom_max);
+  // u' = s (u - c) + c + shift takes the box centre m to c + o: shift = o - s (m - c).
+  const double cx = 0.5 * (W - 1), cy = 0.5 * (H - 1);
+  const Eigen::Vector2d m = 0.5 * (box_lo + box_hi);
+  const double ox = rng.uniform(-opt.zoom_offset, opt.zoom_offset) * W;
+  const double oy = rng.uniform(-opt.zoom_offset, opt.zoom_offset) * H;
+  p.scale = s;
+  p.shift_x = ox - s * (m.x() - cx);
+  p.shift_y = oy - s * (m.y() - cy);
+  return true;
+}
+
 void color_jitter(render::Image& image, double dhue, double sat, double exposure) {
   if (image.channels != 3) throw std::invalid_argument("color_jitter: needs an RGB image");
   const float dh = static_cast<float>(dhue) * 6.0f;  // hue in sixths of the circle

@@ -58,6 +58,15 @@ struct AugmentOptions {
   double occlusion_probability = 0.4;
   int occluders_max = 3;                            // 1..occluders_max per image
   double occlusion_min = 0.1, occlusion_max = 0.5;  // each: fraction of the box's area
+  // Zoom views (not in the paper): with this probability (0: never, the default) the
+  // scale and shift are replaced by the window the zoom pass of inference cuts around the
+  // object (pipeline/zoom_window.h), with the object's keypoint box at a share drawn from
+  // [zoom_fill_min, zoom_fill_max] of it and its centre off by up to zoom_offset of the
+  // image's side, so the KPN learns the views its second pass sees (zoom_view()).
+  double zoom_view_probability = 0;
+  double zoom_fill_min = 0.3, zoom_fill_max = 0.5;
+  double zoom_offset = 0.05;
+  double zoom_max = 4;  // the window is at least 1/zoom_max of the image per side
 };
 
 // Random draws of one augmentation, in a fixed order so a seed gives the same result.
@@ -71,6 +80,15 @@ AugmentParams sample_augment(int width, int height, const AugmentOptions& opt, R
 
 // The scale-and-shift part as a pixel map of the source image (scale about the centre).
 ImageTransform jitter_transform(int width, int height, const AugmentParams& p);
+
+// A zoom view (AugmentOptions::zoom_view_probability): sets p's scale and shift so that
+// jitter_transform() maps the window of side 1/scale of the image around the keypoint box
+// [box_lo, box_hi] (source pixels, centres at integers) onto the whole image, the box at a
+// share f ~ U(zoom_fill_min, zoom_fill_max) of the window (max of width and height shares,
+// as zoom_window()) and its centre off the window's by up to zoom_offset of each side.
+// False (p unchanged, nothing drawn beyond f) when the box takes f of the image already.
+bool zoom_view(int width, int height, const Eigen::Vector2d& box_lo, const Eigen::Vector2d& box_hi,
+               const AugmentOptions& opt, Rng& rng, AugmentParams& p);
 
 // HSV jitter in place (RGB images): h += dhue (wrapping), s *= sat, v *= exposure, clamped.
 void color_jitter(render::Image& image, double dhue, double sat, double exposure);

@@ -96,6 +96,21 @@ void Loader::load_into(int sample, uint64_t seed, int n, Batch& batch) const {
   Rng rng(seed);
   AugmentParams p;  // identity unless augmenting
   if (opt_.augment) p = sample_augment(image.width, image.height, opt_.augment_options, rng);
+  const AugmentOptions& ao = opt_.augment_options;
+  if (opt_.augment && ao.zoom_view_probability > 0 && !s.instances.empty() &&
+      rng.coin(ao.zoom_view_probability)) {
+    // A zoom view around one of the image's instances (data/augment.h, zoom_view()).
+    const size_t pick =
+        std::min(s.instances.size() - 1, static_cast<size_t>(rng.uniform() * s.instances.size()));
+    const Instance& inst = s.instances[pick];
+    auto it = dataset_.objects.find(inst.obj_id);
+    if (it != dataset_.objects.end()) {
+      const Eigen::Matrix2Xd kp = pose::project(s.K, inst.pose, bbox_keypoints(it->second));
+      if (kp.allFinite())
+        zoom_view(image.width, image.height, kp.rowwise().minCoeff(), kp.rowwise().maxCoeff(), ao,
+                  rng, p);
+    }
+  }
   thread_local render::Image out, out_mask;  // reused per worker thread
   const ImageTransform T = augment(image, mask, opt_.width, opt_.height, p, opt_.augment_options,
                                    &backgrounds_, rng, out, out_mask);

@@ -430,7 +430,7 @@ void evaluate_image(const EvalSetup& e, const data::Sample& sample, bool overlay
   const ImageRecorder rec(e, sample, truth, tally);
   const bool any = !hyps.empty() && hyps[0].valid;
   rec.record("kpn-argmax", 1, any, any ? hyps[0].pose : pose::Pose{});
-  if (any) {
+  if (any && !hyps[0].zoomed) {  // a zoomed cell is one of the window's grid
     tally.argmax_cell_distance.push_back(cell_distance(e, sample, hyps[0], truth));
     tally.argmax_error_2d.push_back(
         pose::reprojection_error_2d(sample.K, e.V, hyps[0].pose, truth));
@@ -493,6 +493,9 @@ nlohmann::ordered_json run_json(const EvalSetup& e, size_t images, size_t withou
   out["diameter_m"] = diameter;
   out["symmetric"] = e.tg.info->symmetric;
   out["bias_z_offset_m"] = e.bias;
+  // The zoom pass's share in force (0: off; pipeline/zoom_window.h) and its largest zoom.
+  out["zoom_fill"] = e.est.options().zoom.fill;
+  out["max_zoom"] = e.est.options().zoom.max_zoom;
   out["mean_latency_ms"] = mean(tally.latency_ms);
   const double n = std::max<double>(1, static_cast<double>(tally.latency_ms.size()));
   const EstimateTimings& st = tally.stage_ms;
@@ -648,6 +651,17 @@ std::string notes_markdown(const EvalSetup& e, size_t images, size_t without_obj
                 images, mean(t.latency_ms), st.resize / n, st.kpn / n, st.decode / n, st.epnp / n,
                 st.masks / n, st.patches / n, st.cullnet / n);
   std::string md = corr;
+  const ZoomOptions& z = e.est.options().zoom;
+  if (z.fill > 0) {
+    char line[200];
+    std::snprintf(line, sizeof line,
+                  "\nZoom pass: on, the best proposal's keypoint box at %.3g of the window (at "
+                  "most %.3gx); the KPN time includes its second forward.\n",
+                  z.fill, z.max_zoom);
+    md += line;
+  } else {
+    md += "\nZoom pass: off.\n";
+  }
   if (e.with_bias) {
     char line[400];
     std::snprintf(line, sizeof line,
@@ -749,6 +763,7 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   eo.mesh_scale = tg.info->model_scale;
   eo.class_id = tg.class_index;
   eo.obj_id = tg.obj;
+  eo.zoom = o.zoom;
   PoseEstimator est(o.kpn, o.cullnet, tg.info->model_path, eo);
   const pose::AdiMetric adi(est.mesh().vertices);
   const double diameter = tg.info->diameter > 0 ? tg.info->diameter : est.object_diameter();
@@ -816,6 +831,7 @@ pose::BiasCorrection compute_bias(const BiasOptions& o) {
   eo.mesh_scale = tg.info->model_scale;
   eo.class_id = tg.class_index;
   eo.obj_id = tg.obj;
+  eo.zoom = o.zoom;
   PoseEstimator est(o.kpn, o.cullnet, tg.info->model_path, eo);
   std::vector<double> ez;
   std::vector<std::pair<pose::Pose, pose::Pose>> fitted;  // (estimate, truth) per e_z

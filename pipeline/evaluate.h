@@ -35,6 +35,7 @@
 
 #include "pipeline/pose_hypothesis.h"
 #include "pipeline/ransac_pnp.h"
+#include "pipeline/zoom_window.h"
 #include "pose/bias_correction.h"
 
 namespace cullnet::pipeline {
@@ -53,6 +54,7 @@ struct EvalOptions {
   double min_confidence = kDefaultMinConfidence;
   int overlays = 4;
   bool progress = true;
+  ZoomOptions zoom;  // the zoom pass (pipeline/zoom_window.h); fill 0: off
 };
 
 // Runs the evaluation, writes the files and returns metrics.json's content.
@@ -77,6 +79,7 @@ struct BiasOptions {
   int max_images = -1;
   bool progress = true;  // progress bar on stderr
   bool force = false;    // apply the fitted offset even when check_z_bias refuses it
+  ZoomOptions zoom;      // PoseEstimatorOptions::zoom, as eval and infer will run
 };
 
 // Fits the z offset on the split's images (pose::fit_z_bias), decides whether it is applied

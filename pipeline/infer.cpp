@@ -162,6 +162,7 @@ nlohmann::ordered_json run_infer(const InferOptions& o) {
   mo.use_cullnet = o.use_cullnet;
   mo.min_confidence = o.min_confidence;
   mo.detect_by = o.detect_by;
+  mo.zoom = o.zoom;
   MultiObjectEstimator estimator(o.kpn, o.objects, mo);
   const bool several = estimator.size() > 1;
   if (!o.overlay_dir.empty()) fs::create_directories(o.overlay_dir);

@@ -18,6 +18,7 @@ struct InferOptions {
   // "Not found" below it (PoseEstimatorOptions::detect_by, min_confidence).
   DetectionScore detect_by = kDefaultDetectionScore;
   double min_confidence = kDefaultMinConfidence;
+  ZoomOptions zoom;         // PoseEstimatorOptions::zoom
   std::string overlay_dir;  // empty: no overlays
   std::string out_dir;      // empty: no per-image JSON files
   std::string csv;          // empty: no BOP results file (pipeline/bop_csv.h)

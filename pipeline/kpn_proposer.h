@@ -16,6 +16,13 @@
 
 namespace cullnet::pipeline {
 
+// A window of an image in pixel-edge coordinates: [x0, x0 + width) x [y0, y0 + height), the
+// image itself being [0, W) x [0, H). It may reach beyond the image; the KPN input is grey
+// there (127, the fill of training's shifted-in pixels, data/augment.h).
+struct ImageWindow {
+  double x0 = 0, y0 = 0, width = 0, height = 0;
+};
+
 class KpnProposer {
  public:
   // kpn_weights: a file written by train-kpn. Throws (naming the file) when it is missing,
@@ -36,6 +43,17 @@ class KpnProposer {
   std::vector<PoseHypothesis> hypotheses(const pose::Intrinsics& K, int k, int class_id,
                                          const Eigen::Matrix3Xd& model_keypoints, bool refine,
                                          EstimateTimings* timings = nullptr) const;
+  // Steps 1-2 on a window of the image (the zoom pass, pipeline/zoom_window.h): the window
+  // resized to the network input, the KPN forward, and the top `k` cells' keypoints mapped
+  // back to image pixels, then EPnP, as hypotheses() (the hypotheses have `zoomed` set).
+  // The outputs of the last run() stay what hypotheses() decodes, so estimators sharing
+  // this proposer are not disturbed. Throws std::invalid_argument for an empty or non-RGB
+  // image or a window without a positive, finite size.
+  std::vector<PoseHypothesis> window_hypotheses(const render::Image& image,
+                                                const ImageWindow& window,
+                                                const pose::Intrinsics& K, int k, int class_id,
+                                                const Eigen::Matrix3Xd& model_keypoints,
+                                                bool refine, EstimateTimings* timings = nullptr);
 
   int classes() const;
   int64_t input_size() const;  // S: the KPN's grids are S/32, S/16, S/8
@@ -47,6 +65,11 @@ class KpnProposer {
   // classes()). Throws std::invalid_argument naming the ids the file knows when obj_id is
   // not among them.
   int class_of(int obj_id, int fallback) const;
+  // The zoom pass's share the file records (metadata `zoom_fill`, written by train-kpn:
+  // the median box share of its training images, pipeline/zoom_window.h); 0 for a file
+  // without it. The constructor throws (naming the file and value) for a value outside
+  // (0, 1].
+  double trained_zoom_fill() const;
   const std::string& path() const;
 
  private:

@@ -30,6 +30,7 @@ MultiObjectEstimator::MultiObjectEstimator(const std::string& kpn_weights,
     eo.refine = o.refine;
     eo.min_confidence = o.min_confidence;
     eo.detect_by = o.detect_by;
+    eo.zoom = o.zoom;
     eo.mesh_scale = m.mesh_scale;
     eo.bias_file = m.bias_file;
     eo.class_id = class_id >= 0 ? class_id : kpn_->class_of(obj_id, static_cast<int>(i));

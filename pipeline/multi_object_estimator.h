@@ -35,6 +35,7 @@ struct MultiObjectOptions {
   // "Not found" below it (PoseEstimatorOptions::detect_by, min_confidence).
   DetectionScore detect_by = kDefaultDetectionScore;
   double min_confidence = kDefaultMinConfidence;
+  ZoomOptions zoom;  // PoseEstimatorOptions::zoom, for every object
 };
 
 struct ObjectEstimate {

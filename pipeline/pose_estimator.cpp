@@ -68,6 +68,27 @@ struct PoseEstimator::Impl {
   render::Mask mask;
   nn::Tensor patch_batch;
 
+  // Step 2 on the KPN's last run, then the zoom pass when it is on (pipeline/zoom_window.h).
+  // *first_top: the first pass's top KPN confidence (-1 without a proposal), the detection
+  // score whose threshold was measured (docs/accuracy.md, "Not found").
+  std::vector<PoseHypothesis> proposals(const render::Image& image, const pose::Intrinsics& K,
+                                        int k, EstimateTimings& t, double* first_top) {
+    std::vector<PoseHypothesis> hyps =
+        kpn->hypotheses(K, k, options.class_id, info.keypoints, options.refine, &t);
+    double top = -1;
+    for (const PoseHypothesis& h : hyps)
+      if (h.valid) top = std::max(top, h.kpn_confidence);
+    if (first_top) *first_top = top;
+    ImageWindow w;
+    if (!hyps.empty() && hyps[0].valid &&
+        zoom_window(hyps[0].keypoints, image.width, image.height, options.zoom, &w)) {
+      std::vector<PoseHypothesis> zoomed = kpn->window_hypotheses(
+          image, w, K, k, options.class_id, info.keypoints, options.refine, &t);
+      if (!zoomed.empty()) hyps = std::move(zoomed);
+    }
+    return hyps;
+  }
+
   Impl(std::shared_ptr<KpnProposer> shared_kpn, const std::string& cull_path,
        const std::string& mesh_path, const PoseEstimatorOptions& o)
       : options(o),
@@ -86,6 +107,8 @@ struct PoseEstimator::Impl {
                                   " classes (" + kpn->path() + ")");
     if (!std::isfinite(o.min_confidence))
       throw std::invalid_argument("PoseEstimator: min_confidence must be a number");
+    check_zoom_options(o.zoom);
+    if (o.zoom.fill == kZoomAuto) options.zoom.fill = kpn->trained_zoom_fill();  // 0: off
     if (o.use_cullnet) {
       if (cull_path.empty())
         throw std::invalid_argument("PoseEstimator: no CullNet weights given (use_cullnet)");
@@ -156,8 +179,16 @@ std::vector<PoseHypothesis> PoseEstimator::propose(const render::Image& image,
   EstimateTimings local;
   EstimateTimings& t = timings ? *timings : local;
   m.kpn->run(image, &t);  // 1. the KPN forward
-  // 2. Top-k cells of this object's class, keypoints in image pixels, EPnP.
-  return m.kpn->hypotheses(K, k, m.options.class_id, m.info.keypoints, m.options.refine, &t);
+  // 2. Top-k cells of this object's class, keypoints in image pixels, EPnP (and the zoom).
+  return m.proposals(image, K, k, t, nullptr);
+}
+
+std::vector<PoseHypothesis> PoseEstimator::propose_from_kpn(const render::Image& image,
+                                                            const pose::Intrinsics& K, int k,
+                                                            EstimateTimings* timings) {
+  check_input(image, K);
+  EstimateTimings local;
+  return impl_->proposals(image, K, k, timings ? *timings : local, nullptr);
 }
 
 const nn::Tensor& PoseEstimator::make_patches(const render::Image& image, const pose::Intrinsics& K,
@@ -228,8 +259,8 @@ PoseEstimate PoseEstimator::estimate_from_kpn(const render::Image& image,
   Impl& m = *impl_;
   const auto t0 = Clock::now();
   PoseEstimate e;
-  e.hypotheses = m.kpn->hypotheses(K, m.options.k, m.options.class_id, m.info.keypoints,
-                                   m.options.refine, &e.timings);
+  double first_top = -1;
+  e.hypotheses = m.proposals(image, K, m.options.k, e.timings, &first_top);
   if (m.options.use_cullnet) score(image, K, e.hypotheses, &e.timings);
   // Ranking: CullNet's estimate of the calibrated confidence, or the KPN's confidence
   // (the argmax baseline; the proposals already come in that order). Failed poses go last.
@@ -244,13 +275,9 @@ PoseEstimate PoseEstimator::estimate_from_kpn(const render::Image& image,
   for (auto& h : e.hypotheses)
     if (h.valid) h.pose.t.z() += m.bias;  // Sec. 3.4 bias correction (0 without a file)
   // 6. "Not found": the detection score below the threshold (NaN counts as below). The
-  // KPN's is its most confident valid cell's: the hypotheses came in that order.
-  if (e.has_pose()) {
-    double kpn_top = -1;
-    for (const auto& h : e.hypotheses)
-      if (h.valid) kpn_top = std::max(kpn_top, h.kpn_confidence);
-    e.detection_score = m.options.detect_by == DetectionScore::kKpn ? kpn_top : key(e.best());
-  }
+  // KPN's is its most confident valid cell's on the whole image (the first pass).
+  if (e.has_pose())
+    e.detection_score = m.options.detect_by == DetectionScore::kKpn ? first_top : key(e.best());
   e.below_threshold = e.has_pose() && !(e.detection_score >= m.options.min_confidence);
   e.timings.total = ms_since(t0);
   return e;

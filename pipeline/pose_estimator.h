@@ -2,7 +2,8 @@
 // 6-DoF pose hypotheses of the known object out (CullNet paper, Sec. 3):
 //   1. the KPN proposes n = 9 keypoints per cell at three scales (image resized to the
 //      network input; keypoints mapped back to image pixels),
-//   2. the top-k proposals by KPN confidence each give a pose by EPnP,
+//   2. the top-k proposals by KPN confidence each give a pose by EPnP (with the zoom pass,
+//      options.zoom, steps 1-2 again on a window around the first pass's best proposal),
 //   3. for each pose, the mesh's mask is rasterised and a (k, 4, 112, 112) RGB + mask
 //      patch batch is cut from the image,
 //   4. CullNet scores every patch with its estimate of the calibrated confidence (eq. 2-3);
@@ -26,6 +27,7 @@
 #include "nn/tensor.h"
 #include "pipeline/kpn_proposer.h"
 #include "pipeline/pose_hypothesis.h"
+#include "pipeline/zoom_window.h"
 #include "pose/camera.h"
 #include "pose/mesh.h"
 #include "render/image.h"
@@ -45,7 +47,13 @@ struct PoseEstimatorOptions {
   // > 0: the object's BOP id; the class is then the one the KPN file records for it
   // (KpnProposer::class_of, with class_id as the fallback for files without ids).
   int obj_id = 0;
-  bool refine = false;   // Levenberg-Marquardt refinement after EPnP
+  bool refine = false;  // Levenberg-Marquardt refinement after EPnP
+  // The zoom pass (pipeline/zoom_window.h; not in the paper): steps 1-2 run again on a
+  // window around the first pass's most confident proposal, and its top k replace the
+  // first pass's. The default, kZoomAuto, takes the share the KPN file records (off for a
+  // file without one); options() then holds the resolved share. Measured:
+  // docs/accuracy.md, "Zoom pass".
+  ZoomOptions zoom;
   int patch_size = 112;  // without CullNet (train-cull); else CullNet's input size
   // The crop around each pose's mask grows by this fraction of the box on each side
   // (render::PatchOptions::padding). Without CullNet (train-cull) this value; with it the
@@ -83,6 +91,11 @@ class PoseEstimator {
   // steps 1-2 for the top `k` proposals (ranked by KPN confidence), no bias correction;
   std::vector<PoseHypothesis> propose(const render::Image& image, const pose::Intrinsics& K, int k,
                                       EstimateTimings* timings = nullptr);
+  // propose() without the KPN forward: step 2 (and the zoom pass) on the shared KPN's last
+  // run(), which must have been on `image`.
+  std::vector<PoseHypothesis> propose_from_kpn(const render::Image& image,
+                                               const pose::Intrinsics& K, int k,
+                                               EstimateTimings* timings = nullptr);
   // step 3 alone: the (k, 4, S_c, S_c) patches of the hypotheses (sets mask_empty; an
   // invalid or empty-mask hypothesis gets an all-zero patch). Owned by the estimator,
   // overwritten by the next call. Used by train-cull, whose CullNet is in training;

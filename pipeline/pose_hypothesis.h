@@ -30,6 +30,7 @@ struct PoseHypothesis {
   Eigen::Matrix2Xd keypoints;                                            // (2, 9) in image pixels
   int scale = 0;            // KPN output 0 (S/32), 1 (S/16), 2 (S/8)
   int row = 0, col = 0;     // the proposing cell
+  bool zoomed = false;      // from the zoom pass: the cell is one of the window's grid
   bool mask_empty = false;  // the pose's mask missed the image (patch is blank)
 };
 

@@ -192,6 +192,7 @@ std::vector<PoseEstimator> make_estimators(const CullTrainOptions& o, const data
     eo.mesh_scale = info.model_scale;
     eo.patch_size = static_cast<int>(o.patch_size);
     eo.patch_padding = o.patch_padding;
+    eo.zoom = o.zoom;
     eo.class_id = data::class_index(ds, obj);
     eo.obj_id = obj;
     estimators.emplace_back(kpn, "", info.model_path, eo);
@@ -308,7 +309,7 @@ bool keep_proposals(const CullTrainOptions& o, const std::vector<PoseHypothesis>
 
 // The proposals of the `count` objects of one image (`slots`, one per object): one KPN
 // forward, run by the first object's propose(), then each other object's top-k of its
-// class on that forward (propose()'s step 2; the estimators share the KPN).
+// class on that forward (propose_from_kpn(); the estimators share the KPN).
 void propose_image(const CullTrainOptions& o, std::vector<PoseEstimator>& estimators,
                    const data::Sample& sample, TrainImage* slots, char* kept, size_t count,
                    int& fallback) {
@@ -316,9 +317,7 @@ void propose_image(const CullTrainOptions& o, std::vector<PoseEstimator>& estima
   for (size_t j = 0; j < count; ++j) {
     PoseEstimator& e = estimators[static_cast<size_t>(slots[j].object)];
     const std::vector<PoseHypothesis> hyps =
-        j == 0 ? e.propose(img, sample.K, o.k)
-               : e.kpn().hypotheses(sample.K, o.k, e.options().class_id, e.model_keypoints(),
-                                    e.options().refine);
+        j == 0 ? e.propose(img, sample.K, o.k) : e.propose_from_kpn(img, sample.K, o.k);
     kept[j] = keep_proposals(o, hyps, slots[j], fallback) ? 1 : 0;
   }
 }

@@ -44,6 +44,7 @@
 #include "nn/optim/sgd.h"
 #include "pipeline/distributed.h"
 #include "pipeline/schedule_plan.h"
+#include "pipeline/zoom_window.h"
 
 namespace cullnet::pipeline {
 
@@ -59,6 +60,9 @@ struct CullTrainOptions {
   // (render::PatchOptions::padding); 0 is the paper's tight crop. Stored in the weights
   // file (metadata `patch_padding`), so inference crops the same way.
   double patch_padding = 0.0;
+  // The zoom pass of the KPN's proposals (pipeline/zoom_window.h), as inference will run
+  // it: by default the share the KPN file records.
+  ZoomOptions zoom;
   int k = 16;  // KPN proposals per image (authors' code: 16 in training; 6 at test time)
   // Poses around the ground truth (authors' code): each Euler angle changed by
   // U(-truth_rotation_deg, +truth_rotation_deg), x and y by U(-1, 1) truth_shift_xy d,

@@ -15,6 +15,7 @@
 #include "pipeline/progress.h"
 #include "pipeline/schedule_plan.h"
 #include "pipeline/train_loop.h"
+#include "pipeline/zoom_window.h"
 
 namespace cullnet::pipeline {
 
@@ -50,6 +51,13 @@ void check_options(const KpnTrainOptions& o) {
   if (o.batch_size < 1) throw std::invalid_argument("train-kpn: batch size must be >= 1");
   if (o.checkpoint_every < 1 || o.log_every < 1)
     throw std::invalid_argument("train-kpn: checkpoint and log intervals must be >= 1");
+  if (!(o.zoom_views >= 0 && o.zoom_views <= 1))
+    throw std::invalid_argument("train-kpn: zoom views' chance must be in [0, 1], got " +
+                                std::to_string(o.zoom_views));
+  if (!(o.zoom_fill_min > 0 && o.zoom_fill_min <= o.zoom_fill_max && o.zoom_fill_max <= 1))
+    throw std::invalid_argument("train-kpn: zoom views' share range [" +
+                                std::to_string(o.zoom_fill_min) + ", " +
+                                std::to_string(o.zoom_fill_max) + "] must lie in (0, 1]");
 }
 
 // The training split, which must fill every global batch when there are several ranks.
@@ -94,6 +102,9 @@ data::LoaderOptions loader_options(const KpnTrainOptions& o, const BatchPlan& pl
   lo.augment = o.augment;
   lo.backgrounds = o.backgrounds;
   lo.augment_options.occlusion_probability = o.occlusion;
+  lo.augment_options.zoom_view_probability = o.zoom_views;
+  lo.augment_options.zoom_fill_min = o.zoom_fill_min;
+  lo.augment_options.zoom_fill_max = o.zoom_fill_max;
   lo.seed = o.seed;
   return lo;
 }
@@ -300,7 +311,17 @@ KpnTrainResult KpnTraining::finish(bool finished) {
   // (pipeline/kpn_proposer.h; weights_format.md, `object_ids`).
   std::string ids;
   for (int id : loader_.class_ids()) ids += (ids.empty() ? "" : ",") + std::to_string(id);
-  loop_.finish([&]() { nn::models::save_network(at_.weights, net_, {{"object_ids", ids}}); });
+  // The zoom pass's share (pipeline/zoom_window.h): the middle of the zoom views' range,
+  // else the median box share of the training images, the object size this KPN saw most.
+  const double share = o_.augment && o_.zoom_views > 0 ? 0.5 * (o_.zoom_fill_min + o_.zoom_fill_max)
+                                                       : median_box_share(dataset_);
+  nn::models::Metadata extra{{"object_ids", ids}};
+  if (share > 0 && share <= 1) {
+    char text[32];
+    std::snprintf(text, sizeof text, "%.4g", share);
+    extra["zoom_fill"] = text;
+  }
+  loop_.finish([&]() { nn::models::save_network(at_.weights, net_, extra); });
   result_.iterations = counters_.iteration;
   result_.weights_path = at_.weights;
   result_.finished = finished;

@@ -4,6 +4,7 @@
 
 #include "commands.h"
 #include "pipeline/evaluate.h"
+#include "zoom_args.h"
 
 namespace cullnet::app {
 
@@ -19,6 +20,7 @@ void add_bias_command(CLI::App& app) {
   cmd->add_option("--bins", o->bins, "Histogram bins")->capture_default_str();
   cmd->add_option("--max-images", o->max_images, "Use at most this many images");
   cmd->add_option("--out", o->out, "Bias file to write (JSON)")->required();
+  add_zoom_options(cmd, o->zoom);
   cmd->add_flag("--force", o->force,
                 "Apply the fitted offset even when it does not lower the median |e_z| of the "
                 "poses it was fitted on (by default such an offset is refused and 0 written)");

@@ -6,6 +6,7 @@
 #include "commands.h"
 #include "detection_args.h"
 #include "pipeline/evaluate.h"
+#include "zoom_args.h"
 
 namespace cullnet::app {
 
@@ -73,6 +74,7 @@ void add_eval_command(CLI::App& app) {
   cmd->add_option("--max-images", o.max_images,
                   "Evaluate at most this many images with the object (and as many without)");
   cmd->add_option("--overlays", o.overlays, "Overlay images to write")->capture_default_str();
+  add_zoom_options(cmd, o.zoom);
   cmd->add_flag("!--no-progress", o.progress, "No progress bar");
   cmd->callback([a]() { run(*a); });
 }

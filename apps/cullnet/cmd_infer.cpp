@@ -5,6 +5,7 @@
 #include "commands.h"
 #include "detection_args.h"
 #include "pipeline/infer.h"
+#include "zoom_args.h"
 
 namespace cullnet::app {
 namespace {
@@ -82,6 +83,7 @@ void add_infer_command(CLI::App& app) {
       cmd, o.detect_by, o.min_confidence,
       "Report an object as not found when its --detect-by score is below this "
       "(0: always report a pose; default measured, docs/accuracy.md, \"Not found\")");
+  add_zoom_options(cmd, o.zoom);
   cmd->add_option("--bias", a->biases, "Bias-correction file (cullnet bias); once per --mesh");
   cmd->add_option("--overlay", o.overlay_dir, "Write overlay images into this folder");
   cmd->add_option("--out", o.out_dir, "Write <image stem>.json per image into this folder");

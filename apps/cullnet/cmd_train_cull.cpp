@@ -7,6 +7,7 @@
 #include "mpi_args.h"
 #include "optimiser_args.h"
 #include "pipeline/train_cull.h"
+#include "zoom_args.h"
 
 namespace cullnet::app {
 
@@ -33,6 +34,7 @@ void add_train_cull_command(CLI::App& app) {
                   "side (0: the paper's tight crop); stored in the weights file")
       ->capture_default_str();
   cmd->add_option("--k", o->k, "KPN proposals per image")->capture_default_str();
+  add_zoom_options(cmd, o->zoom);
   cmd->add_option("--truth-perturbations", o->truth_perturbations,
                   "Poses around the ground truth per image and epoch (besides the truth)")
       ->capture_default_str();

@@ -83,6 +83,19 @@ void add_train_kpn_command(CLI::App& app) {
                   "as in LM-O); 0 disables")
       ->capture_default_str()
       ->check(CLI::Range(0.0, 1.0));
+  cmd->add_option("--zoom-views", o->zoom_views,
+                  "Chance that a training view is the zoom pass's window around the object "
+                  "(infer --zoom); 0 disables")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 1.0));
+  cmd->add_option("--zoom-view-fill", o->zoom_fill_min,
+                  "Zoom views: the object's keypoint box takes a share drawn from "
+                  "[this, --zoom-view-fill-max] of the window")
+      ->capture_default_str()
+      ->check(CLI::Range(0.01, 1.0));
+  cmd->add_option("--zoom-view-fill-max", o->zoom_fill_max, "Zoom views: see --zoom-view-fill")
+      ->capture_default_str()
+      ->check(CLI::Range(0.01, 1.0));
   cmd->add_option("--lambda-pt", o->loss.lambda_pt, "Keypoint loss weight")->capture_default_str();
   CLI::Option* lambda_obj =
       cmd->add_option("--lambda-obj", o->loss.lambda_obj, "Object confidence loss weight")

@@ -183,6 +183,26 @@ TEST_F(CliErrors, BadCameraString) {
   EXPECT_FALSE(fs::exists(out));
 }
 
+// --zoom takes auto, off or a share in (0, 1]; anything else is named and nothing is
+// written. A share runs (the untrained KPN's window is wherever its best cell points).
+TEST_F(CliErrors, InferZoomValues) {
+  for (const std::string zoom : {"1.5", "-0.1", "big"}) {
+    SCOPED_TRACE(zoom);
+    const std::string out = root_ + "/infer_zoom_bad";
+    std::vector<std::string> args = infer_args(kpn_, kCamera, image_, out);
+    args.insert(args.end(), {"--zoom", zoom});
+    expect_failure(args, {"zoom", "'" + zoom + "'"});
+    EXPECT_FALSE(fs::exists(out));
+  }
+  for (const std::string zoom : {"auto", "off", "0.3"}) {
+    SCOPED_TRACE(zoom);
+    std::vector<std::string> args = infer_args(kpn_, kCamera, image_, root_ + "/infer_zoom");
+    args.insert(args.end(), {"--zoom", zoom, "--max-zoom", "2"});
+    const Outcome o = run_cullnet(args, root_, "zoom_" + zoom);
+    EXPECT_EQ(o.exit_code, 0) << describe(args, o);
+  }
+}
+
 TEST_F(CliErrors, MalformedLabelsForTrainKpn) {
   const std::string gt_rel = "/train/000001/scene_gt.json";
   const std::string good = read_text(data_ + gt_rel);

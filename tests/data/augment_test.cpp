@@ -45,6 +45,35 @@ TEST(Augment, ParametersStayInTheirRanges) {
   }
 }
 
+// A zoom view maps the object's keypoint box to the middle of the view (within the drawn
+// offset) at a share of the view in the drawn range: the window the zoom pass of inference
+// cuts (pipeline/zoom_window.h). A box that fills the range already gives no zoom view.
+TEST(Augment, ZoomViewCentresTheBoxAtTheDrawnShare) {
+  Rng rng(5);
+  AugmentOptions opt;
+  opt.zoom_fill_min = 0.3, opt.zoom_fill_max = 0.5, opt.zoom_offset = 0.05;
+  const Eigen::Vector2d lo(40, 150), hi(104, 180);  // shares 0.2 and 0.125 of 320 x 240
+  for (int i = 0; i < 100; ++i) {
+    AugmentParams p = sample_augment(320, 240, opt, rng);
+    ASSERT_TRUE(zoom_view(320, 240, lo, hi, opt, rng, p));
+    const ImageTransform T = jitter_transform(320, 240, p);
+    const Eigen::Vector2d a = T.apply(lo), b = T.apply(hi);
+    const double share = std::max((b.x() - a.x()) / 320, (b.y() - a.y()) / 240);
+    EXPECT_GE(share, 0.3 - 1e-9);
+    EXPECT_LE(share, 0.5 + 1e-9);
+    const Eigen::Vector2d c = 0.5 * (a + b);
+    EXPECT_LE(std::abs(c.x() - 159.5), 0.05 * 320 + 1e-9);
+    EXPECT_LE(std::abs(c.y() - 119.5), 0.05 * 240 + 1e-9);
+    EXPECT_NEAR(p.scale, share / 0.2, 1e-9);  // the width's share decides here
+  }
+  AugmentParams p;
+  EXPECT_FALSE(zoom_view(320, 240, Eigen::Vector2d(0, 0), Eigen::Vector2d(200, 10), opt, rng, p));
+  EXPECT_EQ(p.scale, 1);
+  // A tiny box zooms at most zoom_max.
+  ASSERT_TRUE(zoom_view(320, 240, Eigen::Vector2d(10, 10), Eigen::Vector2d(11, 11), opt, rng, p));
+  EXPECT_DOUBLE_EQ(p.scale, opt.zoom_max);
+}
+
 TEST(Augment, ColorJitter) {
   render::Image im(3, 1, 3);
   im.data = {200, 20, 20, 20, 200, 20, 90, 90, 90};

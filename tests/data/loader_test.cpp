@@ -125,6 +125,50 @@ TEST_F(LoaderTest, KeypointsFollowTheAugmentation) {
   EXPECT_GT(checked, 20);
 }
 
+// Zoom views (probability 1): every target whose box takes less than the range's low end
+// of its source image (so that its view zooms) sits in the middle of the view at a share in
+// the drawn range, with the marker still under its centre keypoint and K consistent with
+// the keypoints.
+TEST_F(LoaderTest, ZoomViewsCentreTheObjectAtTheDrawnShare) {
+  LoaderOptions o = small_options(2);
+  o.augment_options.hue = 0;
+  o.augment_options.occlusion_probability = 0;
+  o.augment_options.zoom_view_probability = 1;
+  o.augment_options.zoom_fill_min = 0.8, o.augment_options.zoom_fill_max = 0.95;
+  o.augment_options.zoom_offset = 0.05;
+  o.augment_options.zoom_max = 64;  // the markers are a few pixels: no clamp
+  Loader loader(ds_, o);
+  int checked = 0;
+  for (int epoch = 0; epoch < 3; ++epoch)
+    for (const Batch& b : epoch_batches(loader, epoch)) {
+      for (int n = 0; n < b.size(); ++n) {
+        ASSERT_EQ(b.targets[n].size(), 1u);
+        const ObjectTarget& t = b.targets[n][0];
+        const Eigen::Matrix2Xd re =
+            pose::project(b.K[n], t.pose, bbox_keypoints(ds_.objects.at(1)));
+        EXPECT_LT((re - t.keypoints).cwiseAbs().maxCoeff(), 1e-9);
+        const Sample& src = ds_.samples[static_cast<size_t>(b.samples[n])];
+        const Eigen::Matrix2Xd kp0 =
+            pose::project(src.K, t.pose, bbox_keypoints(ds_.objects.at(1)));
+        const Eigen::Vector2d e0 = kp0.rowwise().maxCoeff() - kp0.rowwise().minCoeff();
+        if (std::max(e0.x() / src.width, e0.y() / src.height) >= 0.8) continue;
+        const Eigen::Vector2d lo = t.keypoints.rowwise().minCoeff(),
+                              hi = t.keypoints.rowwise().maxCoeff();
+        const double share = std::max((hi.x() - lo.x()) / o.width, (hi.y() - lo.y()) / o.height);
+        EXPECT_GE(share, 0.8 - 1e-6);
+        EXPECT_LE(share, 0.95 + 1e-6);
+        const Eigen::Vector2d c = 0.5 * (lo + hi);
+        EXPECT_LE(std::abs(c.x() - 0.5 * (o.width - 1)), 0.05 * o.width + 1e-6);
+        EXPECT_LE(std::abs(c.y() - 0.5 * (o.height - 1)), 0.05 * o.height + 1e-6);
+        const int x = static_cast<int>(std::lround(t.keypoints(0, 0)));
+        const int y = static_cast<int>(std::lround(t.keypoints(1, 0)));
+        EXPECT_EQ(b.masks.at(n, 0, y, x), 1.0f);
+        ++checked;
+      }
+    }
+  EXPECT_GT(checked, 4);
+}
+
 // Occluders (probability 1) change the object's pixels but not K, the keypoint targets or
 // the mask; probability 0 gives the batches of a loader without occlusion.
 TEST_F(LoaderTest, OcclusionChangesObjectPixelsNotTargets) {

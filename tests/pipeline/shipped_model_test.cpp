@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "data/bop.h"
+#include "pipeline/kpn_proposer.h"
 #include "pipeline/pose_estimator.h"
 #include "pose/bias_correction.h"
 #include "pose/metrics.h"
@@ -33,8 +34,13 @@ TEST(ShippedModel, EstimatesTheExamplePoses) {
   ASSERT_NO_THROW(pose::load_bias((dir / "bias.json").string()));
   PoseEstimator estimator((dir / "kpn.cnt").string(), (dir / "cullnet.cnt").string(),
                           object.model_path, eo);
+  // The file records the zoom pass's share, so the zoom pass runs by default
+  // (pipeline/zoom_window.h).
+  const double fill = KpnProposer((dir / "kpn.cnt").string()).trained_zoom_fill();
+  EXPECT_GT(fill, 0);
+  EXPECT_DOUBLE_EQ(estimator.options().zoom.fill, fill);
   std::vector<double> errors;
-  int found = 0, absent = 0, absent_not_found = 0;
+  int found = 0, absent = 0, absent_not_found = 0, zoomed = 0;
   for (const data::Sample& s : ds.samples) {
     const PoseEstimate e = estimator.estimate(render::load_image(s.image_path), s.K);
     if (s.instances.empty()) {  // an example without the cat: "not found" expected
@@ -44,15 +50,20 @@ TEST(ShippedModel, EstimatesTheExamplePoses) {
     }
     ASSERT_EQ(s.instances.size(), 1u) << s.image_path;
     ASSERT_TRUE(e.has_pose()) << s.image_path;
+    zoomed += e.best().zoomed ? 1 : 0;
     found += e.found() ? 1 : 0;
     errors.push_back(pose::reprojection_error_2d(s.K, estimator.mesh().vertices, e.best().pose,
                                                  s.instances[0].pose));
   }
   ASSERT_EQ(errors.size(), 8u);
+  // The examples whose cat takes less than that share of the image are zoomed (5 of 8 with
+  // this model): a zoom pass that never runs fails here.
+  EXPECT_GE(zoomed, 3);
   std::sort(errors.begin(), errors.end());
   const double median = errors[errors.size() / 2];
-  // Loose: on these 8 images this model's median is 6.3 px, on the 500 test images 4.6 px
-  // (docs/accuracy.md); an untrained or broken pipeline is off by 100 px and more.
+  // Loose: on these 8 images this model's median is 5.7 px (6.3 without the zoom pass), on
+  // the 500 test images 4.3 px (docs/accuracy.md); an untrained or broken pipeline is off by
+  // 100 px and more.
   EXPECT_LT(median, 20.0) << "median 2D error over " << errors.size() << " examples";
   // With the default threshold all 8 are found and the 4 images without the cat are not
   // (docs/accuracy.md, "Not found": 96 % balanced accuracy on 400 test images); one miss

@@ -9,6 +9,7 @@
 #include "nn/io/tensor_file.h"
 #include "pipeline/checkpoint.h"
 #include "pipeline/kpn_proposer.h"
+#include "pipeline/zoom_window.h"
 #include "tiny_dataset.h"
 
 namespace cullnet::pipeline {
@@ -86,6 +87,11 @@ TEST_F(TrainKpn, NeighbourCellsWriteTheFreeCentre) {
   // The BOP id of each class, for inference to find an object's class (kpn_proposer.h).
   EXPECT_EQ(f.metadata.at("object_ids"), "1");
   EXPECT_EQ(KpnProposer(r.weights_path).class_of(1, -1), 0);
+  // The zoom pass's share: the median box share of the training images (zoom_window.h).
+  const double share = median_box_share(data::read_bop(o.dataset, o.split));
+  ASSERT_GT(share, 0);
+  EXPECT_NEAR(std::stod(f.metadata.at("zoom_fill")), share, 1e-3 * share);
+  EXPECT_NEAR(KpnProposer(r.weights_path).trained_zoom_fill(), share, 1e-3 * share);
   // 1 instance per image, up to 9 object cells on each of the grids 2, 4 and 8.
   EXPECT_GT(r.losses.back().responsible, 4 * 3);
   EXPECT_EQ(KpnTrainOptions{}.loss.cell_radius, 1);  // the trainer's default
@@ -93,8 +99,12 @@ TEST_F(TrainKpn, NeighbourCellsWriteTheFreeCentre) {
   paper.loss.cell_radius = 0;
   paper.epochs_stage1 = 1;
   paper.epochs_stage2 = 0;
-  EXPECT_EQ(nn::load_tensor_file(train_kpn(paper).weights_path).metadata.count("centre_offset"),
-            0u);
+  const nn::TensorFile pf = nn::load_tensor_file(train_kpn(paper).weights_path);
+  EXPECT_EQ(pf.metadata.count("centre_offset"), 0u);
+  // Augmented with zoom views (the default): the zoom pass's share is their range's middle.
+  ASSERT_GT(paper.zoom_views, 0);
+  EXPECT_NEAR(std::stod(pf.metadata.at("zoom_fill")),
+              0.5 * (paper.zoom_fill_min + paper.zoom_fill_max), 1e-4);
 }
 
 // A run interrupted after 5 steps and resumed from its last checkpoint produces the same
