@@ -52,6 +52,10 @@ class MultiObjectPipeline : public ::testing::Test {
     ko.width = 1.0 / 32, ko.input_size = 64, ko.batch_size = 2;
     ko.epochs_stage1 = 1, ko.epochs_stage2 = 1;
     ko.workers = 1, ko.progress = false;
+    // These tests are about several objects, not the zoom pass (zoom_window_test.cpp): the
+    // 2-epoch KPN's proposals stay those of the whole image, so CullNet's targets and the
+    // loss-falls checks are the same in every build (its zoomed windows are anywhere).
+    ko.zoom_views = 0;
     kpn_ = train_kpn(ko);
   }
   static void TearDownTestSuite() { fs::remove_all(root_); }
@@ -64,6 +68,7 @@ class MultiObjectPipeline : public ::testing::Test {
     co.out_dir = root_ + "/" + out;
     co.width = 1.0 / 32, co.patch_size = 32, co.k = 2, co.truth_perturbations = 2;
     co.batch_size = 4, co.epochs = 1, co.progress = false;
+    co.zoom.fill = 0;
     return co;
   }
   static EvalOptions eval_options(const std::string& out) {
