@@ -78,8 +78,8 @@ struct KpnTrainOptions {
   // Zoom views (data/augment.h, zoom_view()): the chance that a view is the zoom pass's
   // window around the object (0: never), and the range of the box's share in it. With
   // zoom views the file's `zoom_fill` is the range's middle, else the training images'
-  // median box share (pipeline/zoom_window.h). Half the views, at 0.3-0.5: on the demo
-  // recipe the KPN argmax went from 22.6 to 27.6 % at 5 px (docs/accuracy.md, "Zoom pass").
+  // median box share (pipeline/zoom_window.h). Half the views, at 0.3-0.5: ahead on average
+  // over two demo runs each, within the spread of runs (docs/accuracy.md, "Zoom pass").
   double zoom_views = 0.5;
   double zoom_fill_min = 0.3, zoom_fill_max = 0.5;
   // keypoints, stage and sigmoid_centre are set by the trainer. The trainer's default is
