@@ -9,10 +9,11 @@
 // and, at the widths trained on the 2-core machine, the whole training step (train-mode
 // forward + backward + the optimiser's update, each trainer's default: Adam for KPN, SGD for
 // CullNet) on random data, no loader, no loss (r as above):
-//   kpn_train_update/w_milli:125/s:160/b:8      (8, 3, 160, 160), width 0.125
-//   kpn_train_update/w_milli:250/s:320/b:8      (8, 3, 320, 320), width 0.25
-//   cullnet_train_update/w_milli:125/s:112/b:32 (32, 4, 112, 112), width 0.125
-// with images/s (patches/s for CullNet) as a counter.
+//   kpn_train_update/w_milli:125/s:160/b:8/r:R      (8, 3, 160, 160), width 0.125
+//   kpn_train_update/w_milli:250/s:320/b:8/r:R      (8, 3, 320, 320), width 0.25
+//   cullnet_train_update/w_milli:125/s:112/b:32/r:R (32, 4, 112, 112), width 0.125
+// with images/s (patches/s for CullNet) as a counter; r:1 one network on all threads,
+// r:2 two replicas of b/2 images, one thread each (pipeline/replicas.h).
 // Counters: GFLOP/s (forward convs + fc, 2 x MACs; a train step counts 3x the forward),
 // peak_rss_MiB (VmHWM of /proc/self/status: the process's high-water mark so far, so run
 // one benchmark alone, --benchmark_filter=..., to see its own peak), faults_per_iter (minor
@@ -23,14 +24,17 @@
 #include <benchmark/benchmark.h>
 #include <sys/resource.h>
 
+#include <array>
 #include <fstream>
 #include <memory>
 #include <random>
 #include <string>
+#include <vector>
 
 #include "nn/models/cullnet_resnet.h"
 #include "nn/models/kpn.h"
 #include "nn/optim/sgd.h"
+#include "pipeline/replicas.h"
 
 namespace {
 
@@ -163,59 +167,75 @@ void time_steps(benchmark::State& state, const Step& step, double flops_per_step
       benchmark::Counter(static_cast<double>(batch), benchmark::Counter::kIsIterationInvariantRate);
 }
 
+// r = 1: one network, its layers on all threads. r > 1: r replicas (pipeline/replicas.h),
+// each running batch / r images on one thread, the gradients summed into the first.
 void kpn_train_update(benchmark::State& state) {
   KpnConfig config;
   config.width = width_arg(state);
   config.input_size = state.range(1);
-  const int64_t batch = state.range(2);
-  KeypointProposalNet net(config);
-  net.init(1);
-  net.set_input_gradient(false);
-  Tensor x({batch, 3, config.input_size, config.input_size});
-  fill(x, 2);
-  auto out = net.forward(x);
-  std::array<Tensor, 3> r;
-  for (int k = 0; k < 3; ++k) {
-    r[k] = Tensor(out[k]->shape());
-    fill(r[k], 10 + k);
+  const int64_t batch = state.range(2), replicas = state.range(3), micro = batch / replicas;
+  std::vector<std::unique_ptr<KeypointProposalNet>> nets;
+  std::vector<std::vector<NamedTensor>> lists;
+  std::vector<Tensor> x;
+  std::vector<std::array<Tensor, 3>> r(static_cast<size_t>(replicas));
+  for (int64_t k = 0; k < replicas; ++k) {
+    nets.push_back(std::make_unique<KeypointProposalNet>(config));
+    nets.back()->init(1);
+    nets.back()->set_input_gradient(false);
+    lists.push_back(nets.back()->collect());
+    x.emplace_back(Shape{micro, 3, config.input_size, config.input_size});
+    fill(x.back(), static_cast<uint32_t>(2 + k));
+    auto out = nets.back()->forward(x.back());
+    for (int i = 0; i < 3; ++i) {
+      r[k][i] = Tensor(out[i]->shape());
+      fill(r[k][i], static_cast<uint32_t>(10 + 3 * k + i));
+    }
   }
-  const auto tensors = net.collect();
   SgdOptions so;
   so.algorithm = OptimiserAlgorithm::kAdam;  // train-kpn's default
   so.schedule.lr0 = 1e-6;                    // small: random data must not blow the weights up
-  Sgd optimiser(tensors, so);
+  Sgd optimiser(lists[0], so);
+  cullnet::pipeline::Replicas group(lists);
   auto step = [&]() {
-    optimiser.zero_grad();
-    net.forward(x);
-    net.backward(r[0], r[1], r[2]);
+    group.run(replicas, [&](int k, int64_t) {
+      nets[k]->forward(x[k]);
+      nets[k]->backward(r[k][0], r[k][1], r[k][2]);
+    });
     optimiser.step();
   };
-  time_steps(state, step, 3 * net.flops(batch), batch);
+  time_steps(state, step, 3 * nets[0]->flops(batch), batch);
 }
 
 void cullnet_train_update(benchmark::State& state) {
   CullNetConfig config;
   config.width = width_arg(state);
   config.input_size = state.range(1);
-  const int64_t batch = state.range(2);
-  CullNetResNet net(config);
-  net.init(1);
-  net.set_input_gradient(false);
-  Tensor x({batch, 4, config.input_size, config.input_size});
-  fill(x, 3);
-  Tensor r({batch, 1});
-  fill(r, 4);
-  const auto tensors = net.collect();
+  const int64_t batch = state.range(2), replicas = state.range(3), micro = batch / replicas;
+  std::vector<std::unique_ptr<CullNetResNet>> nets;
+  std::vector<std::vector<NamedTensor>> lists;
+  std::vector<Tensor> x, r;
+  for (int64_t k = 0; k < replicas; ++k) {
+    nets.push_back(std::make_unique<CullNetResNet>(config));
+    nets.back()->init(1);
+    nets.back()->set_input_gradient(false);
+    lists.push_back(nets.back()->collect());
+    x.emplace_back(Shape{micro, 4, config.input_size, config.input_size});
+    fill(x.back(), static_cast<uint32_t>(3 + k));
+    r.emplace_back(Shape{micro, 1});
+    fill(r.back(), static_cast<uint32_t>(40 + k));
+  }
   SgdOptions so;  // SGD with momentum, train-cull's default
   so.schedule.lr0 = 1e-6;
-  Sgd optimiser(tensors, so);
+  Sgd optimiser(lists[0], so);
+  cullnet::pipeline::Replicas group(lists);
   auto step = [&]() {
-    optimiser.zero_grad();
-    net.forward(x);
-    net.backward(r);
+    group.run(replicas, [&](int k, int64_t) {
+      nets[k]->forward(x[k]);
+      nets[k]->backward(r[k]);
+    });
     optimiser.step();
   };
-  time_steps(state, step, 3 * net.flops(batch), batch);
+  time_steps(state, step, 3 * nets[0]->flops(batch), batch);
 }
 
 BENCHMARK(kpn_forward)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
@@ -232,15 +252,18 @@ BENCHMARK(cullnet_train_step)
     ->UseRealTime();
 
 BENCHMARK(kpn_train_update)
-    ->ArgNames({"w_milli", "s", "b"})
-    ->Args({125, 160, 8})
-    ->Args({250, 320, 8})
+    ->ArgNames({"w_milli", "s", "b", "r"})
+    ->Args({125, 160, 8, 1})
+    ->Args({125, 160, 8, 2})
+    ->Args({250, 320, 8, 1})
+    ->Args({250, 320, 8, 2})
     ->Unit(benchmark::kMillisecond)
     ->MeasureProcessCPUTime()
     ->UseRealTime();
 BENCHMARK(cullnet_train_update)
-    ->ArgNames({"w_milli", "s", "b"})
-    ->Args({125, 112, 32})
+    ->ArgNames({"w_milli", "s", "b", "r"})
+    ->Args({125, 112, 32, 1})
+    ->Args({125, 112, 32, 2})
     ->Unit(benchmark::kMillisecond)
     ->MeasureProcessCPUTime()
     ->UseRealTime();

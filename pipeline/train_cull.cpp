@@ -22,6 +22,7 @@
 #include "pipeline/kpn_proposer.h"
 #include "pipeline/pose_estimator.h"
 #include "pipeline/progress.h"
+#include "pipeline/replicas.h"
 #include "pipeline/train_kpn.h"
 #include "pipeline/train_loop.h"
 #include "pose/confidence.h"
@@ -454,6 +455,9 @@ class CullTraining {
   // The mean loss over all micro-batches of all ranks (the same value on every rank) of
   // this rank's part of the batch, its gradient summed in grad; `micro_count`: how many.
   double gradient(int64_t n, int64_t& micro_count);
+  // Micro-batch `mb` (rows [first, first + count) of the batch) on replica `r`: forward,
+  // loss (into micro_loss_[mb]) and backward, the gradient in that replica's grads.
+  void micro_step(int r, int64_t mb, int64_t first, int64_t count);
   // The patches of one image's poses this epoch (hyps_), augmented when asked.
   const nn::Tensor& image_patches(const TrainImage& ti);
   // The mesh vertices and diameter of a TrainImage's object (its targets, eq. 2-3).
@@ -503,8 +507,17 @@ class CullTraining {
   bool plan_done_ = false;   // the budget's planned iterations are all run (or it is spent)
   bool budget_cut_ = false;  // the budget was spent before the plan's end
   const int64_t S_, patch_floats_;
-  nn::Tensor batch_, target_, dlogits_, xb_, tb_;
-  GradientAccumulator accumulator_;
+  nn::Tensor batch_, target_;
+  // What each replica (pipeline/replicas.h) steps: its network (replica 0: net_) and its
+  // micro-batch's buffers.
+  struct Lane {
+    nn::models::CullNetResNet* net = nullptr;
+    nn::Tensor x, target, dlogits;
+  };
+  std::vector<std::unique_ptr<nn::models::CullNetResNet>> copies_;  // replicas 1..R-1
+  std::vector<Lane> lanes_;
+  std::unique_ptr<Replicas> replicas_;
+  std::vector<double> micro_loss_;
   std::vector<PoseHypothesis> hyps_;
   std::vector<render::CropJitter> crops_;
 };
@@ -540,6 +553,20 @@ CullTraining::CullTraining(const CullTrainOptions& o, std::chrono::steady_clock:
   if (at_.root && (o.progress || at_.comm.size() > 1))
     std::fprintf(stderr, "%s; %s\n", batch_report("train-cull", plan_, o.lr, false).c_str(),
                  at_.comm.description().c_str());
+  const int replicas = replica_count(o.replicas, plan_.steps, "train-cull");
+  std::vector<std::vector<nn::NamedTensor>> lists = {tensors_};
+  lanes_.push_back({&net_, {}, {}, {}});
+  for (int r = 1; r < replicas; ++r) {
+    copies_.push_back(std::make_unique<nn::models::CullNetResNet>(network_config(o)));
+    lists.push_back(prepare_network(o, *copies_.back()).collect());
+    lanes_.push_back({copies_.back().get(), {}, {}, {}});
+  }
+  replicas_ = std::make_unique<Replicas>(std::move(lists));
+  if (at_.root && replicas > 1 && (o.progress || at_.comm.size() > 1))
+    std::fprintf(stderr,
+                 "train-cull: %d replicas of the network, one thread each "
+                 "(pipeline/replicas.h)\n",
+                 replicas);
   result_.images = static_cast<int>(images_.size());
   result_.truth_fallback_images = fallback_images_;
   result_.patches = per_epoch_patches_;
@@ -606,35 +633,39 @@ bool CullTraining::running() const {
   return counters_.epoch < o_.epochs;
 }
 
+void CullTraining::micro_step(int r, int64_t mb, int64_t first, int64_t count) {
+  Lane& lane = lanes_[static_cast<size_t>(r)];
+  const nn::Tensor* x = &batch_;
+  const nn::Tensor* t = &target_;
+  if (count < batch_.n()) {  // a part of the batch (or the epoch's last, partial one)
+    lane.x.resize(nn::Shape{count, 4, S_, S_});
+    lane.target.resize(nn::Shape{count, 1});
+    std::copy(batch_.data() + first * patch_floats_,
+              batch_.data() + (first + count) * patch_floats_, lane.x.data());
+    std::copy(target_.data() + first, target_.data() + first + count, lane.target.data());
+    x = &lane.x;
+    t = &lane.target;
+  }
+  lane.net->forward(*x);
+  micro_loss_[static_cast<size_t>(mb)] =
+      nn::sigmoid_mse_loss(lane.net->logits(), *t, nullptr,
+                           nn::Normaliser::count(static_cast<double>(count)), lane.dlogits);
+  lane.net->backward_logits(lane.dlogits);
+}
+
 double CullTraining::gradient(int64_t n, int64_t& micro_count) {
   // With several ranks, rank r takes rows [r b, (r+1) b) of each full global batch, each
   // part in micro-batches of m rows.
   const int64_t row0 = at_.comm.size() > 1 ? at_.comm.rank() * plan_.per_rank : 0;
   const int64_t rows = at_.comm.size() > 1 ? plan_.per_rank : n;
   micro_count = (rows + plan_.micro - 1) / plan_.micro;
-  double loss = 0;
-  for (int64_t mb = 0; mb < micro_count; ++mb) {
+  micro_loss_.assign(static_cast<size_t>(micro_count), 0.0);
+  replicas_->run(micro_count, [&](int r, int64_t mb) {
     const int64_t first = row0 + mb * plan_.micro;
-    const int64_t count = std::min(plan_.micro, row0 + rows - first);
-    const nn::Tensor* x = &batch_;
-    const nn::Tensor* t = &target_;
-    if (count < o_.batch_size) {  // a part of the batch (or the epoch's last, partial one)
-      xb_.resize(nn::Shape{count, 4, S_, S_});
-      tb_.resize(nn::Shape{count, 1});
-      std::copy(batch_.data() + first * patch_floats_,
-                batch_.data() + (first + count) * patch_floats_, xb_.data());
-      std::copy(target_.data() + first, target_.data() + first + count, tb_.data());
-      x = &xb_;
-      t = &tb_;
-    }
-    net_.forward(*x);
-    loss += nn::sigmoid_mse_loss(net_.logits(), *t, nullptr,
-                                 nn::Normaliser::count(static_cast<double>(count)), dlogits_);
-    nn::zero_grad(tensors_);
-    net_.backward_logits(dlogits_);
-    if (micro_count > 1) accumulator_.add(tensors_);
-  }
-  if (micro_count > 1) accumulator_.finish(tensors_);
+    micro_step(r, mb, first, std::min(plan_.micro, row0 + rows - first));
+  });
+  double loss = 0;
+  for (double l : micro_loss_) loss += l;
   std::vector<double> mean = {loss / static_cast<double>(micro_count)};
   at_.comm.average(mean);
   loss = mean[0];

@@ -119,6 +119,11 @@ struct CullTrainOptions {
   // patches of every image (the KPN pass is not split); with several ranks a final
   // partial global batch of an epoch is dropped. Only rank 0 writes files.
   int64_t micro_batch = 32;
+  // Threaded data parallelism (pipeline/replicas.h): this many copies of CullNet, each
+  // running whole micro-batches on one thread (0: one per OpenMP thread, at most one per
+  // micro-batch; 1: none, the layers share the threads). GroupNorm only: the gradient is
+  // the same sum, in the same order, as without.
+  int replicas = 0;
   Communicator* comm = nullptr;
 };
 

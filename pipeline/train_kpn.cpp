@@ -1,9 +1,12 @@
 #include "pipeline/train_kpn.h"
 
+#include <omp.h>
+
 #include <algorithm>
 #include <array>
 #include <chrono>
 #include <cmath>
+#include <memory>
 
 #include "data/bop.h"
 #include "data/loader.h"
@@ -13,6 +16,7 @@
 #include "nn/optim/sgd.h"
 #include "pipeline/checkpoint.h"
 #include "pipeline/progress.h"
+#include "pipeline/replicas.h"
 #include "pipeline/schedule_plan.h"
 #include "pipeline/train_loop.h"
 #include "pipeline/zoom_window.h"
@@ -54,10 +58,33 @@ void check_options(const KpnTrainOptions& o) {
   if (!(o.zoom_views >= 0 && o.zoom_views <= 1))
     throw std::invalid_argument("train-kpn: zoom views' chance must be in [0, 1], got " +
                                 std::to_string(o.zoom_views));
+  if (o.replicas < 0)
+    throw std::invalid_argument("train-kpn: replicas must be >= 0 (0: automatic), got " +
+                                std::to_string(o.replicas));
   if (!(o.zoom_fill_min > 0 && o.zoom_fill_min <= o.zoom_fill_max && o.zoom_fill_max <= 1))
     throw std::invalid_argument("train-kpn: zoom views' share range [" +
                                 std::to_string(o.zoom_fill_min) + ", " +
                                 std::to_string(o.zoom_fill_max) + "] must lie in (0, 1]");
+}
+
+// The micro-batch: as given, or with replicas (pipeline/replicas.h) the rank's batch cut
+// into one micro-batch per replica. Automatic replicas need a batch that divides evenly;
+// asked-for ones say so when it does not.
+BatchPlan kpn_batch_plan(const KpnTrainOptions& o, int ranks) {
+  int64_t micro = o.micro_batch;
+  const int64_t per_rank = o.batch_size / std::max(1, ranks);
+  const int wanted = o.replicas == 0 ? omp_get_max_threads() : o.replicas;
+  if (micro == 0 && wanted > 1 && per_rank >= wanted) {
+    if (per_rank % wanted == 0)
+      micro = per_rank / wanted;
+    else if (o.replicas > 1)
+      throw std::invalid_argument("train-kpn: the batch of " + std::to_string(per_rank) +
+                                  " images per rank does not divide into " +
+                                  std::to_string(o.replicas) +
+                                  " replicas; choose --batch as a multiple of --replicas or "
+                                  "set --micro-batch");
+  }
+  return make_batch_plan(o.batch_size, ranks, micro);
 }
 
 // The training split, which must fill every global batch when there are several ranks.
@@ -143,6 +170,9 @@ class KpnTraining {
   // gradient lands in grad, summed over micro-batches by the accumulator. Returns the loss
   // terms summed over the micro-batches, and their count.
   KpnLossTerms gradient(const data::Batch& batch, int64_t& micro_count);
+  // Micro-batch `mb` of `batch` on replica `r`: forward, loss (into micro_terms_[mb]) and
+  // backward, the gradient in that replica's grads.
+  void micro_step(const data::Batch& batch, int r, int64_t mb);
   // The mean loss over every micro-batch of every rank: all ranks see the same value, so a
   // non-finite loss anywhere stops all of them at the same step.
   void average_loss(KpnLossTerms& terms, int64_t micro_count);
@@ -172,16 +202,24 @@ class KpnTraining {
   SchedulePlan schedule_;
   nn::Sgd sgd_;
   TrainCounters counters_;
-  KpnLoss loss_;
   ProgressBar bar_;
   JsonlLog log_;
   std::chrono::steady_clock::time_point start_;
   BudgetFitter budget_;
   TrainLoop loop_;
   KpnTrainResult result_;
-  nn::Tensor micro_images_;  // (m, 3, S, S): one micro-batch of the rank's batch
-  GradientAccumulator accumulator_;
-  std::vector<std::vector<KpnInstance>> instances_;
+  // What each replica (pipeline/replicas.h) steps: its network (replica 0: net_), its loss
+  // and its micro-batch's buffers.
+  struct Lane {
+    nn::models::KeypointProposalNet* net = nullptr;
+    KpnLoss loss;
+    nn::Tensor images;  // (m, 3, S, S): the micro-batch, when the batch has several
+    std::vector<std::vector<KpnInstance>> instances;
+  };
+  std::vector<std::unique_ptr<nn::models::KeypointProposalNet>> copies_;  // replicas 1..R-1
+  std::vector<Lane> lanes_;
+  std::unique_ptr<Replicas> replicas_;
+  std::vector<KpnLossTerms> micro_terms_;  // per micro-batch of the step
 };
 
 KpnLossOptions loss_options(const KpnTrainOptions& o, const nn::models::KpnConfig& cfg) {
@@ -214,7 +252,7 @@ std::chrono::steady_clock::time_point announce(const KpnTrainOptions& o, const B
 KpnTraining::KpnTraining(const KpnTrainOptions& o)
     : o_(o),
       at_(o.comm, o.out_dir, "kpn"),
-      plan_(make_batch_plan(o.batch_size, at_.comm.size(), o.micro_batch)),
+      plan_(kpn_batch_plan(o, at_.comm.size())),
       dataset_(read_dataset(o, at_.comm, plan_)),
       cfg_(network_config(o, dataset_)),
       net_(cfg_),
@@ -228,7 +266,6 @@ KpnTraining::KpnTraining(const KpnTrainOptions& o)
       schedule_(peeked_.plan.empty() ? full_ : peeked_.plan),
       sgd_(tensors_, optimiser_options(o, schedule_.lr_steps)),
       counters_(checkpoint_.start(o.resume, tensors_, sgd_, at_.comm)),
-      loss_(loss_options(o, cfg_)),
       bar_("train-kpn", schedule_.iterations, counters_.iteration,
            at_.root && o.progress ? stderr : nullptr),
       log_(at_.root ? at_.log : std::string(), o.resume),
@@ -239,32 +276,49 @@ KpnTraining::KpnTraining(const KpnTrainOptions& o)
   const bool fit_pending = peeked_.plan.empty() && o.max_seconds >= 0;
   if (!fit_pending) counters_.plan = schedule_;
   result_.classes = cfg_.classes;
+  const int replicas = replica_count(o.replicas, plan_.steps, "train-kpn");
+  std::vector<std::vector<nn::NamedTensor>> lists = {tensors_};
+  lanes_.push_back({&net_, KpnLoss(loss_options(o, cfg_)), {}, {}});
+  for (int r = 1; r < replicas; ++r) {
+    copies_.push_back(std::make_unique<nn::models::KeypointProposalNet>(cfg_));
+    lists.push_back(prepare_network(o, *copies_.back()).collect());
+    lanes_.push_back({copies_.back().get(), KpnLoss(loss_options(o, cfg_)), {}, {}});
+  }
+  replicas_ = std::make_unique<Replicas>(std::move(lists));
+  if (at_.root && replicas > 1 && (o.progress || at_.comm.size() > 1))
+    std::fprintf(stderr,
+                 "train-kpn: %d replicas of the network, one thread each, %lld images "
+                 "per micro-batch (pipeline/replicas.h)\n",
+                 replicas, static_cast<long long>(plan_.micro));
+}
+
+void KpnTraining::micro_step(const data::Batch& batch, int r, int64_t mb) {
+  Lane& lane = lanes_[static_cast<size_t>(r)];
+  const int64_t n_images = batch.size();
+  const int64_t first = mb * plan_.micro, count = std::min(plan_.micro, n_images - first);
+  const nn::Tensor* images = &batch.images;
+  if (count < n_images) {
+    const int64_t floats = batch.images.numel() / n_images;
+    lane.images.resize(nn::Shape{count, batch.images.c(), batch.images.h(), batch.images.w()});
+    std::copy_n(batch.images.data() + first * floats, count * floats, lane.images.data());
+    images = &lane.images;
+  }
+  lane.instances.assign(static_cast<size_t>(count), {});
+  for (int64_t n = 0; n < count; ++n)
+    for (const auto& t : batch.targets[static_cast<size_t>(first + n)])
+      lane.instances[static_cast<size_t>(n)].push_back({t.keypoints, t.class_index});
+  const auto outputs = lane.net->forward(*images);
+  micro_terms_[static_cast<size_t>(mb)] = lane.loss.compute(outputs, lane.instances, o_.input_size);
+  const auto& g = lane.loss.gradients();
+  lane.net->backward(g[0], g[1], g[2]);
 }
 
 KpnLossTerms KpnTraining::gradient(const data::Batch& batch, int64_t& micro_count) {
-  const int64_t n_images = batch.size();
-  micro_count = (n_images + plan_.micro - 1) / plan_.micro;
+  micro_count = (batch.size() + plan_.micro - 1) / plan_.micro;
+  micro_terms_.assign(static_cast<size_t>(micro_count), {});
+  replicas_->run(micro_count, [&](int r, int64_t mb) { micro_step(batch, r, mb); });
   KpnLossTerms terms;
-  for (int64_t mb = 0; mb < micro_count; ++mb) {
-    const int64_t first = mb * plan_.micro, count = std::min(plan_.micro, n_images - first);
-    const nn::Tensor* images = &batch.images;
-    if (micro_count > 1) {
-      const int64_t floats = batch.images.numel() / n_images;
-      micro_images_.resize(nn::Shape{count, batch.images.c(), batch.images.h(), batch.images.w()});
-      std::copy_n(batch.images.data() + first * floats, count * floats, micro_images_.data());
-      images = &micro_images_;
-    }
-    instances_.assign(static_cast<size_t>(count), {});
-    for (int64_t n = 0; n < count; ++n)
-      for (const auto& t : batch.targets[static_cast<size_t>(first + n)])
-        instances_[static_cast<size_t>(n)].push_back({t.keypoints, t.class_index});
-    const auto outputs = net_.forward(*images);
-    add_terms(terms, loss_.compute(outputs, instances_, o_.input_size));
-    nn::zero_grad(tensors_);
-    net_.backward(loss_.gradients()[0], loss_.gradients()[1], loss_.gradients()[2]);
-    if (micro_count > 1) accumulator_.add(tensors_);
-  }
-  if (micro_count > 1) accumulator_.finish(tensors_);
+  for (const auto& t : micro_terms_) add_terms(terms, t);
   return terms;
 }
 
@@ -341,7 +395,7 @@ KpnTrainResult KpnTraining::run() {
           schedule_.stage2_iteration >= 0 && counters_.iteration >= schedule_.stage2_iteration ? 2
                                                                                                : 1;
       counters_.stage = stage;
-      loss_.set_stage(stage);
+      for (Lane& lane : lanes_) lane.loss.set_stage(stage);
       int64_t micro_count = 0;
       KpnLossTerms terms = gradient(batch, micro_count);
       average_loss(terms, micro_count);

@@ -100,6 +100,12 @@ struct KpnTrainOptions {
   // m images each. Every rank reads the dataset and, on resume, the checkpoint; only
   // rank 0 writes checkpoints, weights, the log and the progress bar.
   int64_t micro_batch = 0;
+  // Threaded data parallelism (pipeline/replicas.h): this many copies of the network, each
+  // running whole micro-batches on one thread. 0: automatic, one per OpenMP thread when
+  // the rank's batch divides into as many micro-batches (micro_batch 0 then means
+  // batch / replicas images each); 1: none, the layers share the threads. BatchNorm's
+  // statistics are then per micro-batch, as with micro_batch.
+  int replicas = 0;
   Communicator* comm = nullptr;
 };
 

@@ -6,7 +6,7 @@ set(CULLNET_TEST_SUITES nn models pose render data pipeline cli)
 # threads: the whole of test_nn and test_pipeline would double its build time.
 set(CULLNET_TSAN_TEST_SOURCES nn/batchnorm2d_test.cpp nn/gemm_test.cpp nn/groupnorm_test.cpp
     nn/pooling_test.cpp nn/winograd_test.cpp pipeline/pose_estimator_test.cpp
-    pipeline/train_cull_test.cpp)
+    pipeline/replicas_test.cpp pipeline/train_cull_test.cpp)
 if(CULLNET_TSAN)
   set(CULLNET_TEST_SUITES nn pipeline)
 endif()

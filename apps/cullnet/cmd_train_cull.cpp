@@ -75,6 +75,11 @@ void add_train_cull_command(CLI::App& app) {
                   "Patches per forward/backward; gradients accumulated over the rank's batch "
                   "(0: all of it)")
       ->capture_default_str();
+  cmd->add_option("--replicas", o->replicas,
+                  "Copies of CullNet, each running whole micro-batches on one thread (0: one "
+                  "per OpenMP thread; 1: none)")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
   auto mpi = std::make_shared<MpiArgs>();
   add_mpi_options(cmd, *mpi);
   cmd->add_option("--lr", o->lr, "Learning rate")->capture_default_str();

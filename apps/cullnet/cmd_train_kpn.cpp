@@ -35,6 +35,11 @@ void add_train_kpn_command(CLI::App& app) {
                   "Images per forward/backward; gradients accumulated over the rank's batch "
                   "(0: all of it)")
       ->capture_default_str();
+  cmd->add_option("--replicas", o->replicas,
+                  "Copies of the network, each running whole micro-batches on one thread "
+                  "(0: one per OpenMP thread when the batch divides; 1: none)")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
   auto mpi = std::make_shared<MpiArgs>();
   add_mpi_options(cmd, *mpi);
   CLI::Option* lr = cmd->add_option(

@@ -1,6 +1,7 @@
 #include "pipeline/train_kpn.h"
 
 #include <gtest/gtest.h>
+#include <omp.h>
 
 #include <filesystem>
 #include <fstream>
@@ -109,6 +110,36 @@ TEST_F(TrainKpn, NeighbourCellsWriteTheFreeCentre) {
 
 // A run interrupted after 5 steps and resumed from its last checkpoint produces the same
 // losses, bit for bit, as a run that was never interrupted.
+// Two replicas (pipeline/replicas.h) train as one network stepping the same micro-batches
+// one after another: the same losses at every step (the layers on one thread in both runs).
+TEST_F(TrainKpn, ReplicasTrainAsMicroBatchesDo) {
+  const int threads = omp_get_max_threads();
+  omp_set_num_threads(1);
+  KpnTrainOptions a = base("replicas2");
+  a.replicas = 2;  // batch 2: one image per replica
+  KpnTrainOptions b = base("micro1");
+  b.replicas = 1;
+  b.micro_batch = 1;
+  const KpnTrainResult ra = train_kpn(a), rb = train_kpn(b);
+  omp_set_num_threads(threads);
+  ASSERT_EQ(ra.losses.size(), 8u);
+  ASSERT_EQ(rb.losses.size(), 8u);
+  for (size_t i = 0; i < 8; ++i) {
+    EXPECT_EQ(ra.losses[i].total, rb.losses[i].total) << "step " << i + 1;
+    EXPECT_EQ(ra.losses[i].keypoints, rb.losses[i].keypoints) << "step " << i + 1;
+  }
+  KpnTrainOptions odd = base("odd");
+  odd.batch_size = 3;
+  odd.replicas = 2;
+  try {
+    train_kpn(odd);
+    FAIL() << "no exception";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("does not divide into 2 replicas"), std::string::npos)
+        << e.what();
+  }
+}
+
 TEST_F(TrainKpn, ResumeIsExact) {
   const KpnTrainResult full = train_kpn(base("full"));
   ASSERT_EQ(full.losses.size(), 8u);  // 4 epochs x 2 batches
