@@ -156,8 +156,7 @@ TEST_F(OneThreadEach, RunningStatisticsAreTheReplicasMean) {
     if (ta[k].param != nullptr) continue;
     ++buffers;
     for (int64_t i = 0; i < ta[k].value->numel(); ++i)
-      ASSERT_FLOAT_EQ((*lists[0][k].value)[i],
-                      0.5f * ((*ta[k].value)[i] + (*tb[k].value)[i]))
+      ASSERT_FLOAT_EQ((*lists[0][k].value)[i], 0.5f * ((*ta[k].value)[i] + (*tb[k].value)[i]))
           << ta[k].name << "[" << i << "]";
   }
   EXPECT_GT(buffers, 10);
