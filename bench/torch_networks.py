@@ -6,6 +6,9 @@ side-by-side comparison on one machine (issue 3):
 
 kpn_forward (1, 3, 416, 416), cullnet_forward (1 and 6, 4, 112, 112), kpn_train_step
 (1, 3, 416, 416), cullnet_train_step (8, 4, 112, 112), width 1.0, random weights;
+and at the widths trained on 2 cores kpn_train_update (8, 3, 160, 160) at width 0.125 and
+(8, 3, 320, 320) at 0.25 (Adam), cullnet_train_update (32, 4, 112, 112) at 0.125 (SGD):
+a train step plus the optimiser's update;
 forward in eval mode under no_grad, a train step = train-mode forward + backward of
 sum(r * y) (no optimiser update), as in the C++ benchmark. The networks are the ones
 tests/models/make_golden.py checks our implementation against. Prints the median wall
@@ -74,15 +77,51 @@ def main():
             loss.backward()
         return run
 
+    def train_update(net, shape, optimiser):
+        """A train step and the optimiser's update, as bench_networks' *_train_update."""
+        x = torch.rand(shape)
+        net.train()
+        out = net(x)
+        rs = [torch.rand(o.shape) for o in (out if isinstance(out, (list, tuple)) else [out])]
+        opt = optimiser(net.parameters())
+
+        def run():
+            net.train()
+            opt.zero_grad()
+            y = net(x)
+            ys = y if isinstance(y, (list, tuple)) else [y]
+            loss = sum((r * o).sum() for r, o in zip(rs, ys))
+            loss.backward()
+            opt.step()
+        return run
+
+    def adam(params):  # train-kpn's default
+        return torch.optim.Adam(params, lr=1e-6, weight_decay=5e-4)
+
+    def sgd(params):  # train-cull's default
+        return torch.optim.SGD(params, lr=1e-6, momentum=0.9, weight_decay=5e-4)
+
+    def small_kpn(width):
+        return DarknetFromCfg(yolov3_sections(20), width, 20)
+
     cases = [("kpn_forward", forward(kpn, (1, 3, 416, 416))),
              ("cullnet_forward/1", forward(cullnet, (1, 4, 112, 112))),
              ("cullnet_forward/6", forward(cullnet, (6, 4, 112, 112))),
              ("kpn_train_step", train_step(kpn, (1, 3, 416, 416))),
-             ("cullnet_train_step", train_step(cullnet, (8, 4, 112, 112)))]
+             ("cullnet_train_step", train_step(cullnet, (8, 4, 112, 112))),
+             # The widths trained on 2 cores (bench_networks' r:1 and r:2 rows).
+             ("kpn_train_update/w_milli:125/s:160/b:8",
+              lambda: train_update(small_kpn(0.125), (8, 3, 160, 160), adam)),
+             ("kpn_train_update/w_milli:250/s:320/b:8",
+              lambda: train_update(small_kpn(0.25), (8, 3, 320, 320), adam)),
+             ("cullnet_train_update/w_milli:125/s:112/b:32",
+              lambda: train_update(CullNetTorch(0.125, 4, 32), (32, 4, 112, 112), sgd))]
     print("torch %s, %d threads" % (torch.__version__, args.threads))
     for name, fn in cases:
         if not re.search(args.filter, name):
             continue
+        if name.startswith(("kpn_train_update", "cullnet_train_update")):
+            fn = fn()  # built only when asked for
         t, c = timed(fn, args.repeat)
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         print("%-20s %10.1f ms wall %10.1f ms cpu   peak_rss %.0f MiB" %

@@ -285,6 +285,7 @@ KpnTraining::KpnTraining(const KpnTrainOptions& o)
     lanes_.push_back({copies_.back().get(), KpnLoss(loss_options(o, cfg_)), {}, {}});
   }
   replicas_ = std::make_unique<Replicas>(std::move(lists));
+  result_.replicas = replicas;
   if (at_.root && replicas > 1 && (o.progress || at_.comm.size() > 1))
     std::fprintf(stderr,
                  "train-kpn: %d replicas of the network, one thread each, %lld images "
@@ -436,31 +437,42 @@ KpnTrainResult train_kpn(const KpnTrainOptions& o) {
   return KpnTraining(o).run();
 }
 
-double bare_kpn_step_seconds(const nn::models::KpnConfig& config, int64_t batch, int steps) {
-  if (batch < 1 || steps < 1)
-    throw std::invalid_argument("bare_kpn_step_seconds: batch and steps must be >= 1");
-  nn::models::KeypointProposalNet net(config);
-  net.init(1);
-  net.set_training(true);
-  net.set_input_gradient(false);
-  std::vector<nn::NamedTensor> tensors = net.collect();
-  nn::Sgd sgd(tensors, nn::SgdOptions{});
+double bare_kpn_step_seconds(const nn::models::KpnConfig& config, int64_t batch, int steps,
+                             int replicas) {
+  if (batch < 1 || steps < 1 || replicas < 1 || batch % replicas != 0)
+    throw std::invalid_argument("bare_kpn_step_seconds: batch " + std::to_string(batch) +
+                                " and steps " + std::to_string(steps) +
+                                " must be >= 1, and the batch a multiple of the " +
+                                std::to_string(replicas) + " replicas");
+  const int64_t micro = batch / replicas;
+  std::vector<std::unique_ptr<nn::models::KeypointProposalNet>> nets;
+  std::vector<std::vector<nn::NamedTensor>> lists;
   data::Rng rng(7);
-  nn::Tensor x(nn::Shape{batch, 3, config.input_size, config.input_size});
+  nn::Tensor x(nn::Shape{micro, 3, config.input_size, config.input_size});
   for (int64_t i = 0; i < x.numel(); ++i) x[i] = static_cast<float>(rng.uniform(0, 1));
   std::array<nn::Tensor, 3> r;
+  for (int k = 0; k < replicas; ++k) {
+    nets.push_back(std::make_unique<nn::models::KeypointProposalNet>(config));
+    nets.back()->init(1);
+    nets.back()->set_training(true);
+    nets.back()->set_input_gradient(false);
+    lists.push_back(nets.back()->collect());
+  }
+  const auto out = nets[0]->forward(x);
+  for (int k = 0; k < 3; ++k) {
+    r[static_cast<size_t>(k)] = nn::Tensor(out[static_cast<size_t>(k)]->shape());
+    nn::Tensor& g = r[static_cast<size_t>(k)];
+    for (int64_t i = 0; i < g.numel(); ++i) g[i] = static_cast<float>(rng.uniform(-1e-3, 1e-3));
+  }
+  nn::Sgd sgd(lists[0], nn::SgdOptions{});
+  Replicas group(lists);
   std::vector<double> seconds;
   for (int s = 0; s < steps + 2; ++s) {
     const auto t0 = std::chrono::steady_clock::now();
-    nn::zero_grad(tensors);
-    const auto out = net.forward(x);
-    if (s == 0)
-      for (int k = 0; k < 3; ++k) {
-        r[static_cast<size_t>(k)] = nn::Tensor(out[static_cast<size_t>(k)]->shape());
-        nn::Tensor& g = r[static_cast<size_t>(k)];
-        for (int64_t i = 0; i < g.numel(); ++i) g[i] = static_cast<float>(rng.uniform(-1e-3, 1e-3));
-      }
-    net.backward(r[0], r[1], r[2]);
+    group.run(replicas, [&](int k, int64_t) {
+      nets[static_cast<size_t>(k)]->forward(x);
+      nets[static_cast<size_t>(k)]->backward(r[0], r[1], r[2]);
+    });
     sgd.step();
     if (s >= 2)
       seconds.push_back(

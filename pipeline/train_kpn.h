@@ -118,6 +118,7 @@ struct KpnTrainResult {
   // loader's wait, the batch's assembly, forward, loss, backward, update and logging.
   std::vector<double> step_seconds;
   int64_t classes = 0;  // c of the network trained (the dataset's objects)
+  int replicas = 1;     // copies of the network the steps ran on (pipeline/replicas.h)
 };
 
 KpnTrainResult train_kpn(const KpnTrainOptions& options);
@@ -125,9 +126,11 @@ KpnTrainResult train_kpn(const KpnTrainOptions& options);
 // The bare training step that the loop wraps, for `cullnet train-kpn --benchmark`: the
 // median wall seconds over `steps` steps (after 2 untimed ones that touch every buffer) of
 // zero_grad + forward + backward (random output gradients) + SGD update of a KPN of
-// `config` on a random (batch, 3, S, S) input: what bench_networks' kpn_train_step times,
-// at the trainer's network and batch.
-double bare_kpn_step_seconds(const nn::models::KpnConfig& config, int64_t batch, int steps);
+// `config` on a random (batch, 3, S, S) input: what bench_networks' kpn_train_update times,
+// at the trainer's network and batch, on `replicas` copies of batch / replicas images each
+// (pipeline/replicas.h; 1: one network on all threads).
+double bare_kpn_step_seconds(const nn::models::KpnConfig& config, int64_t batch, int steps,
+                             int replicas = 1);
 
 // Throws TrainingDiverged unless every parameter gradient is finite.
 void check_gradients_finite(const std::vector<nn::NamedTensor>& tensors, int64_t iteration,

@@ -167,14 +167,15 @@ void add_train_kpn_command(CLI::App& app) {
       cfg.input_size = o->input_size;
       cfg.width = o->width;
       cfg.classes = r.classes;
-      const double bare_s = pipeline::bare_kpn_step_seconds(cfg, o->batch_size, *benchmark);
+      const double bare_s =
+          pipeline::bare_kpn_step_seconds(cfg, o->batch_size, *benchmark, r.replicas);
       std::printf(
-          "train-kpn --benchmark: width %g, input %d, batch %d, %d threads: loop %.1f images/s "
-          "(median step %.1f ms over %zu steps), bare step %.1f images/s (%.1f ms); loop / "
-          "bare = %.2f\n",
+          "train-kpn --benchmark: width %g, input %d, batch %d, %d threads, %d replicas: loop "
+          "%.1f images/s (median step %.1f ms over %zu steps), bare step %.1f images/s (%.1f "
+          "ms); loop / bare = %.2f\n",
           o->width, static_cast<int>(o->input_size), o->batch_size, omp_get_max_threads(),
-          o->batch_size / loop_s, loop_s * 1e3, loop.size(), o->batch_size / bare_s, bare_s * 1e3,
-          bare_s / loop_s);
+          r.replicas, o->batch_size / loop_s, loop_s * 1e3, loop.size(), o->batch_size / bare_s,
+          bare_s * 1e3, bare_s / loop_s);
       return;
     }
     o->comm = nullptr;
