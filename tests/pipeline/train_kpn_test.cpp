@@ -202,5 +202,25 @@ TEST_F(TrainKpn, BadInput) {
   EXPECT_ANY_THROW(train_kpn(o));
 }
 
+// `train-kpn --benchmark`'s bare step runs on one network or on the loop's replicas, and
+// names what it cannot split.
+TEST(BareKpnStep, RunsOnReplicasAndChecksItsArguments) {
+  nn::models::KpnConfig cfg;
+  cfg.width = 1.0 / 32;
+  cfg.input_size = 64;
+  for (int replicas : {1, 2}) {
+    const double s = bare_kpn_step_seconds(cfg, 2, 2, replicas);
+    EXPECT_GT(s, 0) << replicas;
+    EXPECT_LT(s, 60) << replicas;
+  }
+  try {
+    bare_kpn_step_seconds(cfg, 3, 2, 2);
+    FAIL() << "no exception";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("a multiple of the 2 replicas"), std::string::npos)
+        << e.what();
+  }
+}
+
 }  // namespace
 }  // namespace cullnet::pipeline
