@@ -1,8 +1,11 @@
 #include "pipeline/pose_estimator.h"
 
+#include <omp.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <exception>
 #include <sstream>
 #include <stdexcept>
 
@@ -67,6 +70,10 @@ struct PoseEstimator::Impl {
   render::PatchExtractor patches;
   render::Mask mask;
   nn::Tensor patch_batch;
+  // make_patches' threads 1.. (thread 0 uses `patches` and `mask`): each its own
+  // rasteriser buffers and mask, copies of `patches`.
+  std::vector<render::PatchExtractor> lane_patches;
+  std::vector<render::Mask> lane_masks;
 
   // Step 2 on the KPN's last run, then the zoom pass when it is on (pipeline/zoom_window.h).
   // *first_top: the first pass's top KPN confidence (-1 without a proposal), the detection
@@ -206,22 +213,53 @@ const nn::Tensor& PoseEstimator::make_patches(const render::Image& image, const 
   m.patch_batch.resize(nn::Shape{static_cast<int64_t>(hyps.size()), 4, size, size});
   // The mask may continue up to one image size beyond the edge (render/patch.h).
   const render::PixelBox limit{-image.width, -image.height, 2 * image.width, 2 * image.height};
-  t.masks = t.patches = 0;
-  for (size_t i = 0; i < hyps.size(); ++i) {
-    float* out = m.patch_batch.data() + static_cast<int64_t>(i) * 4 * size * size;
-    auto t0 = Clock::now();
-    if (hyps[i].valid)
-      m.patches.rasterizer().rasterize_footprint(m.mesh, K, hyps[i].pose, limit, m.mask);
-    else
-      m.mask.reset(render::PixelBox{});
-    t.masks += ms_since(t0);
-    t0 = Clock::now();
-    const render::PatchInfo pi =
-        m.patches.make_patch(image, m.mask, out, jitter ? (*jitter)[i] : render::CropJitter{});
-    hyps[i].mask_empty = pi.status != render::PatchStatus::kOk;
-    if (hyps[i].mask_empty) std::fill(out, out + 4 * size * size, 0.f);
-    t.patches += ms_since(t0);
+  // The hypotheses side by side on the threads, each with its own rasteriser and mask
+  // (a mask and a crop per pose are 40 % of the eval's time outside the networks at k = 16:
+  // docs/benchmarks.md). Each patch depends on its pose alone: the same with any threads.
+  const int threads = omp_in_parallel()
+                          ? 1
+                          : static_cast<int>(std::min<int64_t>(omp_get_max_threads(),
+                                                               static_cast<int64_t>(hyps.size())));
+  if (threads > 1 && m.lane_patches.size() + 1 < static_cast<size_t>(threads)) {
+    m.lane_patches.resize(static_cast<size_t>(threads - 1), m.patches);
+    m.lane_masks.resize(static_cast<size_t>(threads - 1));
   }
+  std::vector<double> mask_ms(static_cast<size_t>(std::max(threads, 1)), 0.0);
+  std::vector<double> patch_ms(mask_ms.size(), 0.0);
+  std::vector<std::exception_ptr> errors(mask_ms.size());
+  const auto wall0 = Clock::now();
+#pragma omp parallel for num_threads(std::max(threads, 1)) schedule(dynamic) if (threads > 1)
+  for (size_t i = 0; i < hyps.size(); ++i) {
+    const int lane = omp_get_thread_num();
+    render::PatchExtractor& px =
+        lane == 0 ? m.patches : m.lane_patches[static_cast<size_t>(lane - 1)];
+    render::Mask& mask = lane == 0 ? m.mask : m.lane_masks[static_cast<size_t>(lane - 1)];
+    float* out = m.patch_batch.data() + static_cast<int64_t>(i) * 4 * size * size;
+    try {
+      auto t0 = Clock::now();
+      if (hyps[i].valid)
+        px.rasterizer().rasterize_footprint(m.mesh, K, hyps[i].pose, limit, mask);
+      else
+        mask.reset(render::PixelBox{});
+      mask_ms[static_cast<size_t>(lane)] += ms_since(t0);
+      t0 = Clock::now();
+      const render::PatchInfo pi =
+          px.make_patch(image, mask, out, jitter ? (*jitter)[i] : render::CropJitter{});
+      hyps[i].mask_empty = pi.status != render::PatchStatus::kOk;
+      if (hyps[i].mask_empty) std::fill(out, out + 4 * size * size, 0.f);
+      patch_ms[static_cast<size_t>(lane)] += ms_since(t0);
+    } catch (...) {
+      errors[static_cast<size_t>(lane)] = std::current_exception();
+    }
+  }
+  for (const auto& e : errors)
+    if (e) std::rethrow_exception(e);
+  // The loop's wall time, split between masks and patches as the threads' times are.
+  double masks = 0, crops = 0;
+  for (size_t l = 0; l < mask_ms.size(); ++l) masks += mask_ms[l], crops += patch_ms[l];
+  const double wall = ms_since(wall0);
+  t.masks = masks + crops > 0 ? wall * masks / (masks + crops) : 0;
+  t.patches = wall - t.masks;
   return m.patch_batch;
 }
 

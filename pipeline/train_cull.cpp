@@ -518,6 +518,7 @@ class CullTraining {
   std::vector<Lane> lanes_;
   std::unique_ptr<Replicas> replicas_;
   std::vector<double> micro_loss_;
+  std::vector<float> targets_;  // of one image's poses
   std::vector<PoseHypothesis> hyps_;
   std::vector<render::CropJitter> crops_;
 };
@@ -599,15 +600,22 @@ CullTraining::CullTraining(const CullTrainOptions& o, std::chrono::steady_clock:
 void CullTraining::target_histogram() {
   result_.target_histogram.assign(10, 0);
   result_.target_min = 1, result_.target_max = 0;
-  for (const auto& ti : images_) {
+  // The images side by side on the threads (eq. 2-3 over every vertex of every pose), then
+  // counted in order.
+  std::vector<std::vector<double>> targets(images_.size());
+#pragma omp parallel for schedule(dynamic)
+  for (size_t k = 0; k < images_.size(); ++k) {
+    const TrainImage& ti = images_[k];
     const data::Sample& sample = ds_.samples[static_cast<size_t>(ti.sample)];
-    for (const auto& p : epoch_poses(ti, o_, diameter(ti), counters_.epoch)) {
-      const double c = pose::calibrated_confidence(sample.K, vertices(ti), p, ti.truth);
+    for (const auto& p : epoch_poses(ti, o_, diameter(ti), counters_.epoch))
+      targets[k].push_back(pose::calibrated_confidence(sample.K, vertices(ti), p, ti.truth));
+  }
+  for (const auto& image : targets)
+    for (const double c : image) {
       ++result_.target_histogram[static_cast<size_t>(std::clamp(static_cast<int>(c * 10), 0, 9))];
       result_.target_min = std::min(result_.target_min, c);
       result_.target_max = std::max(result_.target_max, c);
     }
-  }
   if (!at_.root || !o_.progress) return;
   std::string bins;
   for (int64_t n : result_.target_histogram) bins += " " + std::to_string(n);
@@ -751,12 +759,18 @@ bool CullTraining::run_epoch() {
     }
     const nn::Tensor& patches = image_patches(ti);
     const data::Sample& sample = ds_.samples[static_cast<size_t>(ti.sample)];
+    // Eq. 2-3: the target is the calibrated confidence of the pose, over every mesh
+    // vertex; the poses side by side on the threads (the main thread alone spent 9 % of
+    // the loop on them: docs/benchmarks.md, "Replicas").
+    targets_.assign(static_cast<size_t>(count), 0.0f);
+#pragma omp parallel for schedule(dynamic)
+    for (int64_t i = skip; i < count; ++i)
+      targets_[static_cast<size_t>(i)] = static_cast<float>(pose::calibrated_confidence(
+          sample.K, vertices(ti), hyps_[static_cast<size_t>(i)].pose, ti.truth));
     for (int64_t i = skip; i < count; ++i) {
       std::copy(patches.data() + i * patch_floats_, patches.data() + (i + 1) * patch_floats_,
                 batch_.data() + fill * patch_floats_);
-      // Eq. 2-3: the target is the calibrated confidence of the pose.
-      target_[fill] = static_cast<float>(pose::calibrated_confidence(
-          sample.K, vertices(ti), hyps_[static_cast<size_t>(i)].pose, ti.truth));
+      target_[fill] = targets_[static_cast<size_t>(i)];
       if (++fill == o_.batch_size) {
         fill = 0;
         if (!run_batch(o_.batch_size)) return false;
