@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "commands.h"
+#include "data/bop.h"
 #include "mpi_args.h"
 #include "optimiser_args.h"
 #include "pipeline/train_kpn.h"
@@ -126,9 +127,10 @@ void add_train_kpn_command(CLI::App& app) {
   auto benchmark = std::make_shared<int>(0);
   cmd->add_option(
          "--benchmark", *benchmark,
-         "Time N steps of the real loop (after 20 untimed ones; --out gets the log and "
-         "checkpoints, no weights) and N bare steps of the same network and batch (forward + "
-         "backward + update, no loader or loss), and print both rates")
+         "Time N steps of the real loop (after 20 untimed ones, and with the image cache "
+         "after the first epoch; --out gets the log and checkpoints, no weights) and N bare "
+         "steps of the same network, batch and replicas (forward + backward + update, no "
+         "loader or loss), and print both rates")
       ->check(CLI::PositiveNumber);
   cmd->callback([o, mpi, lr_steps, constant_lr, conf_loss, lambda_obj, lambda_noobj, benchmark,
                  optimiser, lr]() {
@@ -148,17 +150,25 @@ void add_train_kpn_command(CLI::App& app) {
     }
     pipeline::Communicator comm(pipeline::Communicator::Launch::kFromEnvironment, mpi->options());
     o->comm = &comm;
-    constexpr int kUntimed = 20;  // fresh buffers, the image cache's first epoch
+    // Untimed: 20 steps (fresh buffers), and with the image cache on the whole first epoch,
+    // which decodes every image: the steps after it are the ones a long run repeats.
+    int64_t untimed = 20;
     if (*benchmark > 0) {
       if (o->resume) throw std::invalid_argument("train-kpn: --benchmark and --resume exclude");
-      o->max_iterations = kUntimed + *benchmark;
+      if (o->cache_gb > 0) {
+        const int64_t images =
+            static_cast<int64_t>(data::read_bop(o->dataset, o->split).samples.size());
+        untimed = std::max<int64_t>(untimed, (images + o->batch_size - 1) / o->batch_size);
+      }
+      o->max_iterations = untimed + *benchmark;
       o->max_seconds = -1;
       o->progress = false;
     }
     const auto r = pipeline::train_kpn(*o);
     if (*benchmark > 0) {
       std::vector<double> loop(
-          r.step_seconds.begin() + std::min<size_t>(kUntimed, r.step_seconds.size()),
+          r.step_seconds.begin() +
+              std::min<size_t>(static_cast<size_t>(untimed), r.step_seconds.size()),
           r.step_seconds.end());
       if (loop.empty()) throw std::runtime_error("train-kpn --benchmark: no step was timed");
       std::sort(loop.begin(), loop.end());

@@ -190,6 +190,22 @@ TEST_F(KillResume, TrainKpnGivesTheUninterruptedLossesAndWeights) {
                         kpn_args(), 7);
 }
 
+// `train-kpn --benchmark N`: the untimed steps (20 here, more than the first epoch's 4),
+// then N timed ones, and one line with the loop's and the bare step's rates.
+TEST_F(KillResume, TrainKpnBenchmarkTimesTheLoopAndTheBareStep) {
+  std::vector<std::string> args = kpn_args();
+  args.insert(args.end(), {"--benchmark", "3", "--out", root_ + "/benchmark"});
+  const Outcome o = run_cullnet(args, root_, "benchmark");
+  ASSERT_EQ(o.exit_code, 0) << describe(args, o);
+  EXPECT_NE(o.out.find("train-kpn --benchmark: width 0.03125, input 64, batch 2, 1 threads, 1 "
+                       "replicas: loop "),
+            std::string::npos)
+      << o.out;
+  EXPECT_NE(o.out.find("over 3 steps), bare step "), std::string::npos) << o.out;
+  EXPECT_EQ(last_logged(root_ + "/benchmark/kpn_log.jsonl"), 23);
+  EXPECT_FALSE(fs::exists(root_ + "/benchmark/kpn.cnt")) << "a benchmark writes no weights";
+}
+
 TEST_F(KillResume, TrainCullGivesTheUninterruptedLossesAndWeights) {
   // CullNet on the proposals of a KPN trained here (too young for valid poses: the
   // poses come from the truth fallback, which is seeded like everything else).
