@@ -496,6 +496,7 @@ nlohmann::ordered_json run_json(const EvalSetup& e, size_t images, size_t withou
   // The zoom pass's share in force (0: off; pipeline/zoom_window.h) and its largest zoom.
   out["zoom_fill"] = e.est.options().zoom.fill;
   out["max_zoom"] = e.est.options().zoom.max_zoom;
+  out["zoom_passes"] = e.est.options().zoom.passes;
   out["mean_latency_ms"] = mean(tally.latency_ms);
   const double n = std::max<double>(1, static_cast<double>(tally.latency_ms.size()));
   const EstimateTimings& st = tally.stage_ms;
@@ -655,9 +656,9 @@ std::string notes_markdown(const EvalSetup& e, size_t images, size_t without_obj
   if (z.fill > 0) {
     char line[200];
     std::snprintf(line, sizeof line,
-                  "\nZoom pass: on, the best proposal's keypoint box at %.3g of the window (at "
-                  "most %.3gx); the KPN time includes its second forward.\n",
-                  z.fill, z.max_zoom);
+                  "\nZoom pass: on, %d pass%s, the best proposal's keypoint box at %.3g of the "
+                  "window (at most %.3gx); the KPN time includes the zoom passes' forwards.\n",
+                  z.passes, z.passes == 1 ? "" : "es", z.fill, z.max_zoom);
     md += line;
   } else {
     md += "\nZoom pass: off.\n";

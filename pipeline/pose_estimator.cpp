@@ -86,12 +86,16 @@ struct PoseEstimator::Impl {
     for (const PoseHypothesis& h : hyps)
       if (h.valid) top = std::max(top, h.kpn_confidence);
     if (first_top) *first_top = top;
-    ImageWindow w;
-    if (!hyps.empty() && hyps[0].valid &&
-        zoom_window(hyps[0].keypoints, image.width, image.height, options.zoom, &w)) {
+    // Each zoom pass cuts its window around the previous pass's best proposal.
+    for (int pass = 0; pass < options.zoom.passes; ++pass) {
+      ImageWindow w;
+      if (hyps.empty() || !hyps[0].valid ||
+          !zoom_window(hyps[0].keypoints, image.width, image.height, options.zoom, &w))
+        break;
       std::vector<PoseHypothesis> zoomed = kpn->window_hypotheses(
           image, w, K, k, options.class_id, info.keypoints, options.refine, &t);
-      if (!zoomed.empty()) hyps = std::move(zoomed);
+      if (zoomed.empty()) break;
+      hyps = std::move(zoomed);
     }
     return hyps;
   }

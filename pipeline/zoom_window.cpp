@@ -16,6 +16,8 @@ void check_zoom_options(const ZoomOptions& o) {
                                 std::to_string(o.fill));
   if (!(o.max_zoom >= 1 && std::isfinite(o.max_zoom)))
     throw std::invalid_argument("zoom max_zoom must be >= 1, got " + std::to_string(o.max_zoom));
+  if (o.passes < 1 || o.passes > 8)
+    throw std::invalid_argument("zoom passes must be in [1, 8], got " + std::to_string(o.passes));
 }
 
 double parse_zoom_fill(const std::string& text) {

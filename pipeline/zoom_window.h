@@ -31,6 +31,10 @@ struct ZoomOptions {
   // The window is at least 1/max_zoom of the image on each side (a box of collapsed
   // keypoints must not zoom onto a few pixels).
   double max_zoom = 4;
+  // Zoom passes: each one after the first cuts its window around the previous pass's best
+  // proposal. Two passes measured ahead of one on the `long` networks (docs/accuracy.md,
+  // "Zoom pass"). At least 1; without a fill, none runs.
+  int passes = 2;
 };
 
 // Throws std::invalid_argument unless fill is kZoomAuto, 0 or in (0, 1] and max_zoom >= 1

@@ -23,6 +23,10 @@ inline void add_zoom_options(CLI::App* cmd, pipeline::ZoomOptions& zoom) {
                   "Zoom pass: the window is at least 1/this of the image per side")
       ->capture_default_str()
       ->check(CLI::Range(1.0, 64.0));
+  cmd->add_option("--zoom-passes", zoom.passes,
+                  "Zoom passes, each around the previous pass's best proposal")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 8));
 }
 
 }  // namespace cullnet::app

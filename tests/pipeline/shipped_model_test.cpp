@@ -13,6 +13,7 @@
 #include "data/bop.h"
 #include "pipeline/kpn_proposer.h"
 #include "pipeline/pose_estimator.h"
+#include "pipeline/zoom_window.h"
 #include "pose/bias_correction.h"
 #include "pose/metrics.h"
 #include "render/image.h"
@@ -71,6 +72,47 @@ TEST(ShippedModel, EstimatesTheExamplePoses) {
   EXPECT_GE(found, 7);
   ASSERT_EQ(absent, 4);
   EXPECT_GE(absent_not_found, 3);
+}
+
+// Each zoom pass cuts its window around the previous pass's best proposal: the
+// estimator's proposals are the windows' hypotheses, pass by pass, on the shipped KPN
+// (whose first pass gives real poses to zoom around).
+TEST(ShippedModel, EachZoomPassCutsItsWindowAroundThePreviousBest) {
+  const fs::path dir = fs::path(CULLNET_SOURCE_DIR) / "models" / "cat";
+  const data::Dataset ds = data::read_bop((dir / "examples").string(), "test");
+  const auto& object = ds.objects.begin()->second;
+  const data::Sample& s = ds.samples.front();
+  ASSERT_FALSE(s.instances.empty());
+  const render::Image img = render::load_image(s.image_path);
+  const std::string kpn_path = (dir / "kpn.cnt").string();
+  PoseEstimatorOptions o;
+  o.mesh_scale = object.model_scale;
+  o.use_cullnet = false;
+  PoseEstimator first(kpn_path, "", object.model_path, o);
+  const Eigen::Matrix3Xd X = first.model_keypoints();
+  KpnProposer kpn(kpn_path);
+  kpn.run(img);
+  std::vector<PoseHypothesis> want = kpn.hypotheses(s.K, 6, 0, X, o.refine);
+  ZoomOptions zo;
+  zo.fill = kpn.trained_zoom_fill();
+  int windows = 0;
+  for (int passes = 1; passes <= 3; ++passes) {
+    // A pass whose best proposal has no pose (or needs no window) ends the passes.
+    ImageWindow w;
+    if (!want.empty() && want[0].valid &&
+        zoom_window(want[0].keypoints, img.width, img.height, zo, &w)) {
+      want = kpn.window_hypotheses(img, w, s.K, 6, 0, X, o.refine);
+      ++windows;
+    }
+    o.zoom.passes = passes;
+    PoseEstimator est(kpn_path, "", object.model_path, o);
+    const std::vector<PoseHypothesis> got = est.propose(img, s.K, 6);
+    ASSERT_EQ(got.size(), want.size()) << passes << " passes";
+    for (size_t i = 0; i < got.size(); ++i)
+      EXPECT_LT((got[i].keypoints - want[i].keypoints).cwiseAbs().maxCoeff(), 1e-9)
+          << passes << " passes, hypothesis " << i;
+  }
+  EXPECT_GE(windows, 2) << "the passes must zoom at least twice to test anything";
 }
 
 }  // namespace

@@ -76,6 +76,19 @@ TEST(ZoomWindow, BadOptionsNameTheValue) {
   EXPECT_THROW(check_zoom_options(o), std::invalid_argument);
   o.max_zoom = std::numeric_limits<double>::infinity();
   EXPECT_THROW(check_zoom_options(o), std::invalid_argument);
+  o.max_zoom = 4;
+  for (int passes : {0, 9}) {
+    o.passes = passes;
+    try {
+      check_zoom_options(o);
+      FAIL() << "no throw for " << passes << " passes";
+    } catch (const std::invalid_argument& e) {
+      EXPECT_NE(
+          std::string(e.what()).find("passes must be in [1, 8], got " + std::to_string(passes)),
+          std::string::npos)
+          << e.what();
+    }
+  }
 }
 
 class ZoomPass : public ::testing::Test {
