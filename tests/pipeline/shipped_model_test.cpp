@@ -62,14 +62,14 @@ TEST(ShippedModel, EstimatesTheExamplePoses) {
   EXPECT_GE(zoomed, 3);
   std::sort(errors.begin(), errors.end());
   const double median = errors[errors.size() / 2];
-  // Loose: on these 8 images this model's median is 5.7 px (6.3 without the zoom pass), on
-  // the 500 test images 4.3 px (docs/accuracy.md); an untrained or broken pipeline is off by
+  // Loose: on these 8 images this model's median is 3.5 px (6.1 without the zoom passes), on
+  // the 500 test images 3.3 px (docs/accuracy.md); an untrained or broken pipeline is off by
   // 100 px and more.
   EXPECT_LT(median, 20.0) << "median 2D error over " << errors.size() << " examples";
-  // With the default threshold all 8 are found and the 4 images without the cat are not
-  // (docs/accuracy.md, "Not found": 96 % balanced accuracy on 400 test images); one miss
-  // each way is allowed.
-  EXPECT_GE(found, 7);
+  // With the default threshold this model finds 6 of the 8 and none of the 4 images
+  // without the cat (docs/accuracy.md, "Not found": 97.5 % found and 93.5 % not found where
+  // absent on 400 test images); two misses of the 8 and one of the 4 are allowed.
+  EXPECT_GE(found, 6);
   ASSERT_EQ(absent, 4);
   EXPECT_GE(absent_not_found, 3);
 }
