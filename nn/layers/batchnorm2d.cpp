@@ -21,6 +21,47 @@ using ConstArrayMap = Eigen::Map<const Eigen::ArrayXf>;
 using ArrayMap = Eigen::Map<Eigen::ArrayXf>;
 using detail::kParallelMinElements;
 
+// Pass 1 of the backward over one (n, c) plane of HW values: s1 += sum g and
+// s2 += sum g (x - mu), with g = dy, or with a fused LeakyReLU g = dy LeakyReLU'(y) (y > 0
+// iff BN(x) > 0). One pass over dy, x and y, the sums in 16 float lanes that the compiler
+// keeps in vector registers (independent lanes need no reassociation), then added up in
+// double. Eigen's two reductions read dy and y twice.
+template <bool kLeaky>
+void plane_sums(const float* dy, const float* x, const float* y, int64_t n, float mu, float slope,
+                double& s1, double& s2) {
+  constexpr int kLanes = 16;
+  float a1[kLanes] = {}, a2[kLanes] = {};
+  int64_t i = 0;
+  for (; i + kLanes <= n; i += kLanes)
+    for (int l = 0; l < kLanes; ++l) {
+      float g = dy[i + l];
+      if constexpr (kLeaky) g = y[i + l] > 0.f ? g : slope * g;
+      a1[l] += g;
+      a2[l] += g * (x[i + l] - mu);
+    }
+  double r1 = 0, r2 = 0;
+  for (; i < n; ++i) {
+    float g = dy[i];
+    if constexpr (kLeaky) g = y[i] > 0.f ? g : slope * g;
+    r1 += g;
+    r2 += g * (x[i] - mu);
+  }
+  for (int l = 0; l < kLanes; ++l) r1 += a1[l], r2 += a2[l];
+  s1 += r1;
+  s2 += r2;
+}
+
+// Pass 2 over one plane: dx = a g + b (x - mu) + d.
+template <bool kLeaky>
+void plane_dx(const float* dy, const float* x, const float* y, int64_t n, float mu, float slope,
+              float a, float b, float d, float* dx) {
+  for (int64_t i = 0; i < n; ++i) {
+    float g = dy[i];
+    if constexpr (kLeaky) g = y[i] > 0.f ? g : slope * g;
+    dx[i] = a * g + b * (x[i] - mu) + d;
+  }
+}
+
 }  // namespace
 
 BatchNorm2d::BatchNorm2d(int64_t channels, float eps, float momentum)
@@ -167,21 +208,19 @@ void BatchNorm2d::backward_fast(const Tensor& dy) {
   const Tensor& x = *x_;
   const int64_t N = x.n(), C = channels_, HW = x.h() * x.w();
   const double M = static_cast<double>(N * HW);
+  const float* y = y_.data();
+  const float slope = slope_;
+  const bool leaky = fused_leaky_;
 #pragma omp parallel for schedule(static) if (x.numel() >= kParallelMinElements)
   for (int64_t c = 0; c < C; ++c) {
     const float mu = mean_[c], inv_std = inv_std_[c];
     double s1 = 0, s2 = 0;
     for (int64_t n = 0; n < N; ++n) {
       const int64_t at = (n * C + c) * HW;
-      const ConstArrayMap dyp(dy.data() + at, HW), xp(x.data() + at, HW);
-      if (fused_leaky_) {
-        const auto g = (ConstArrayMap(y_.data() + at, HW) > 0.f).select(dyp, slope_ * dyp);
-        s1 += g.sum();
-        s2 += (g * (xp - mu)).sum();
-      } else {
-        s1 += dyp.sum();
-        s2 += (dyp * (xp - mu)).sum();
-      }
+      if (leaky)
+        plane_sums<true>(dy.data() + at, x.data() + at, y + at, HW, mu, slope, s1, s2);
+      else
+        plane_sums<false>(dy.data() + at, x.data() + at, y + at, HW, mu, slope, s1, s2);
     }
     s2 *= inv_std;
     weight.grad[c] += static_cast<float>(s2);
@@ -191,13 +230,12 @@ void BatchNorm2d::backward_fast(const Tensor& dy) {
     const float d = batch_stats_ ? static_cast<float>(-a * s1 / M) : 0.f;
     for (int64_t n = 0; n < N; ++n) {
       const int64_t at = (n * C + c) * HW;
-      const ConstArrayMap dyp(dy.data() + at, HW), xp(x.data() + at, HW);
-      ArrayMap dx(dx_.data() + at, HW);
-      if (fused_leaky_)
-        dx = a * (ConstArrayMap(y_.data() + at, HW) > 0.f).select(dyp, slope_ * dyp) +
-             b * (xp - mu) + d;
+      if (leaky)
+        plane_dx<true>(dy.data() + at, x.data() + at, y + at, HW, mu, slope, a, b, d,
+                       dx_.data() + at);
       else
-        dx = a * dyp + b * (xp - mu) + d;
+        plane_dx<false>(dy.data() + at, x.data() + at, y + at, HW, mu, slope, a, b, d,
+                        dx_.data() + at);
     }
   }
 }

@@ -52,26 +52,33 @@ Tensor input(const Shape& shape, uint32_t seed) {
   return x;
 }
 
-// Fast forward and backward against the plain loops, both modes. Tolerance 2e-6 relative
-// to the largest reference value (float rounding of two orderings of the same sums).
+// Fast forward and backward against the plain loops, both modes, with and without the
+// fused LeakyReLU. Tolerance 2e-6 relative to the largest reference value (float rounding
+// of two orderings of the same sums).
 TEST(BatchNorm2d, FastMatchesReferenceOnShapeTable) {
   std::vector<BnCase> cases(std::begin(kCases), std::end(kCases));
   cases.insert(cases.end(), std::begin(kLargeCases), std::end(kLargeCases));
-  for (const BnCase& c : cases) {
-    BatchNorm2d fast(c.shape[1]), ref(c.shape[1]);
-    randomise(fast, 11);
-    randomise(ref, 11);
-    ref.set_use_reference(true);
-    fast.set_training(c.training);
-    ref.set_training(c.training);
-    const Tensor x = input(c.shape, 5), dy = random_tensor(c.shape, 6);
-    expect_close(fast.forward(x), ref.forward(x), 2e-6, std::string(c.name) + " y");
-    expect_close(fast.running_mean, ref.running_mean, 2e-6, std::string(c.name) + " running_mean");
-    expect_close(fast.running_var, ref.running_var, 2e-6, std::string(c.name) + " running_var");
-    expect_close(fast.backward(dy), ref.backward(dy), 2e-6, std::string(c.name) + " dx");
-    expect_close(fast.weight.grad, ref.weight.grad, 2e-6, std::string(c.name) + " dgamma");
-    expect_close(fast.bias.grad, ref.bias.grad, 2e-6, std::string(c.name) + " dbeta");
-  }
+  for (const BnCase& c : cases)
+    for (const bool leaky : {false, true}) {
+      BatchNorm2d fast(c.shape[1]), ref(c.shape[1]);
+      randomise(fast, 11);
+      randomise(ref, 11);
+      ref.set_use_reference(true);
+      const std::string name = std::string(c.name) + (leaky ? " leaky" : "");
+      if (leaky) {  // the fused LeakyReLU of Darknet's training blocks (ConvBnAct)
+        fast.set_fused_leaky_relu(0.1f);
+        ref.set_fused_leaky_relu(0.1f);
+      }
+      fast.set_training(c.training);
+      ref.set_training(c.training);
+      const Tensor x = input(c.shape, 5), dy = random_tensor(c.shape, 6);
+      expect_close(fast.forward(x), ref.forward(x), 2e-6, name + " y");
+      expect_close(fast.running_mean, ref.running_mean, 2e-6, name + " running_mean");
+      expect_close(fast.running_var, ref.running_var, 2e-6, name + " running_var");
+      expect_close(fast.backward(dy), ref.backward(dy), 2e-6, name + " dx");
+      expect_close(fast.weight.grad, ref.weight.grad, 2e-6, name + " dgamma");
+      expect_close(fast.bias.grad, ref.bias.grad, 2e-6, name + " dbeta");
+    }
 }
 
 // Analytic gradients of L = sum(r * y) from the float backward (fast and reference paths)
