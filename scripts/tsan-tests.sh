@@ -22,7 +22,8 @@ export CULLNET_SANITIZED=1
 # Two threads are enough to race, and keep TSan's cost down on a small machine.
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
 # The tests that run threads: OpenMP kernels at several thread counts, the gemm row
-# ranges, concurrent PoseEstimator instances, and a training run (the loader's worker
-# threads feeding batches while OpenMP kernels run).
+# ranges, concurrent PoseEstimator instances, a training run (the loader's worker
+# threads feeding batches while OpenMP kernels run, CullNet on replicas) and the replicas'
+# own tests (pipeline/replicas.h).
 "$dir/tests/test_nn" --gtest_brief=1 --gtest_filter='*AtEveryThreadCount*:*GemmTable.*RowRanges*:BatchNorm2d.FastMatchesReferenceOnShapeTable:MaxPool2d.FastMatchesReferenceOnShapeTable'
-"$dir/tests/test_pipeline" --gtest_brief=1 --gtest_filter='Estimator.SeparateInstancesRunConcurrently:TrainCull.ResumeIsExact'
+"$dir/tests/test_pipeline" --gtest_brief=1 --gtest_filter='Estimator.SeparateInstancesRunConcurrently:TrainCull.ResumeIsExact:OneThreadEach.*:Replicas.*'
