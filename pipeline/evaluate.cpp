@@ -497,6 +497,7 @@ nlohmann::ordered_json run_json(const EvalSetup& e, size_t images, size_t withou
   out["zoom_fill"] = e.est.options().zoom.fill;
   out["max_zoom"] = e.est.options().zoom.max_zoom;
   out["zoom_passes"] = e.est.options().zoom.passes;
+  out["shift_views"] = e.est.options().zoom.shift_views;  // pipeline/shift_views.h; 1: off
   out["mean_latency_ms"] = mean(tally.latency_ms);
   const double n = std::max<double>(1, static_cast<double>(tally.latency_ms.size()));
   const EstimateTimings& st = tally.stage_ms;
@@ -663,6 +664,12 @@ std::string notes_markdown(const EvalSetup& e, size_t images, size_t without_obj
   } else {
     md += "\nZoom pass: off.\n";
   }
+  if (z.shift_views > 1)
+    md += "Shift views: " + std::to_string(z.shift_views) +
+          " (the last pass's keypoints averaged over its window shifted by half a cell; the "
+          "KPN time includes their forwards).\n";
+  else
+    md += "Shift views: off.\n";
   if (e.with_bias) {
     char line[400];
     std::snprintf(line, sizeof line,

@@ -10,6 +10,7 @@
 #include <stdexcept>
 
 #include "nn/models/network_file.h"
+#include "pipeline/shift_views.h"
 #include "pose/bias_correction.h"
 #include "pose/mesh.h"
 #include "pose/model_info.h"
@@ -74,6 +75,7 @@ struct PoseEstimator::Impl {
   // rasteriser buffers and mask, copies of `patches`.
   std::vector<render::PatchExtractor> lane_patches;
   std::vector<render::Mask> lane_masks;
+  std::vector<std::vector<PoseHypothesis>> views;  // the shift views' hypotheses, reused
 
   // Step 2 on the KPN's last run, then the zoom pass when it is on (pipeline/zoom_window.h).
   // *first_top: the first pass's top KPN confidence (-1 without a proposal), the detection
@@ -87,6 +89,7 @@ struct PoseEstimator::Impl {
       if (h.valid) top = std::max(top, h.kpn_confidence);
     if (first_top) *first_top = top;
     // Each zoom pass cuts its window around the previous pass's best proposal.
+    ImageWindow last{0, 0, static_cast<double>(image.width), static_cast<double>(image.height)};
     for (int pass = 0; pass < options.zoom.passes; ++pass) {
       ImageWindow w;
       if (hyps.empty() || !hyps[0].valid ||
@@ -96,6 +99,21 @@ struct PoseEstimator::Impl {
           image, w, K, k, options.class_id, info.keypoints, options.refine, &t);
       if (zoomed.empty()) break;
       hyps = std::move(zoomed);
+      last = w;
+    }
+    // The shift views of the last pass's window (pipeline/shift_views.h); a counterpart
+    // counts within one finest cell of that window.
+    if (options.zoom.shift_views > 1 && !hyps.empty()) {
+      const int64_t S = kpn->input_size();
+      views.resize(static_cast<size_t>(options.zoom.shift_views - 1));
+      for (int v = 1; v < options.zoom.shift_views; ++v)
+        views[static_cast<size_t>(v - 1)] =
+            kpn->window_hypotheses(image, shifted_window(last, S, v), K, k, options.class_id,
+                                   info.keypoints, options.refine, &t);
+      const auto t0 = Clock::now();
+      const double radius = kFinestCellPx * std::max(last.width, last.height) / S;
+      average_shift_views(hyps, views, radius, K, info.keypoints, options.refine);
+      t.epnp += ms_since(t0);
     }
     return hyps;
   }

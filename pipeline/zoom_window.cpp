@@ -6,6 +6,7 @@
 #include <string>
 #include <vector>
 
+#include "pipeline/shift_views.h"
 #include "pose/camera.h"
 
 namespace cullnet::pipeline {
@@ -18,6 +19,9 @@ void check_zoom_options(const ZoomOptions& o) {
     throw std::invalid_argument("zoom max_zoom must be >= 1, got " + std::to_string(o.max_zoom));
   if (o.passes < 1 || o.passes > 8)
     throw std::invalid_argument("zoom passes must be in [1, 8], got " + std::to_string(o.passes));
+  if (o.shift_views < 1 || o.shift_views > kMaxShiftViews)
+    throw std::invalid_argument("shift views must be in [1, " + std::to_string(kMaxShiftViews) +
+                                "], got " + std::to_string(o.shift_views));
 }
 
 double parse_zoom_fill(const std::string& text) {

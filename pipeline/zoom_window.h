@@ -35,6 +35,11 @@ struct ZoomOptions {
   // proposal. Two passes measured ahead of one on the `long` networks (docs/accuracy.md,
   // "Zoom pass"). At least 1; without a fill, none runs.
   int passes = 2;
+  // Shift views of the last pass's window (the whole image when no zoom pass ran),
+  // pipeline/shift_views.h: views in all, 1 = off, at most kMaxShiftViews. Four (the grid's
+  // four phases) measured ahead of one on the `long` and `demo` networks (docs/accuracy.md,
+  // "Shift views"); each view is one more KPN forward.
+  int shift_views = 4;
 };
 
 // Throws std::invalid_argument unless fill is kZoomAuto, 0 or in (0, 1] and max_zoom >= 1

@@ -5,11 +5,13 @@
 #include <CLI/CLI.hpp>
 #include <string>
 
+#include "pipeline/shift_views.h"
 #include "pipeline/zoom_window.h"
 
 namespace cullnet::app {
 
-// Adds --zoom (auto | off | a share in (0, 1]) and --max-zoom to `cmd`, bound to `zoom`.
+// Adds --zoom (auto | off | a share in (0, 1]), --max-zoom, --zoom-passes and --shift-views to
+// `cmd`, bound to `zoom`.
 inline void add_zoom_options(CLI::App* cmd, pipeline::ZoomOptions& zoom) {
   cmd->add_option_function<std::string>(
          "--zoom",
@@ -27,6 +29,11 @@ inline void add_zoom_options(CLI::App* cmd, pipeline::ZoomOptions& zoom) {
                   "Zoom passes, each around the previous pass's best proposal")
       ->capture_default_str()
       ->check(CLI::Range(1, 8));
+  cmd->add_option("--shift-views", zoom.shift_views,
+                  "Views of the last pass's window, shifted by half a cell of the finest grid; "
+                  "each proposal's keypoints are averaged over them before EPnP (1: off)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, pipeline::kMaxShiftViews));
 }
 
 }  // namespace cullnet::app

@@ -70,7 +70,15 @@ TEST_F(MultiObject, EachObjectMatchesItsOwnEstimator) {
   EXPECT_EQ(got[0].obj_id, 8);
   EXPECT_EQ(got[1].obj_id, 3);
   EXPECT_GT(got[0].estimate.timings.kpn, 0);
-  EXPECT_EQ(got[1].estimate.timings.kpn, 0);  // no second forward
+  // The image's forward is shared: without shift views (whose forwards each object runs on
+  // its own last window, pipeline/shift_views.h) the second object runs none.
+  MultiObjectOptions one_view;
+  one_view.zoom.shift_views = 1;
+  MultiObjectEstimator single(root_ + "/kpn.cnt", {model(8), model(3)}, one_view);
+  const std::vector<ObjectEstimate> plain = single.estimate(img, ds_.K);
+  ASSERT_EQ(plain.size(), 2u);
+  EXPECT_GT(plain[0].estimate.timings.kpn, 0);
+  EXPECT_EQ(plain[1].estimate.timings.kpn, 0);  // no second forward
   for (size_t i = 0; i < 2; ++i) {
     PoseEstimatorOptions eo;
     eo.mesh_scale = 0.001;

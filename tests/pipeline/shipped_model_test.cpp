@@ -13,6 +13,7 @@
 #include "data/bop.h"
 #include "pipeline/kpn_proposer.h"
 #include "pipeline/pose_estimator.h"
+#include "pipeline/shift_views.h"
 #include "pipeline/zoom_window.h"
 #include "pose/bias_correction.h"
 #include "pose/metrics.h"
@@ -74,20 +75,34 @@ TEST(ShippedModel, EstimatesTheExamplePoses) {
   EXPECT_GE(absent_not_found, 3);
 }
 
+// The first example image (the cat at a known pose), its dataset and the shipped KPN; the
+// options of a KPN-only estimator of it.
+struct FirstExample {
+  fs::path dir = fs::path(CULLNET_SOURCE_DIR) / "models" / "cat";
+  data::Dataset ds = data::read_bop((dir / "examples").string(), "test");
+  render::Image img = render::load_image(ds.samples.front().image_path);
+  std::string kpn_path = (dir / "kpn.cnt").string();
+  const data::Sample& sample() const { return ds.samples.front(); }
+  const data::ObjectInfo& object() const { return ds.objects.begin()->second; }
+  PoseEstimatorOptions options() const {
+    PoseEstimatorOptions o;
+    o.mesh_scale = object().model_scale;
+    o.use_cullnet = false;
+    return o;
+  }
+};
+
 // Each zoom pass cuts its window around the previous pass's best proposal: the
 // estimator's proposals are the windows' hypotheses, pass by pass, on the shipped KPN
 // (whose first pass gives real poses to zoom around).
 TEST(ShippedModel, EachZoomPassCutsItsWindowAroundThePreviousBest) {
-  const fs::path dir = fs::path(CULLNET_SOURCE_DIR) / "models" / "cat";
-  const data::Dataset ds = data::read_bop((dir / "examples").string(), "test");
-  const auto& object = ds.objects.begin()->second;
-  const data::Sample& s = ds.samples.front();
-  ASSERT_FALSE(s.instances.empty());
-  const render::Image img = render::load_image(s.image_path);
-  const std::string kpn_path = (dir / "kpn.cnt").string();
-  PoseEstimatorOptions o;
-  o.mesh_scale = object.model_scale;
-  o.use_cullnet = false;
+  const FirstExample ex;
+  ASSERT_FALSE(ex.sample().instances.empty());
+  const data::Sample& s = ex.sample();
+  const data::ObjectInfo& object = ex.object();
+  const render::Image& img = ex.img;
+  const std::string& kpn_path = ex.kpn_path;
+  PoseEstimatorOptions o = ex.options();
   PoseEstimator first(kpn_path, "", object.model_path, o);
   const Eigen::Matrix3Xd X = first.model_keypoints();
   KpnProposer kpn(kpn_path);
@@ -105,6 +120,7 @@ TEST(ShippedModel, EachZoomPassCutsItsWindowAroundThePreviousBest) {
       ++windows;
     }
     o.zoom.passes = passes;
+    o.zoom.shift_views = 1;  // the views are rebuilt in the test below
     PoseEstimator est(kpn_path, "", object.model_path, o);
     const std::vector<PoseHypothesis> got = est.propose(img, s.K, 6);
     ASSERT_EQ(got.size(), want.size()) << passes << " passes";
@@ -113,6 +129,50 @@ TEST(ShippedModel, EachZoomPassCutsItsWindowAroundThePreviousBest) {
           << passes << " passes, hypothesis " << i;
   }
   EXPECT_GE(windows, 2) << "the passes must zoom at least twice to test anything";
+}
+
+// The shift views: the estimator's proposals are the last zoom pass's hypotheses, each
+// averaged with its nearest counterpart in the window shifted by half a cell (views 1 to
+// 3), rebuilt here by hand on the shipped KPN, whose views disagree by a few pixels.
+TEST(ShippedModel, ShiftViewsAverageTheLastWindowsHypotheses) {
+  const FirstExample ex;
+  ASSERT_FALSE(ex.sample().instances.empty());
+  const data::Sample& s = ex.sample();
+  const render::Image& img = ex.img;
+  const std::string& kpn_path = ex.kpn_path;
+  PoseEstimatorOptions o = ex.options();
+  o.zoom.passes = 2;
+  o.zoom.shift_views = 4;
+  PoseEstimator est(kpn_path, "", ex.object().model_path, o);
+  const std::vector<PoseHypothesis> got = est.propose(img, s.K, 6);
+
+  KpnProposer kpn(kpn_path);
+  const Eigen::Matrix3Xd X = est.model_keypoints();
+  kpn.run(img);
+  std::vector<PoseHypothesis> want = kpn.hypotheses(s.K, 6, 0, X, o.refine);
+  ZoomOptions zo;
+  zo.fill = kpn.trained_zoom_fill();
+  ImageWindow w;
+  for (int pass = 0; pass < 2; ++pass) {
+    ASSERT_TRUE(want[0].valid && zoom_window(want[0].keypoints, img.width, img.height, zo, &w));
+    want = kpn.window_hypotheses(img, w, s.K, 6, 0, X, o.refine);
+  }
+  const std::vector<PoseHypothesis> unshifted = want;
+  std::vector<std::vector<PoseHypothesis>> views;
+  for (int v = 1; v <= 3; ++v)
+    views.push_back(
+        kpn.window_hypotheses(img, shifted_window(w, kpn.input_size(), v), s.K, 6, 0, X, o.refine));
+  const double radius = kFinestCellPx * std::max(w.width, w.height) / kpn.input_size();
+  EXPECT_GE(average_shift_views(want, views, radius, s.K, X, o.refine), 3);
+  ASSERT_EQ(got.size(), want.size());
+  double moved = 0;
+  for (size_t i = 0; i < got.size(); ++i) {
+    EXPECT_LT((got[i].keypoints - want[i].keypoints).cwiseAbs().maxCoeff(), 1e-9) << i;
+    EXPECT_LT((got[i].pose.t - want[i].pose.t).norm(), 1e-12) << i;
+    moved = std::max(moved, (want[i].keypoints - unshifted[i].keypoints).cwiseAbs().maxCoeff());
+  }
+  // The views must change the keypoints to test anything (here by about a pixel).
+  EXPECT_GT(moved, 0.05);
 }
 
 }  // namespace
