@@ -1,7 +1,10 @@
 // End-to-end inference latency of PoseEstimator::estimate with random weights and its
 // breakdown (KPN, decode, EPnP, masks, patches, CullNet), for the full-width networks of
 // the paper (KPN at 416, k = 6 patches of 112 through ResNet-50-GN) and the small widths
-// the demo trains. The object is a 20k-triangle sphere seen in a 640x480 image.
+// the demo trains. The object is a 20k-triangle sphere seen in a 640x480 image. Full and
+// Demo run the paper's single KPN pass (no zoom pass, random weights record no share, and
+// no shift views); DemoShiftViews adds the default four shift views
+// (pipeline/shift_views.h), three more KPN forwards.
 //   bench_pipeline --benchmark_filter=Full   (the figure)
 #include <benchmark/benchmark.h>
 #include <unistd.h>
@@ -40,9 +43,12 @@ struct Setup {
   ~Setup() { fs::remove_all(dir); }
 };
 
-void run(benchmark::State& state, double kpn_width, int input, double cull_width) {
+void run(benchmark::State& state, double kpn_width, int input, double cull_width, int shift_views) {
   Setup s(kpn_width, input, cull_width);
-  cullnet::pipeline::PoseEstimator est(s.kpn, s.cull, s.mesh);
+  cullnet::pipeline::PoseEstimatorOptions o;
+  o.zoom.fill = 0;
+  o.zoom.shift_views = shift_views;
+  cullnet::pipeline::PoseEstimator est(s.kpn, s.cull, s.mesh, o);
   cullnet::render::Image img(640, 480, 3);
   for (size_t i = 0; i < img.data.size(); ++i) img.data[i] = static_cast<uint8_t>(i * 31 % 253);
   const cullnet::pose::Intrinsics K{572.4, 573.6, 325.3, 242.0};
@@ -69,14 +75,18 @@ void run(benchmark::State& state, double kpn_width, int input, double cull_width
 }
 
 void BM_Full(benchmark::State& state) {
-  run(state, 1.0, 416, 1.0);
+  run(state, 1.0, 416, 1.0, 1);
 }
 void BM_Demo(benchmark::State& state) {
-  run(state, 0.125, 160, 0.125);  // scripts/demo.sh's networks
+  run(state, 0.125, 160, 0.125, 1);  // scripts/demo.sh's networks
+}
+void BM_DemoShiftViews(benchmark::State& state) {
+  run(state, 0.125, 160, 0.125, 4);
 }
 
 BENCHMARK(BM_Full)->Unit(benchmark::kMillisecond)->Iterations(3)->UseRealTime();
 BENCHMARK(BM_Demo)->Unit(benchmark::kMillisecond)->Iterations(10)->UseRealTime();
+BENCHMARK(BM_DemoShiftViews)->Unit(benchmark::kMillisecond)->Iterations(10)->UseRealTime();
 
 }  // namespace
 

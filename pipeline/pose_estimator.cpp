@@ -308,7 +308,8 @@ PoseEstimate PoseEstimator::estimate(const render::Image& image, const pose::Int
   EstimateTimings kpn_time;
   impl_->kpn->run(image, &kpn_time);
   PoseEstimate e = estimate_from_kpn(image, K);
-  e.timings.resize = kpn_time.resize, e.timings.kpn = kpn_time.kpn;
+  // The image's forward, besides the zoom passes' and shift views' that proposals() counted.
+  e.timings.resize += kpn_time.resize, e.timings.kpn += kpn_time.kpn;
   e.timings.total = ms_since(t0);
   return e;
 }
