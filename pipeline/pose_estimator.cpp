@@ -101,15 +101,16 @@ struct PoseEstimator::Impl {
       hyps = std::move(zoomed);
       last = w;
     }
-    // The shift views of the last pass's window (pipeline/shift_views.h); a counterpart
-    // counts within one finest cell of that window.
+    // The shift views of the last pass's window (pipeline/shift_views.h): each view's
+    // kShiftViewCandidates most confident proposals (whatever k is), a counterpart counting
+    // within one finest cell of that window.
     if (options.zoom.shift_views > 1 && !hyps.empty()) {
       const int64_t S = kpn->input_size();
       views.resize(static_cast<size_t>(options.zoom.shift_views - 1));
       for (int v = 1; v < options.zoom.shift_views; ++v)
         views[static_cast<size_t>(v - 1)] =
-            kpn->window_hypotheses(image, shifted_window(last, S, v), K, k, options.class_id,
-                                   info.keypoints, options.refine, &t);
+            kpn->window_hypotheses(image, shifted_window(last, S, v), K, kShiftViewCandidates,
+                                   options.class_id, info.keypoints, options.refine, &t);
       const auto t0 = Clock::now();
       const double radius = kFinestCellPx * std::max(last.width, last.height) / S;
       average_shift_views(hyps, views, radius, K, info.keypoints, options.refine);

@@ -28,6 +28,14 @@ inline constexpr int kMaxShiftViews = 9;
 // The finest grid's cell in network input pixels (stride 8: the S/8 grid).
 inline constexpr double kFinestCellPx = 8;
 
+// Each shifted view offers its this many most confident proposals as counterparts, whatever
+// the estimator's k: a view's low-ranked cells (at the object's edge) have poorer keypoints,
+// and the nearest of many candidates would follow a proposal's own error. Chosen on the
+// benchmark's validation images, where 3 led CullNet's top-6 pick on both networks
+// measured (docs/accuracy.md, "Shift views"); it also keeps eval's k = 1, 6, 16 subsets
+// those of an estimator run with that k.
+inline constexpr int kShiftViewCandidates = 3;
+
 // View v (1 .. 8) of `window` for a KPN with input side `input_size`: the same size, moved
 // by half a finest cell of that window (kFinestCellPx / 2 input pixels, in image pixels
 // window.width / input_size each) in x and y by (1, 0), (0, 1), (1, 1), (-1, 0), (0, -1),

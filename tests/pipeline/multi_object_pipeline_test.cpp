@@ -68,7 +68,10 @@ class MultiObjectPipeline : public ::testing::Test {
     co.out_dir = root_ + "/" + out;
     co.width = 1.0 / 32, co.patch_size = 32, co.k = 2, co.truth_perturbations = 2;
     co.batch_size = 4, co.epochs = 1, co.progress = false;
+    // The untrained KPN's first-pass proposals, as they are: these tests check training on
+    // every object, and the zoom pass and shift views have tests of their own.
     co.zoom.fill = 0;
+    co.zoom.shift_views = 1;
     return co;
   }
   static EvalOptions eval_options(const std::string& out) {

@@ -132,8 +132,9 @@ TEST(ShippedModel, EachZoomPassCutsItsWindowAroundThePreviousBest) {
 }
 
 // The shift views: the estimator's proposals are the last zoom pass's hypotheses, each
-// averaged with its nearest counterpart in the window shifted by half a cell (views 1 to
-// 3), rebuilt here by hand on the shipped KPN, whose views disagree by a few pixels.
+// averaged with its nearest counterpart among the top kShiftViewCandidates of the window
+// shifted by half a cell (views 1 to 3), rebuilt here by hand on the shipped KPN, whose
+// views disagree by a few pixels.
 TEST(ShippedModel, ShiftViewsAverageTheLastWindowsHypotheses) {
   const FirstExample ex;
   ASSERT_FALSE(ex.sample().instances.empty());
@@ -160,8 +161,8 @@ TEST(ShippedModel, ShiftViewsAverageTheLastWindowsHypotheses) {
   const std::vector<PoseHypothesis> unshifted = want;
   std::vector<std::vector<PoseHypothesis>> views;
   for (int v = 1; v <= 3; ++v)
-    views.push_back(
-        kpn.window_hypotheses(img, shifted_window(w, kpn.input_size(), v), s.K, 6, 0, X, o.refine));
+    views.push_back(kpn.window_hypotheses(img, shifted_window(w, kpn.input_size(), v), s.K,
+                                          kShiftViewCandidates, 0, X, o.refine));
   const double radius = kFinestCellPx * std::max(w.width, w.height) / kpn.input_size();
   EXPECT_GE(average_shift_views(want, views, radius, s.K, X, o.refine), 3);
   ASSERT_EQ(got.size(), want.size());
@@ -173,6 +174,11 @@ TEST(ShippedModel, ShiftViewsAverageTheLastWindowsHypotheses) {
   }
   // The views must change the keypoints to test anything (here by about a pixel).
   EXPECT_GT(moved, 0.05);
+  // The views offer the same candidates whatever k is: the top 6 of 16 are the 6.
+  const std::vector<PoseHypothesis> got16 = est.propose(img, s.K, 16);
+  ASSERT_GE(got16.size(), got.size());
+  for (size_t i = 0; i < got.size(); ++i)
+    EXPECT_LT((got16[i].keypoints - got[i].keypoints).cwiseAbs().maxCoeff(), 1e-9) << i;
 }
 
 }  // namespace
