@@ -201,6 +201,22 @@ TEST_F(CliErrors, InferZoomValues) {
     const Outcome o = run_cullnet(args, root_, "zoom_" + zoom);
     EXPECT_EQ(o.exit_code, 0) << describe(args, o);
   }
+  // Shift views: 1 (off) to 9.
+  for (const std::string views : {"0", "10"}) {
+    SCOPED_TRACE(views);
+    const std::string out = root_ + "/infer_views_bad";
+    std::vector<std::string> args = infer_args(kpn_, kCamera, image_, out);
+    args.insert(args.end(), {"--shift-views", views});
+    expect_failure(args, {"--shift-views", views});
+    EXPECT_FALSE(fs::exists(out));
+  }
+  for (const std::string views : {"1", "9"}) {
+    SCOPED_TRACE(views);
+    std::vector<std::string> args = infer_args(kpn_, kCamera, image_, root_ + "/infer_views");
+    args.insert(args.end(), {"--shift-views", views});
+    const Outcome o = run_cullnet(args, root_, "views_" + views);
+    EXPECT_EQ(o.exit_code, 0) << describe(args, o);
+  }
 }
 
 TEST_F(CliErrors, MalformedLabelsForTrainKpn) {
