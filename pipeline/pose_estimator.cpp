@@ -75,7 +75,8 @@ struct PoseEstimator::Impl {
   // rasteriser buffers and mask, copies of `patches`.
   std::vector<render::PatchExtractor> lane_patches;
   std::vector<render::Mask> lane_masks;
-  std::vector<std::vector<PoseHypothesis>> views;  // the shift views' hypotheses, reused
+  // The shift views' hypotheses of the last estimate (pipeline/shift_views.h).
+  std::vector<std::vector<PoseHypothesis>> views;
 
   // Step 2 on the KPN's last run, then the zoom pass when it is on (pipeline/zoom_window.h).
   // *first_top: the first pass's top KPN confidence (-1 without a proposal), the detection
