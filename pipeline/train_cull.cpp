@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <exception>
 #include <filesystem>
 #include <map>
@@ -250,9 +251,17 @@ SchedulePlan stored_plan(const CullTrainOptions& o, const Checkpointer& checkpoi
   return checkpoint.peek(o.resume).plan;
 }
 
+// The network's initial weights (seeded, or another CullNet's file) and its training mode;
+// `report`: say what --init copied (once, for the first replica).
 nn::models::CullNetResNet& prepare_network(const CullTrainOptions& o,
-                                           nn::models::CullNetResNet& net) {
+                                           nn::models::CullNetResNet& net, bool report = true) {
   net.init(o.seed);
+  if (!o.init.empty() && !o.resume) {
+    const int copied = nn::models::load_cullnet_init(o.init, net);
+    if (report && (!o.comm || o.comm->is_root()))
+      std::fprintf(stderr, "train-cull: started from %s: %d tensors copied\n", o.init.c_str(),
+                   copied);
+  }
   net.set_training(true);
   net.set_input_gradient(false);  // only the parameters learn
   return net;
@@ -559,7 +568,7 @@ CullTraining::CullTraining(const CullTrainOptions& o, std::chrono::steady_clock:
   lanes_.push_back({&net_, {}, {}, {}});
   for (int r = 1; r < replicas; ++r) {
     copies_.push_back(std::make_unique<nn::models::CullNetResNet>(network_config(o)));
-    lists.push_back(prepare_network(o, *copies_.back()).collect());
+    lists.push_back(prepare_network(o, *copies_.back(), false).collect());
     lanes_.push_back({copies_.back().get(), {}, {}, {}});
   }
   replicas_ = std::make_unique<Replicas>(std::move(lists));

@@ -102,6 +102,10 @@ struct CullTrainOptions {
   int checkpoint_every = 100;  // iterations; also at every epoch end
   int log_every = 1;
   bool resume = false;
+  // A CullNet weights file of the same width to start from (nn/models/network_file.h,
+  // load_cullnet_init), e.g. the one pretrained on other objects (models/pretrained/);
+  // empty: from scratch. Ignored on resume (the checkpoint holds the weights).
+  std::string init;
   int64_t max_iterations = -1;  // stop after this many in total, writing nothing (testing)
   // Time budget in seconds from the call's start (< 0: none): the schedule is fitted to
   // it (above); a run still over it stops with a checkpoint and its weights.

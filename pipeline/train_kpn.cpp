@@ -6,6 +6,7 @@
 #include <array>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <memory>
 
 #include "data/bop.h"
@@ -65,6 +66,8 @@ void check_options(const KpnTrainOptions& o) {
     throw std::invalid_argument("train-kpn: zoom views' share range [" +
                                 std::to_string(o.zoom_fill_min) + ", " +
                                 std::to_string(o.zoom_fill_max) + "] must lie in (0, 1]");
+  if (!o.init.empty() && !o.init_backbone.empty())
+    throw std::invalid_argument("train-kpn: start from --init or --init-backbone, not both");
 }
 
 // The micro-batch: as given, or with replicas (pipeline/replicas.h) the rank's batch cut
@@ -229,11 +232,22 @@ KpnLossOptions loss_options(const KpnTrainOptions& o, const nn::models::KpnConfi
   return lopt;
 }
 
-// The network's initial weights (seeded, or a converted backbone) and its training mode.
+// The network's initial weights (seeded, a converted backbone or another KPN's file) and
+// its training mode; `report`: say what --init copied (once, for the first replica).
 nn::models::KeypointProposalNet& prepare_network(const KpnTrainOptions& o,
-                                                 nn::models::KeypointProposalNet& net) {
+                                                 nn::models::KeypointProposalNet& net,
+                                                 bool report = true) {
   net.init(o.seed);
   if (!o.init_backbone.empty() && !o.resume) nn::models::load_kpn_backbone(o.init_backbone, net);
+  if (!o.init.empty() && !o.resume) {
+    const nn::models::KpnInitReport r = nn::models::load_kpn_init(o.init, net);
+    if (report && (!o.comm || o.comm->is_root()))
+      std::fprintf(stderr,
+                   "train-kpn: started from %s: %d tensors copied, the keypoint and confidence "
+                   "rows of %zu output tensors (another class count), %zu at their initial "
+                   "values\n",
+                   o.init.c_str(), r.copied, r.rows.size(), r.kept.size());
+  }
   net.set_training(true);
   net.set_input_gradient(false);  // only the parameters learn
   return net;
@@ -281,7 +295,7 @@ KpnTraining::KpnTraining(const KpnTrainOptions& o)
   lanes_.push_back({&net_, KpnLoss(loss_options(o, cfg_)), {}, {}});
   for (int r = 1; r < replicas; ++r) {
     copies_.push_back(std::make_unique<nn::models::KeypointProposalNet>(cfg_));
-    lists.push_back(prepare_network(o, *copies_.back()).collect());
+    lists.push_back(prepare_network(o, *copies_.back(), false).collect());
     lanes_.push_back({copies_.back().get(), KpnLoss(loss_options(o, cfg_)), {}, {}});
   }
   replicas_ = std::make_unique<Replicas>(std::move(lists));

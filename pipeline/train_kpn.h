@@ -63,7 +63,12 @@ struct KpnTrainOptions {
   double momentum = 0.9;
   double weight_decay = 5e-4;
   uint64_t seed = 1;
-  std::string init_backbone;   // a converted darknet53.conv.74 (.cnt), or empty: from scratch
+  std::string init_backbone;  // a converted darknet53.conv.74 (.cnt), or empty: from scratch
+  // A KPN weights file of the same width to start from (nn/models/network_file.h,
+  // load_kpn_init): its backbone and every head tensor of the same shape, e.g. the network
+  // pretrained on other objects (models/pretrained/). Not with init_backbone; ignored on
+  // resume (the checkpoint holds the weights).
+  std::string init;
   int checkpoint_every = 200;  // iterations; also at every epoch end
   int log_every = 1;           // iterations between log lines
   bool resume = false;

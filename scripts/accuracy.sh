@@ -33,6 +33,10 @@
 #   --backgrounds DIRS photographs for the backgrounds, folders separated by ':' (default:
 #                     those of /usr/share/backgrounds/mate/nature and /usr/share/wallpapers
 #                     that exist, from scripts/install-deps.sh; "none": procedural)
+#   --pretrained DIR  start the KPN and CullNet from DIR/kpn.cnt and DIR/cullnet.cnt
+#                     (train-kpn/train-cull --init; scripts/pretrain.sh makes them, on
+#                     other objects than the cat); default models/pretrained when it holds
+#                     both, "none": from scratch
 #   --cullnet BIN     use this cullnet program instead of building one
 #   --stop-after S    stop after step S: data, kpn, cull (default: run everything)
 #   -h, --help
@@ -51,6 +55,7 @@ kpn_minutes="" cull_minutes="" n_train=""
 backgrounds=auto
 cullnet=""
 stop_after=""
+pretrained=auto
 while [ $# -gt 0 ]; do
   case "$1" in
     --seed) seed=$2; shift 2 ;;
@@ -64,8 +69,9 @@ while [ $# -gt 0 ]; do
     --train) n_train=$2; shift 2 ;;
     --backgrounds) backgrounds=$2; shift 2 ;;
     --cullnet) cullnet=$2; shift 2 ;;
+    --pretrained) pretrained=$2; shift 2 ;;
     --stop-after) stop_after=$2; shift 2 ;;
-    -h|--help) sed -n '2,38p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,42p' "$0"; exit 0 ;;
     *) echo "accuracy.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -86,6 +92,18 @@ if [ "$backgrounds" = auto ]; then
 elif [ "$backgrounds" = none ]; then
   backgrounds=""
 fi
+if [ "$pretrained" = auto ]; then
+  pretrained=none
+  [ -f models/pretrained/kpn.cnt ] && [ -f models/pretrained/cullnet.cnt ] && pretrained=models/pretrained
+fi
+kpn_init=() cull_init=()
+if [ "$pretrained" != none ]; then
+  for f in kpn.cnt cullnet.cnt; do
+    [ -f "$pretrained/$f" ] || { echo "accuracy.sh: --pretrained $pretrained has no $f" >&2; exit 1; }
+  done
+  kpn_init=(--init "$pretrained/kpn.cnt")
+  cull_init=(--init "$pretrained/cullnet.cnt")
+fi
 
 # OpenMP threads spin briefly at barriers, then sleep: spinning doubled the KPN loop's speed
 # on an idle 2-core machine against OMP_WAIT_POLICY=passive, and a short spin count keeps
@@ -96,21 +114,9 @@ start=$(date +%s)
 run=$out/${recipe}_s$seed
 mkdir -p "$run"
 log=$run/steps.txt
-step() {
-  echo "== [$(( $(date +%s) - start )) s] $*"
-  echo "[$(date -u +%FT%TZ) +$(( $(date +%s) - start )) s] $*" >> "$log"
-}
+source scripts/lib/train_steps.sh
 
-if [ -z "$cullnet" ]; then
-  step "build ($build, Release)"
-  if [ ! -f "$build/CMakeCache.txt" ]; then
-    mkdir -p "$(dirname "$build")"
-    cmake -S . -B "$build" -DCMAKE_BUILD_TYPE=Release -DCULLNET_BUILD_TESTS=OFF \
-      -DCULLNET_BUILD_BENCH=OFF > "$build.configure.log" 2>&1 || { cat "$build.configure.log"; exit 1; }
-  fi
-  cmake --build "$build" -j"$(nproc)" --target cullnet
-  cullnet=$build/apps/cullnet
-fi
+[ -n "$cullnet" ] || build_cullnet "$build"
 
 # The demo's object and LINEMOD-like tabletop views of the upright cat.
 views=(--up y --elevation 0,80 --inplane 30 --size 320x240 --mesh "$mesh" --mesh-scale "$mesh_scale")
@@ -133,34 +139,20 @@ synth_once "$data/train_$recipe" "$n_train" 0 1
 train_data=$data/train_$recipe
 [ "$stop_after" = data ] && exit 0
 
-# Runs a trainer unless its final weights exist; continues from its checkpoint if one does.
-train() {
-  local weights=$1 checkpoint=$2
-  shift 2
-  if [ -f "$weights" ]; then
-    echo "   (kept $weights; delete it to train again)"
-  elif [ -f "$checkpoint" ]; then
-    echo "   (resuming from $checkpoint)"
-    "$@" --resume
-  else
-    "$@"
-  fi
-}
-
 bg_args=()
 [ -n "$backgrounds" ] && bg_args=(--backgrounds "$backgrounds")
-step "train the KPN ($recipe: $n_train images, budget $kpn_minutes min)"
+step "train the KPN ($recipe: $n_train images, budget $kpn_minutes min, from ${kpn_init[1]:-scratch})"
 train "$run/kpn/kpn.cnt" "$run/kpn/kpn_checkpoint.cnt" \
   "$cullnet" train-kpn --data "$train_data" --out "$run/kpn" --width 0.125 --input-size 160 \
   --epochs-stage1 "$epochs1" --epochs-stage2 "$epochs2" --batch 8 --seed "$seed" \
-  --checkpoint-every 200 --max-seconds $(( kpn_minutes * 60 )) "${bg_args[@]}"
+  --checkpoint-every 200 --max-seconds $(( kpn_minutes * 60 )) "${bg_args[@]}" "${kpn_init[@]}"
 
 [ "$stop_after" = kpn ] && exit 0
 
-step "train CullNet (budget $cull_minutes min)"
+step "train CullNet (budget $cull_minutes min, from ${cull_init[1]:-scratch})"
 train "$run/cull/cullnet.cnt" "$run/cull/cullnet_checkpoint.cnt" \
   "$cullnet" train-cull --data "$train_data" --kpn "$run/kpn/kpn.cnt" --out "$run/cull" \
-  --width 0.125 --seed "$seed" --max-seconds $(( cull_minutes * 60 ))
+  --width 0.125 --seed "$seed" --max-seconds $(( cull_minutes * 60 )) "${cull_init[@]}"
 
 [ "$stop_after" = cull ] && exit 0
 
@@ -184,6 +176,8 @@ step "done in $(( $(date +%s) - start )) s (commit $commit, $(nproc) cores, $cpu
   echo "# Accuracy benchmark: recipe $recipe, seed $seed"
   echo
   echo "$(date -u +%F), commit $commit, $(nproc) cores ($cpu), $(( $(date +%s) - start )) s in all"
+  echo
+  echo "Networks started from: ${pretrained/#none/scratch (no pretrained networks)}"
   echo
   echo "## Test split (500 images, never trained on)"
   cat "$run/report/metrics.md"

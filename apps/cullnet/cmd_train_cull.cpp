@@ -92,6 +92,10 @@ void add_train_cull_command(CLI::App& app) {
   cmd->add_option("--log-every", o->log_every, "Iterations between log lines")
       ->capture_default_str();
   cmd->add_flag("--resume", o->resume, "Continue from <out>/cullnet_checkpoint.cnt");
+  cmd->add_option("--init", o->init,
+                  "CullNet weights file of the same width to start from, e.g. "
+                  "models/pretrained/cullnet.cnt, trained on other objects (scripts/pretrain.sh); "
+                  "ignored with --resume");
   cmd->add_option("--max-iterations", o->max_iterations,
                   "Stop after this many iterations without writing (testing)");
   cmd->add_option("--max-seconds", o->max_seconds,

@@ -60,8 +60,15 @@ void add_train_kpn_command(CLI::App& app) {
   cmd->add_option("--momentum", o->momentum, "SGD momentum")->capture_default_str();
   cmd->add_option("--weight-decay", o->weight_decay, "SGD weight decay")->capture_default_str();
   cmd->add_option("--seed", o->seed, "Random seed")->capture_default_str();
-  cmd->add_option("--init-backbone", o->init_backbone,
-                  "Converted darknet53.conv.74 (.cnt) to start the backbone from");
+  auto init_backbone =
+      cmd->add_option("--init-backbone", o->init_backbone,
+                      "Converted darknet53.conv.74 (.cnt) to start the backbone from");
+  cmd->add_option("--init", o->init,
+                  "KPN weights file of the same width to start from: its backbone and every head "
+                  "tensor of the same shape (the class outputs differ with the class count), e.g. "
+                  "models/pretrained/kpn.cnt, trained on other objects (scripts/pretrain.sh); "
+                  "ignored with --resume")
+      ->excludes(init_backbone);
   cmd->add_option("--checkpoint-every", o->checkpoint_every, "Iterations between checkpoints")
       ->capture_default_str();
   cmd->add_option("--log-every", o->log_every, "Iterations between log lines")

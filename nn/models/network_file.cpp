@@ -1,5 +1,6 @@
 #include "nn/models/network_file.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -226,28 +227,102 @@ LoadedNetwork load_network(const std::string& path) {
   return net;
 }
 
+namespace {
+
+// "layers.<i>.<rest>" -> i
+int layer_index(const std::string& name) {
+  const size_t dot = name.find('.', 7);
+  return std::stoi(name.substr(7, dot - 7));
+}
+
+// The file's tensor for the backbone tensor `t`: FormatError naming the file when it is
+// missing or has another shape (another width).
+const Tensor& backbone_tensor(const TensorFile& file, const std::string& path,
+                              const NamedTensor& t) {
+  const Tensor* src = file.find(t.name);
+  if (!src)
+    throw FormatError(path + ": backbone tensor '" + t.name + "' " + t.value->shape().str() +
+                      " is missing");
+  if (src->shape() != t.value->shape())
+    throw FormatError(path + ": tensor '" + t.name + "' has shape " + src->shape().str() +
+                      ", the network expects " + t.value->shape().str());
+  return *src;
+}
+
+void require_init_arch(const TensorFile& file, const std::string& path, const std::string& arch) {
+  const auto it = file.metadata.find("arch");
+  if (it == file.metadata.end())
+    throw FormatError(path + ": not a network weights file (no 'arch' metadata key)");
+  if (it->second != arch)
+    throw FormatError(path + ": arch '" + it->second + "', expected '" + arch +
+                      "' to start this network from");
+}
+
+}  // namespace
+
 int load_kpn_backbone(const std::string& path, KeypointProposalNet& net) {
   const TensorFile file = load_tensor_file(path);
   std::vector<std::pair<const NamedTensor*, const Tensor*>> copies;
   const std::vector<NamedTensor> tensors = net.collect();
   for (const NamedTensor& t : tensors) {
-    // "layers.<i>.<rest>"
-    const size_t dot = t.name.find('.', 7);
-    const int layer = std::stoi(t.name.substr(7, dot - 7));
-    if (layer > 74) continue;
-    const Tensor* src = file.find(t.name);
-    if (!src)
-      throw FormatError(path + ": backbone tensor '" + t.name + "' " + t.value->shape().str() +
-                        " is missing");
-    if (src->shape() != t.value->shape())
-      throw FormatError(path + ": tensor '" + t.name + "' has shape " + src->shape().str() +
-                        ", the network expects " + t.value->shape().str());
-    copies.emplace_back(&t, src);
+    if (layer_index(t.name) <= 74) copies.emplace_back(&t, &backbone_tensor(file, path, t));
   }
   for (const auto& [dst, src] : copies) *dst->value = *src;
   for (auto& [i, cv] : net.convs())
     if (i <= 74) cv->weights_changed();
   return static_cast<int>(copies.size());
+}
+
+KpnInitReport load_kpn_init(const std::string& path, KeypointProposalNet& net) {
+  const TensorFile file = load_tensor_file(path);
+  require_init_arch(file, path, kKpnArch);
+  // The output convs' rows 0..2n (keypoints, confidence) mean the same in both networks
+  // when n does; the class rows after them name other objects.
+  const int64_t n = net.config().keypoints;
+  const bool same_keypoints =
+      file.metadata.count("keypoints") && file.metadata.at("keypoints") == std::to_string(n);
+  KpnInitReport report;
+  std::vector<std::pair<const NamedTensor*, const Tensor*>> copies, row_copies;
+  const std::vector<NamedTensor> tensors = net.collect();
+  for (const NamedTensor& t : tensors) {
+    const int layer = layer_index(t.name);
+    if (layer <= 74) {
+      copies.emplace_back(&t, &backbone_tensor(file, path, t));
+      continue;
+    }
+    const Tensor* src = file.find(t.name);
+    if (src && src->shape() == t.value->shape()) {
+      copies.emplace_back(&t, src);
+      continue;
+    }
+    const bool output = std::find(KeypointProposalNet::kOutputLayers.begin(),
+                                  KeypointProposalNet::kOutputLayers.end(),
+                                  layer) != KeypointProposalNet::kOutputLayers.end();
+    bool rows_fit = output && same_keypoints && src && src->rank() == t.value->rank() &&
+                    src->dim(0) >= 2 * n + 1 && t.value->dim(0) >= 2 * n + 1;
+    for (int d = 1; rows_fit && d < src->rank(); ++d) rows_fit = src->dim(d) == t.value->dim(d);
+    if (rows_fit)
+      row_copies.emplace_back(&t, src);
+    else
+      report.kept.push_back(t.name);
+  }
+  for (const auto& [dst, src] : copies) *dst->value = *src;
+  for (const auto& [dst, src] : row_copies) {
+    const int64_t row = src->numel() / src->dim(0);
+    std::copy_n(src->data(), (2 * n + 1) * row, dst->value->data());
+    report.rows.push_back(dst->name);
+  }
+  for (auto& [i, cv] : net.convs()) cv->weights_changed();
+  report.copied = static_cast<int>(copies.size());
+  return report;
+}
+
+int load_cullnet_init(const std::string& path, CullNetResNet& net) {
+  const TensorFile file = load_tensor_file(path);
+  require_init_arch(file, path, kCullNetArch);
+  const std::vector<NamedTensor> tensors = net.collect();
+  apply_weights(file, path, tensors);
+  return static_cast<int>(tensors.size());
 }
 
 void save_network(const std::string& path, KeypointProposalNet& net, const Metadata& extra) {

@@ -14,6 +14,7 @@
 #include <map>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "nn/models/cullnet_resnet.h"
 #include "nn/models/kpn.h"
@@ -82,6 +83,31 @@ void save_network(const std::string& path, CullNetResNet& net, const Metadata& e
 // a wrong shape (name, expected, found) before anything is written. Returns the number
 // of tensors copied.
 int load_kpn_backbone(const std::string& path, KeypointProposalNet& net);
+
+// What load_kpn_init copied: the number of whole tensors; the output convs of which only
+// the keypoint and confidence rows were copied (the class count differs); the network's
+// tensors left at their initial values (absent from the file, or another shape there).
+struct KpnInitReport {
+  int copied = 0;
+  std::vector<std::string> rows;
+  std::vector<std::string> kept;
+};
+// Starts `net` from another KPN's weights file (a network pretrained on other objects,
+// e.g. models/pretrained/kpn.cnt): every tensor whose name and shape match is copied, the
+// backbone and the head alike. The backbone (cfg index <= 74) must match whole, so the
+// width must be the same: FormatError naming the file and the tensor otherwise, or when
+// the file is not a KPN ('arch'). Where the class count differs, the three output convs
+// (weights and biases) get their first 2n + 1 rows, the keypoints and the confidence,
+// when n is the same (`rows`); their class rows keep their initial values, as does any
+// other head tensor of another shape (`kept`). Nothing is written before every check has
+// passed.
+KpnInitReport load_kpn_init(const std::string& path, KeypointProposalNet& net);
+
+// Starts `net` from another CullNet's weights file (every tensor; the CullNet has no
+// per-object layer, so one trained on other objects fits whole). FormatError naming the
+// file for another arch, a missing tensor or a wrong shape (another width), before
+// anything is written. Returns the number of tensors copied.
+int load_cullnet_init(const std::string& path, CullNetResNet& net);
 
 // Shortest decimal string that parses back to exactly `v`.
 std::string format_double(double v);

@@ -261,6 +261,35 @@ TEST_F(CliErrors, MalformedLabelsForTrainKpn) {
   }
 }
 
+// --init: a file of the other network, or no weights file at all, is named and nothing is
+// written; --init with --init-backbone is refused. A KPN file starts a KPN.
+TEST_F(CliErrors, TrainInitFromTheWrongFile) {
+  const std::string out = root_ + "/train_init";
+  fs::remove_all(out);
+  std::vector<std::string> args = train_kpn_args(data_, out);
+  args.insert(args.end(), {"--init", cull_});
+  expect_failure(args, {cull_, "arch 'cullnet-resnet50-gn'"});
+  EXPECT_FALSE(fs::exists(out));
+  args = train_kpn_args(data_, out);
+  args.insert(args.end(), {"--init", data_ + "/camera.json"});
+  expect_failure(args, {data_ + "/camera.json"});
+  EXPECT_FALSE(fs::exists(out));
+  args = train_kpn_args(data_, out);
+  args.insert(args.end(), {"--init", kpn_, "--init-backbone", kpn_});
+  expect_failure(args, {"excludes"});
+  EXPECT_FALSE(fs::exists(out));
+  expect_failure({"train-cull", "--data", data_, "--kpn", kpn_, "--out", out, "--width", "0.03125",
+                  "--patch-size", "32", "--no-progress", "--init", kpn_},
+                 {kpn_, "arch 'kpn-darknet53'"});
+  EXPECT_FALSE(fs::exists(out));
+
+  args = train_kpn_args(data_, out);
+  args.insert(args.end(), {"--init", kpn_, "--max-iterations", "1"});
+  const Outcome o = run_cullnet(args, root_, "run");
+  EXPECT_EQ(o.exit_code, 0) << describe(args, o);
+  EXPECT_NE(o.err.find("started from " + kpn_), std::string::npos) << o.err;
+}
+
 TEST_F(CliErrors, TrainKpnResumeFromADamagedCheckpoint) {
   // A run stopped after 3 steps leaves a checkpoint (step 2) and a log, no weights.
   const std::string out = root_ + "/resume_damaged";

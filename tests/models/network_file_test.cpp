@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <memory>
 
@@ -191,6 +192,104 @@ TEST(NetworkFile, BackboneIntoAnotherHead) {
   const std::string e = error_of([&] { load_kpn_backbone(path, wide); });
   std::remove(path.c_str());
   EXPECT_TRUE(contains(e, "'layers.0.conv.weight' has shape (2, 3, 3, 3)")) << e;
+}
+
+// Small networks for the --init tests.
+KpnConfig small_kpn(double width = 0.0625) {
+  KpnConfig c;
+  c.width = width;
+  c.input_size = 64;
+  return c;
+}
+CullNetConfig small_cullnet(double width = 0.125) {
+  CullNetConfig c;
+  c.width = width;
+  c.input_size = 48;
+  c.channels_per_group = 4;
+  return c;
+}
+
+TEST(NetworkFile, KpnInitCopiesEveryTensorOfTheSameShape) {
+  KpnConfig c = small_kpn();
+  KeypointProposalNet src(c);
+  src.init(31);
+  const std::string path = test::temp_path("kpn_init.cnt");
+  save_network(path, src);
+  c.classes = 3;  // pretrained on one object, started on three: the class outputs differ
+  KeypointProposalNet dst(c);
+  dst.init(32);
+  std::vector<Tensor> before;
+  for (const NamedTensor& t : dst.collect()) before.push_back(*t.value);
+  const KpnInitReport r = load_kpn_init(path, dst);
+  const auto a = src.collect(), b = dst.collect();
+  ASSERT_EQ(a.size(), b.size());
+  const int64_t kept_rows = 2 * c.keypoints + 1;  // keypoints and confidence
+  int differing = 0;
+  for (size_t i = 0; i < b.size(); ++i) {
+    if (b[i].value->shape() == a[i].value->shape()) {
+      EXPECT_EQ(test::max_relative_error(*b[i].value, *a[i].value), 0.0) << b[i].name;
+      continue;
+    }
+    // An output conv: rows 0..2n from the file, the class rows dst's own, and reported.
+    ++differing;
+    EXPECT_NE(std::find(r.rows.begin(), r.rows.end(), b[i].name), r.rows.end()) << b[i].name;
+    const int64_t row = b[i].value->numel() / b[i].value->dim(0);
+    for (int64_t j = 0; j < b[i].value->numel(); ++j) {
+      const float expected = j < kept_rows * row ? (*a[i].value)[j] : before[i][j];
+      ASSERT_EQ((*b[i].value)[j], expected) << b[i].name << " [" << j << "]";
+    }
+  }
+  EXPECT_EQ(differing, 6);  // weight and bias of the three output convs
+  EXPECT_EQ(static_cast<int>(r.rows.size()), differing);
+  EXPECT_TRUE(r.kept.empty());
+  EXPECT_EQ(r.copied + differing, static_cast<int>(b.size()));
+
+  c.keypoints = 4;  // other keypoints: the output rows mean other things, none is copied
+  c.classes = 1;
+  KeypointProposalNet other(c);
+  other.init(34);
+  const KpnInitReport ro = load_kpn_init(path, other);
+  EXPECT_TRUE(ro.rows.empty());
+  EXPECT_EQ(ro.kept.size(), 6u);
+  c.keypoints = 9;
+  c.classes = 3;
+
+  c.width = 0.125;  // another width: the backbone does not fit, nothing is written
+  KeypointProposalNet wide(c);
+  wide.init(33);
+  const Tensor first = *wide.collect()[0].value;
+  const std::string e = error_of([&] { load_kpn_init(path, wide); });
+  EXPECT_TRUE(contains(e, path)) << e;
+  EXPECT_TRUE(contains(e, "'layers.0.conv.weight' has shape (2, 3, 3, 3)")) << e;
+  EXPECT_EQ(test::max_relative_error(*wide.collect()[0].value, first), 0.0);
+
+  CullNetResNet cull(small_cullnet());
+  save_network(path, cull);
+  const std::string not_kpn = error_of([&] { load_kpn_init(path, dst); });
+  std::remove(path.c_str());
+  EXPECT_TRUE(contains(not_kpn, "arch '" + kCullNetArch + "', expected '" + kKpnArch)) << not_kpn;
+}
+
+TEST(NetworkFile, CullNetInitCopiesTheWholeNetwork) {
+  CullNetResNet src(small_cullnet());
+  src.init(41);
+  const std::string path = test::temp_path("cull_init.cnt");
+  save_network(path, src);
+  CullNetResNet dst(small_cullnet());
+  dst.init(42);
+  EXPECT_EQ(load_cullnet_init(path, dst), static_cast<int>(dst.collect().size()));
+  expect_same_tensors(src.collect(), dst.collect());
+
+  CullNetResNet wide(small_cullnet(0.25));
+  const std::string e = error_of([&] { load_cullnet_init(path, wide); });
+  EXPECT_TRUE(contains(e, path)) << e;
+  EXPECT_TRUE(contains(e, "shape")) << e;
+
+  KeypointProposalNet kpn(small_kpn());
+  save_network(path, kpn);
+  const std::string not_cull = error_of([&] { load_cullnet_init(path, dst); });
+  std::remove(path.c_str());
+  EXPECT_TRUE(contains(not_cull, "arch '" + kKpnArch + "', expected '" + kCullNetArch)) << not_cull;
 }
 
 TEST(NetworkFile, FormatDoubleRoundTrips) {

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 #include <omp.h>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -65,6 +66,35 @@ TEST_F(TrainCull, LossFallsAndWeightsLoad) {
   const auto net = nn::models::load_network(r.weights_path);
   EXPECT_TRUE(net.cullnet != nullptr);
   EXPECT_TRUE(fs::exists(o.out_dir + "/cullnet_log.jsonl"));
+}
+
+// --init: at lr 1e-30 no weight moves by a rounding step, so the weights written are the
+// init file's (a fresh start's differ by far more); a KPN file is refused by name.
+TEST_F(TrainCull, InitStartsFromAnotherCullNetsWeights) {
+  const CullTrainResult src = train_cull(base("init_src"));
+  CullTrainOptions o = base("init_from");
+  o.init = src.weights_path;
+  o.lr = 1e-30;
+  o.epochs = 1;
+  const CullTrainResult from = train_cull(o);
+  const nn::TensorFile a = nn::load_tensor_file(src.weights_path);
+  const nn::TensorFile b = nn::load_tensor_file(from.weights_path);
+  ASSERT_EQ(a.tensors.size(), b.tensors.size());
+  for (size_t t = 0; t < a.tensors.size(); ++t)
+    for (int64_t i = 0; i < a.tensors[t].second.numel(); ++i)
+      ASSERT_NEAR(a.tensors[t].second[i], b.tensors[t].second[i],
+                  1e-20 + 1e-6 * std::abs(a.tensors[t].second[i]))
+          << a.tensors[t].first;
+
+  o.out_dir = root_ + "/init_bad";
+  o.init = o.kpn_weights;
+  try {
+    train_cull(o);
+    FAIL() << "expected an error for a KPN file";
+  } catch (const std::exception& e) {
+    EXPECT_NE(std::string(e.what()).find("kpn.cnt: arch 'kpn-darknet53'"), std::string::npos)
+        << e.what();
+  }
 }
 
 TEST_F(TrainCull, ResumeIsExact) {

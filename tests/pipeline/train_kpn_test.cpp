@@ -71,6 +71,39 @@ TEST_F(TrainKpn, KeypointLossFallsAndFilesAreWritten) {
   EXPECT_DOUBLE_EQ(log[0]["kp"].get<double>(), r.losses[0].keypoints);
 }
 
+// --init: a run started from a trained KPN's file starts at that network's loss, far below
+// a fresh one's; --init with --init-backbone, or a file that is no KPN, is refused.
+TEST_F(TrainKpn, InitStartsFromAnotherNetworksWeights) {
+  KpnTrainOptions o = base("init_src");
+  o.batch_size = 4;  // the whole set, no augmentation: every step sees the same batch
+  o.augment = false;
+  o.epochs_stage1 = 12;
+  o.epochs_stage2 = 0;
+  const KpnTrainResult src = train_kpn(o);
+
+  o.out_dir = root_ + "/init_scratch";
+  o.max_iterations = 1;
+  const KpnTrainResult scratch = train_kpn(o);
+  o.out_dir = root_ + "/init_from";
+  o.init = src.weights_path;
+  const KpnTrainResult from = train_kpn(o);
+  ASSERT_EQ(scratch.losses.size(), 1u);
+  ASSERT_EQ(from.losses.size(), 1u);
+  EXPECT_EQ(scratch.losses[0].keypoints, src.losses[0].keypoints);  // same seed, same batch
+  EXPECT_LT(from.losses[0].keypoints, 0.8 * scratch.losses[0].keypoints);
+
+  o.init_backbone = src.weights_path;
+  EXPECT_THROW(train_kpn(o), std::invalid_argument);
+  o.init_backbone.clear();
+  o.init = root_ + "/data/camera.json";
+  try {
+    train_kpn(o);
+    FAIL() << "expected an error for a file that is no weights file";
+  } catch (const std::exception& e) {
+    EXPECT_NE(std::string(e.what()).find("camera.json"), std::string::npos) << e.what();
+  }
+}
+
 // Neighbour cells (--cell-radius): the loss falls, every cell around the object is trained,
 // and the weights say the centre is decoded without the sigmoid (a paper-form run writes
 // no such key, as before it existed).
