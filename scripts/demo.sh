@@ -12,7 +12,8 @@
 #   --report DIR    report folder                 (DEMO_REPORT, default report)
 #   --build DIR     build folder                  (DEMO_BUILD, default build/release)
 #   any other option is passed to scripts/accuracy.sh (--mesh, --mesh-scale, --train,
-#   --kpn-minutes, --cull-minutes, --backgrounds; see scripts/accuracy.sh --help)
+#   --kpn-minutes, --cull-minutes, --backgrounds, --pretrained; see scripts/accuracy.sh
+#   --help)
 #   -h, --help
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,7 +29,7 @@ while [ $# -gt 0 ]; do
     --out) out=$2; shift 2 ;;
     --report) report=$2; shift 2 ;;
     --build) build=$2; shift 2 ;;
-    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
     *) pass+=("$1"); shift ;;
   esac
 done
