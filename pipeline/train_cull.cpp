@@ -253,6 +253,8 @@ SchedulePlan stored_plan(const CullTrainOptions& o, const Checkpointer& checkpoi
 
 // The network's initial weights (seeded, or another CullNet's file) and its training mode;
 // `report`: say what --init copied (once, for the first replica).
+// Every replica loads the file, as train-kpn's do; CullNet has no buffers and Replicas
+// copies the first one's parameters before each step, so here it only keeps them alike.
 nn::models::CullNetResNet& prepare_network(const CullTrainOptions& o,
                                            nn::models::CullNetResNet& net, bool report = true) {
   net.init(o.seed);

@@ -234,6 +234,8 @@ KpnLossOptions loss_options(const KpnTrainOptions& o, const nn::models::KpnConfi
 
 // The network's initial weights (seeded, a converted backbone or another KPN's file) and
 // its training mode; `report`: say what --init copied (once, for the first replica).
+// Every replica loads the file: Replicas copies the first one's parameters before each
+// step but averages the buffers (BatchNorm's running statistics), so all start from it.
 nn::models::KeypointProposalNet& prepare_network(const KpnTrainOptions& o,
                                                  nn::models::KeypointProposalNet& net,
                                                  bool report = true) {
