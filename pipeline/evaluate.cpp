@@ -259,6 +259,13 @@ struct Tally {
   // Per valid top-kmax proposal: its true calibrated confidence (eq. 2-3), the KPN's and
   // CullNet's (NaN without one); the paper's Figure 1.
   std::vector<double> true_conf, kpn_conf, cull_conf;
+  // proposals.csv: one line per proposal of every image with the object (the image's BOP
+  // ids, -1 without them; the proposal's rank in the KPN's order, validity, confidences, the
+  // true one and the 2D error), so that a selection rule can be studied without running the
+  // networks again.
+  std::string proposals_csv =
+      "scene_id,im_id,rank,valid,kpn_confidence,cullnet_confidence,true_confidence,"
+      "error_2d_px\n";
   std::vector<double> latency_ms;  // per image
   EstimateTimings stage_ms;        // summed over the images, per stage of the estimate
   // Per image: how many cells the KPN argmax's cell is from the responsible one (the cell
@@ -421,11 +428,21 @@ void evaluate_image(const EvalSetup& e, const data::Sample& sample, bool overlay
   EstimateTimings tm;
   std::vector<PoseHypothesis> hyps = e.est.propose(img, sample.K, e.kmax, &tm);
   if (e.with_cull) e.est.score(img, sample.K, hyps, &tm);
-  for (const auto& h : hyps) {
-    if (!h.valid) continue;
-    tally.true_conf.push_back(pose::calibrated_confidence(sample.K, e.V, h.pose, truth));
-    tally.kpn_conf.push_back(h.kpn_confidence);
-    tally.cull_conf.push_back(e.with_cull ? h.cullnet_confidence : std::nan(""));
+  for (size_t i = 0; i < hyps.size(); ++i) {
+    const PoseHypothesis& h = hyps[i];
+    double true_c = std::nan(""), err = std::nan("");
+    if (h.valid) {
+      true_c = pose::calibrated_confidence(sample.K, e.V, h.pose, truth);
+      err = pose::reprojection_error_2d(sample.K, e.V, h.pose, truth);
+      tally.true_conf.push_back(true_c);
+      tally.kpn_conf.push_back(h.kpn_confidence);
+      tally.cull_conf.push_back(e.with_cull ? h.cullnet_confidence : std::nan(""));
+    }
+    char line[256];
+    std::snprintf(line, sizeof line, "%d,%d,%zu,%d,%.6g,%.6g,%.6g,%.6g\n", sample.scene_id,
+                  sample.image_id, i, h.valid ? 1 : 0, h.kpn_confidence,
+                  e.with_cull ? h.cullnet_confidence : std::nan(""), true_c, err);
+    tally.proposals_csv += line;
   }
   const ImageRecorder rec(e, sample, truth, tally);
   const bool any = !hyps.empty() && hyps[0].valid;
@@ -824,6 +841,7 @@ nlohmann::ordered_json evaluate(const EvalOptions& o) {
   write_text_file((fs::path(o.out_dir) / "metrics.md").string(), md);
   write_text_file((fs::path(o.out_dir) / "metrics.json").string(), out.dump(2) + "\n");
   write_bop_csv((fs::path(o.out_dir) / "results.csv").string(), tally.bop);
+  write_text_file((fs::path(o.out_dir) / "proposals.csv").string(), tally.proposals_csv);
   return out;
 }
 

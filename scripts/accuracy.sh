@@ -37,6 +37,8 @@
 #                     (train-kpn/train-cull --init; scripts/pretrain.sh makes them, on
 #                     other objects than the cat); default models/pretrained when it holds
 #                     both, "none": from scratch
+#   --kpn-extra "ARGS" more train-kpn options, appended (ablations: "--lr 1e-3")
+#   --cull-extra "ARGS" more train-cull options, appended
 #   --cullnet BIN     use this cullnet program instead of building one
 #   --stop-after S    stop after step S: data, kpn, cull (default: run everything)
 #   -h, --help
@@ -56,6 +58,7 @@ backgrounds=auto
 cullnet=""
 stop_after=""
 pretrained=auto
+kpn_extra=() cull_extra=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --seed) seed=$2; shift 2 ;;
@@ -71,7 +74,9 @@ while [ $# -gt 0 ]; do
     --cullnet) cullnet=$2; shift 2 ;;
     --pretrained) pretrained=$2; shift 2 ;;
     --stop-after) stop_after=$2; shift 2 ;;
-    -h|--help) sed -n '2,42p' "$0"; exit 0 ;;
+    --kpn-extra) read -r -a kpn_extra <<< "$2"; shift 2 ;;
+    --cull-extra) read -r -a cull_extra <<< "$2"; shift 2 ;;
+    -h|--help) sed -n '2,44p' "$0"; exit 0 ;;
     *) echo "accuracy.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -145,14 +150,16 @@ step "train the KPN ($recipe: $n_train images, budget $kpn_minutes min, from ${k
 train "$run/kpn/kpn.cnt" "$run/kpn/kpn_checkpoint.cnt" \
   "$cullnet" train-kpn --data "$train_data" --out "$run/kpn" --width 0.125 --input-size 160 \
   --epochs-stage1 "$epochs1" --epochs-stage2 "$epochs2" --batch 8 --seed "$seed" \
-  --checkpoint-every 200 --max-seconds $(( kpn_minutes * 60 )) "${bg_args[@]}" "${kpn_init[@]}"
+  --checkpoint-every 200 --max-seconds $(( kpn_minutes * 60 )) "${bg_args[@]}" "${kpn_init[@]}" \
+  ${kpn_extra[@]+"${kpn_extra[@]}"}
 
 [ "$stop_after" = kpn ] && exit 0
 
 step "train CullNet (budget $cull_minutes min, from ${cull_init[1]:-scratch})"
 train "$run/cull/cullnet.cnt" "$run/cull/cullnet_checkpoint.cnt" \
   "$cullnet" train-cull --data "$train_data" --kpn "$run/kpn/kpn.cnt" --out "$run/cull" \
-  --width 0.125 --seed "$seed" --max-seconds $(( cull_minutes * 60 )) "${cull_init[@]}"
+  --width 0.125 --seed "$seed" --max-seconds $(( cull_minutes * 60 )) "${cull_init[@]}" \
+  ${cull_extra[@]+"${cull_extra[@]}"}
 
 [ "$stop_after" = cull ] && exit 0
 
@@ -178,6 +185,8 @@ step "done in $(( $(date +%s) - start )) s (commit $commit, $(nproc) cores, $cpu
   echo "$(date -u +%F), commit $commit, $(nproc) cores ($cpu), $(( $(date +%s) - start )) s in all"
   echo
   echo "Networks started from: ${pretrained/#none/scratch (no pretrained networks)}"
+  [ ${#kpn_extra[@]} -eq 0 ] || echo "Extra train-kpn options: ${kpn_extra[*]}"
+  [ ${#cull_extra[@]} -eq 0 ] || echo "Extra train-cull options: ${cull_extra[*]}"
   echo
   echo "## Test split (500 images, never trained on)"
   cat "$run/report/metrics.md"

@@ -6,7 +6,9 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <sstream>
 #include <string>
+#include <vector>
 
 #include "data/bop.h"
 #include "pipeline/bop_csv.h"
@@ -126,7 +128,7 @@ TEST(ShortPipeline, TrainCullBiasEvalWriteTheReport) {
   EXPECT_GT(m["confidence_correlation"]["proposals"].get<int>(), 0);
   for (const char* f :
        {"metrics.md", "metrics.json", "curve_2d.svg", "curve_add.svg", "confidence_scatter.svg",
-        "learning_cullnet.svg", "index.html", "results.csv"})
+        "learning_cullnet.svg", "index.html", "results.csv", "proposals.csv"})
     EXPECT_TRUE(fs::exists(eo.out_dir + "/" + f)) << f;
   // index.html: every file it references exists, and it references the plots, the
   // learning curve and both overlays; its table is the metrics table.
@@ -167,6 +169,39 @@ TEST(ShortPipeline, TrainCullBiasEvalWriteTheReport) {
       EXPECT_LE(b.score, 1);
       EXPECT_GT(b.time, 0);
     }
+  }
+  // proposals.csv: every valid proposal of the correlation figures, ranked from 0 per image;
+  // the rank-0 lines give the KPN argmax's row of the table.
+  {
+    std::ifstream in(eo.out_dir + "/proposals.csv");
+    std::string line;
+    ASSERT_TRUE(std::getline(in, line));
+    EXPECT_EQ(line,
+              "scene_id,im_id,rank,valid,kpn_confidence,cullnet_confidence,true_confidence,"
+              "error_2d_px");
+    int valid = 0, first = 0, first_within_5 = 0;
+    while (std::getline(in, line)) {
+      std::stringstream ss(line);
+      std::vector<std::string> f;
+      for (std::string c; std::getline(ss, c, ',');) f.push_back(c);
+      ASSERT_EQ(f.size(), 8u) << line;
+      EXPECT_GE(std::stoi(f[0]), 0) << line;  // the split's BOP ids
+      EXPECT_GE(std::stoi(f[1]), 0) << line;
+      const int rank = std::stoi(f[2]);
+      if (f[3] == "1") {
+        ++valid;
+        EXPECT_GE(std::stod(f[6]), 0) << line;
+        EXPECT_LE(std::stod(f[6]), 1) << line;
+        EXPECT_GE(std::stod(f[7]), 0) << line;
+      }
+      if (rank == 0) {
+        ++first;
+        first_within_5 += f[3] == "1" && std::stod(f[7]) < 5 ? 1 : 0;
+      }
+    }
+    EXPECT_EQ(valid, m["confidence_correlation"]["proposals"].get<int>());
+    EXPECT_EQ(first, 3);
+    EXPECT_DOUBLE_EQ(row("kpn-argmax", 1, false)["acc_2d_5px"].get<double>(), first_within_5 / 3.0);
   }
   std::ifstream md(eo.out_dir + "/metrics.md");
   std::string header;
