@@ -36,7 +36,7 @@
 #   --pretrained DIR  start the KPN and CullNet from DIR/kpn.cnt and DIR/cullnet.cnt
 #                     (train-kpn/train-cull --init; scripts/pretrain.sh makes them, on
 #                     other objects than the cat); default models/pretrained when it holds
-#                     both, "none": from scratch
+#                     both, "none": from scratch. The demo's KPN then fine-tunes at lr 6e-3
 #   --kpn-extra "ARGS" more train-kpn options, appended (ablations: "--lr 1e-3")
 #   --cull-extra "ARGS" more train-cull options, appended
 #   --cullnet BIN     use this cullnet program instead of building one
@@ -82,10 +82,14 @@ while [ $# -gt 0 ]; do
 done
 
 case "$recipe" in
+  # tuned_lr: the KPN's lr when it starts from the pretrained networks (docs/accuracy.md,
+  # "Fine-tuning lr and the pick": the demo's argmax 58.2 / 61.6 % at train-kpn's 3e-3,
+  # 60.6 / 64.8 % at 6e-3, seeds 1 / 2); empty: train-kpn's default. `long` was not measured
+  # at another lr.
   demo) : "${n_train:=1000}" "${kpn_minutes:=7}" "${cull_minutes:=3}"; epochs1=10; epochs2=80
-        n_train_eval=100 ;;
+        n_train_eval=100; tuned_lr=6e-3 ;;
   long) : "${n_train:=8000}" "${kpn_minutes:=60}" "${cull_minutes:=15}"; epochs1=6; epochs2=54
-        n_train_eval=300 ;;
+        n_train_eval=300; tuned_lr="" ;;
   *) echo "accuracy.sh: unknown recipe '$recipe' (demo or long)" >&2; exit 2 ;;
 esac
 [ -f "$mesh" ] || { echo "accuracy.sh: mesh '$mesh' not found (install glmark2-data)" >&2; exit 1; }
@@ -107,6 +111,10 @@ if [ "$pretrained" != none ]; then
     [ -f "$pretrained/$f" ] || { echo "accuracy.sh: --pretrained $pretrained has no $f" >&2; exit 1; }
   done
   kpn_init=(--init "$pretrained/kpn.cnt")
+  # The recipe's fine-tuning lr, unless --kpn-extra sets one.
+  if [ -n "$tuned_lr" ] && [[ " ${kpn_extra[*]-} " != *" --lr "* ]]; then
+    kpn_init+=(--lr "$tuned_lr")
+  fi
   cull_init=(--init "$pretrained/cullnet.cnt")
 fi
 
@@ -146,7 +154,7 @@ train_data=$data/train_$recipe
 
 bg_args=()
 [ -n "$backgrounds" ] && bg_args=(--backgrounds "$backgrounds")
-step "train the KPN ($recipe: $n_train images, budget $kpn_minutes min, from ${kpn_init[1]:-scratch})"
+step "train the KPN ($recipe: $n_train images, budget $kpn_minutes min, from ${kpn_init[1]:-scratch}${kpn_init[3]:+, lr ${kpn_init[3]}})"
 train "$run/kpn/kpn.cnt" "$run/kpn/kpn_checkpoint.cnt" \
   "$cullnet" train-kpn --data "$train_data" --out "$run/kpn" --width 0.125 --input-size 160 \
   --epochs-stage1 "$epochs1" --epochs-stage2 "$epochs2" --batch 8 --seed "$seed" \
@@ -184,7 +192,7 @@ step "done in $(( $(date +%s) - start )) s (commit $commit, $(nproc) cores, $cpu
   echo
   echo "$(date -u +%F), commit $commit, $(nproc) cores ($cpu), $(( $(date +%s) - start )) s in all"
   echo
-  echo "Networks started from: ${pretrained/#none/scratch (no pretrained networks)}"
+  echo "Networks started from: ${pretrained/#none/scratch (no pretrained networks)}${kpn_init[3]:+; KPN lr ${kpn_init[3]}}"
   [ ${#kpn_extra[@]} -eq 0 ] || echo "Extra train-kpn options: ${kpn_extra[*]}"
   [ ${#cull_extra[@]} -eq 0 ] || echo "Extra train-cull options: ${cull_extra[*]}"
   echo

@@ -1,6 +1,7 @@
 // The pretrained networks shipped in models/pretrained/ (models/README.md, made by
 // scripts/pretrain.sh): they must load, be the recipes' widths and input size, and start
-// the one-object networks that scripts/accuracy.sh trains (train-kpn / train-cull --init).
+// the one-object networks that scripts/accuracy.sh and the README's own-object example
+// train (train-kpn / train-cull --init).
 // A changed network layout, file format or recipe width fails it: retrain them then.
 #include <gtest/gtest.h>
 
@@ -21,15 +22,19 @@ TEST(PretrainedFiles, KpnStartsTheRecipesOneObjectKpn) {
   EXPECT_EQ(file.kpn->config().width, 0.125);
   EXPECT_EQ(file.kpn->config().input_size, 160);
   EXPECT_EQ(file.kpn->config().classes, 3);  // horse, bunny, asteroid
-  KpnConfig c;                               // scripts/accuracy.sh's KPN: one object
-  c.width = 0.125;
-  c.input_size = 160;
-  KeypointProposalNet net(c);
-  net.init(1);
-  const KpnInitReport r = load_kpn_init(path, net);
-  EXPECT_EQ(r.rows.size(), 6u);  // the output convs: keypoints and confidence rows
-  EXPECT_TRUE(r.kept.empty());
-  EXPECT_EQ(r.copied + 6, static_cast<int>(net.collect().size()));
+  // scripts/accuracy.sh's KPN (input 160) and the README's own-object one (input 320), each
+  // for one object.
+  for (const int input_size : {160, 320}) {
+    KpnConfig c;
+    c.width = 0.125;
+    c.input_size = input_size;
+    KeypointProposalNet net(c);
+    net.init(1);
+    const KpnInitReport r = load_kpn_init(path, net);
+    EXPECT_EQ(r.rows.size(), 6u) << input_size;  // the output convs: keypoint, confidence rows
+    EXPECT_TRUE(r.kept.empty()) << input_size;
+    EXPECT_EQ(r.copied + 6, static_cast<int>(net.collect().size())) << input_size;
+  }
 }
 
 TEST(PretrainedFiles, CullNetStartsTheRecipesCullNet) {
