@@ -105,7 +105,7 @@ if [ "$pretrained" = auto ]; then
   pretrained=none
   [ -f models/pretrained/kpn.cnt ] && [ -f models/pretrained/cullnet.cnt ] && pretrained=models/pretrained
 fi
-kpn_init=() cull_init=()
+kpn_init=() cull_init=() kpn_lr=()
 if [ "$pretrained" != none ]; then
   for f in kpn.cnt cullnet.cnt; do
     [ -f "$pretrained/$f" ] || { echo "accuracy.sh: --pretrained $pretrained has no $f" >&2; exit 1; }
@@ -113,7 +113,7 @@ if [ "$pretrained" != none ]; then
   kpn_init=(--init "$pretrained/kpn.cnt")
   # The recipe's fine-tuning lr, unless --kpn-extra sets one.
   if [ -n "$tuned_lr" ] && [[ " ${kpn_extra[*]-} " != *" --lr "* ]]; then
-    kpn_init+=(--lr "$tuned_lr")
+    kpn_lr=(--lr "$tuned_lr")
   fi
   cull_init=(--init "$pretrained/cullnet.cnt")
 fi
@@ -154,12 +154,12 @@ train_data=$data/train_$recipe
 
 bg_args=()
 [ -n "$backgrounds" ] && bg_args=(--backgrounds "$backgrounds")
-step "train the KPN ($recipe: $n_train images, budget $kpn_minutes min, from ${kpn_init[1]:-scratch}${kpn_init[3]:+, lr ${kpn_init[3]}})"
+step "train the KPN ($recipe: $n_train images, budget $kpn_minutes min, from ${kpn_init[1]:-scratch}${kpn_lr[1]:+, lr ${kpn_lr[1]}})"
 train "$run/kpn/kpn.cnt" "$run/kpn/kpn_checkpoint.cnt" \
   "$cullnet" train-kpn --data "$train_data" --out "$run/kpn" --width 0.125 --input-size 160 \
   --epochs-stage1 "$epochs1" --epochs-stage2 "$epochs2" --batch 8 --seed "$seed" \
   --checkpoint-every 200 --max-seconds $(( kpn_minutes * 60 )) "${bg_args[@]}" "${kpn_init[@]}" \
-  ${kpn_extra[@]+"${kpn_extra[@]}"}
+  ${kpn_lr[@]+"${kpn_lr[@]}"} ${kpn_extra[@]+"${kpn_extra[@]}"}
 
 [ "$stop_after" = kpn ] && exit 0
 
@@ -192,7 +192,7 @@ step "done in $(( $(date +%s) - start )) s (commit $commit, $(nproc) cores, $cpu
   echo
   echo "$(date -u +%F), commit $commit, $(nproc) cores ($cpu), $(( $(date +%s) - start )) s in all"
   echo
-  echo "Networks started from: ${pretrained/#none/scratch (no pretrained networks)}${kpn_init[3]:+; KPN lr ${kpn_init[3]}}"
+  echo "Networks started from: ${pretrained/#none/scratch (no pretrained networks)}${kpn_lr[1]:+; KPN lr ${kpn_lr[1]}}"
   [ ${#kpn_extra[@]} -eq 0 ] || echo "Extra train-kpn options: ${kpn_extra[*]}"
   [ ${#cull_extra[@]} -eq 0 ] || echo "Extra train-cull options: ${cull_extra[*]}"
   echo
